@@ -1,0 +1,220 @@
+"""Physical parameters and operating limits of the machine (SI units throughout).
+
+Both are frozen dataclasses validated at construction: a bad value raises
+``ValueError`` naming the field, the value and the allowed range. Both
+round-trip exactly through TOML (``to_toml`` / ``from_toml``; floats are
+written with ``repr`` precision, so values survive bit for bit).
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+from typing import Any, Self
+
+import numpy as np
+import tomli_w
+
+__all__ = ["Limits", "SystemParams", "check_range", "load_toml_section"]
+
+
+def check_range(
+    owner: str,
+    name: str,
+    value: float,
+    lo: float = -math.inf,
+    hi: float = math.inf,
+    *,
+    lo_open: bool = False,
+    hi_open: bool = False,
+    allow_inf: bool = False,
+) -> None:
+    """Raise ``ValueError`` unless ``value`` is a real number inside the range.
+
+    The message names ``owner.name``, the value and the allowed range.
+    """
+    lb = "(" if lo_open else "["
+    rb = ")" if hi_open else "]"
+    rng = f"{lb}{lo:g}, {hi:g}{rb}"
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
+        raise ValueError(f"{owner}.{name} must be a number in {rng}, got {value!r}")
+    v = float(value)
+    if math.isnan(v) or (math.isinf(v) and not allow_inf):
+        raise ValueError(f"{owner}.{name} must be a finite number in {rng}, got {v!r}")
+    below = v <= lo if lo_open else v < lo
+    above = v >= hi if hi_open else v > hi
+    if below or above:
+        raise ValueError(f"{owner}.{name} = {v!r} is outside the allowed range {rng}")
+
+
+class _TomlMixin:
+    """TOML round-trip for flat dataclasses of floats."""
+
+    def to_dict(self) -> dict[str, float]:
+        """Plain ``{field: value}`` mapping."""
+        return {k: float(v) for k, v in asdict(self).items()}  # type: ignore[call-overload]
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> Self:
+        """Build from a mapping; an unknown key is an error naming it."""
+        known = {f.name for f in fields(cls)}  # type: ignore[arg-type]
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(
+                f"{cls.__name__}: unknown key(s) {', '.join(unknown)}; "
+                f"allowed keys: {', '.join(sorted(known))}"
+            )
+        return cls(**data)
+
+    def to_toml(self, path: str | Path | None = None, section: str | None = None) -> str:
+        """Serialize to TOML text (under ``[section]`` if given) and optionally write ``path``."""
+        body = self.to_dict()
+        text = tomli_w.dumps({section: body} if section else body)
+        if path is not None:
+            Path(path).write_text(text)
+        return text
+
+    @classmethod
+    def from_toml(cls, source: str | Path, section: str | None = None) -> Self:
+        """Load from a TOML file path or TOML text (optionally the table ``[section]``)."""
+        return cls.from_dict(load_toml_section(source, section))
+
+
+def load_toml_section(source: str | Path, section: str | None = None) -> dict[str, Any]:
+    """Parse TOML from a path or text and return the table ``section`` (or the whole document)."""
+    if isinstance(source, Path) or (isinstance(source, str) and "\n" not in source
+                                    and "=" not in source):
+        path = Path(source)
+        try:
+            text = path.read_text()
+        except OSError as exc:
+            raise ValueError(f"cannot read TOML file {str(path)!r}: {exc.strerror}") from None
+    else:
+        text = str(source)
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ValueError(f"invalid TOML: {exc}") from None
+    if section is None:
+        return doc
+    if section not in doc or not isinstance(doc[section], dict):
+        raise ValueError(f"TOML has no table [{section}]")
+    return doc[section]
+
+
+@dataclass(frozen=True)
+class SystemParams(_TomlMixin):
+    """Physical parameters of the airborne module and rope (the study's Appendix A).
+
+    Attributes
+    ----------
+    m_abm : float
+        Mass of the airborne module, kg (> 0).
+    g : float
+        Gravitational acceleration, m/s^2 (> 0).
+    l_cyl : float
+        Cylinder length, m (> 0).
+    r_cyl : float
+        Cylinder radius, m (> 0). The speed ratio is built on the radius.
+    rho_air : float
+        Air density, kg/m^3 (> 0).
+    w_rope : float
+        Rope weight per metre, N/m (>= 0); lumped at the ABM.
+    """
+
+    m_abm: float = 150.0
+    g: float = 9.81
+    l_cyl: float = 21.0
+    r_cyl: float = 1.75
+    rho_air: float = 1.18
+    w_rope: float = 2.942
+
+    def __post_init__(self) -> None:
+        o = "SystemParams"
+        check_range(o, "m_abm", self.m_abm, 0.0, 1e6, lo_open=True)
+        check_range(o, "g", self.g, 0.0, 100.0, lo_open=True)
+        check_range(o, "l_cyl", self.l_cyl, 0.0, 1e3, lo_open=True)
+        check_range(o, "r_cyl", self.r_cyl, 0.0, 1e2, lo_open=True)
+        check_range(o, "rho_air", self.rho_air, 0.0, 10.0, lo_open=True)
+        check_range(o, "w_rope", self.w_rope, 0.0, 1e3)
+
+    @property
+    def buoyancy_N(self) -> float:
+        """Buoyancy ``rho pi r^2 l g``, N."""
+        return self.rho_air * math.pi * self.r_cyl**2 * self.l_cyl * self.g
+
+    @property
+    def weight_N(self) -> float:
+        """Weight of the ABM ``m g``, N (the rope's weight is separate)."""
+        return self.m_abm * self.g
+
+    @property
+    def displaced_air_mass_kg(self) -> float:
+        """Mass of the displaced air ``rho pi r^2 l``, kg (the cylinder's added mass)."""
+        return self.rho_air * math.pi * self.r_cyl**2 * self.l_cyl
+
+    def vector(self) -> np.ndarray:
+        """Parameter vector in the order of ``magnus_mpc.model.PARAM_NAMES``."""
+        return np.array([self.m_abm, self.g, self.l_cyl, self.r_cyl, self.rho_air, self.w_rope])
+
+
+@dataclass(frozen=True)
+class Limits(_TomlMixin):
+    """Operating limits (spec section 5).
+
+    Attributes
+    ----------
+    z_min : float
+        Minimum altitude of the ABM, m.
+    v_r_min, v_r_max : float
+        Rope-speed range at the winch, m/s (+ = reel-out); ``v_r_min < 0 < v_r_max``.
+    F_rw_min : float
+        Minimum winch rope force, N (>= 0: a rope cannot push).
+    F_rw_max : float
+        Maximum winch rope force, N (the winch's rating; ``inf`` = bounded only
+        through the ABM-side limit).
+    F_r_max : float
+        Rope strength: maximum ABM-side rope-force magnitude, N.
+    omega_max : float
+        Maximum speed ratio (edge of the coefficient maps), dimensionless, in (0, 7].
+    l_r_max : float
+        Maximum rope length, m (where a formulation frees the position).
+    w_cyl_max : float
+        Maximum cylinder spin magnitude, rad/s (``inf`` = no spin limit).
+    """
+
+    z_min: float = 32.0
+    v_r_min: float = -6.0
+    v_r_max: float = 4.0
+    F_rw_min: float = 0.0
+    F_rw_max: float = math.inf
+    F_r_max: float = 50_000.0
+    omega_max: float = 7.0
+    l_r_max: float = 800.0
+    w_cyl_max: float = math.inf
+
+    def __post_init__(self) -> None:
+        o = "Limits"
+        check_range(o, "z_min", self.z_min, 0.0, 1e4)
+        check_range(o, "v_r_min", self.v_r_min, -100.0, 0.0, hi_open=True)
+        check_range(o, "v_r_max", self.v_r_max, 0.0, 100.0, lo_open=True)
+        check_range(o, "F_rw_min", self.F_rw_min, 0.0, 1e7)
+        check_range(o, "F_r_max", self.F_r_max, 0.0, 1e7, lo_open=True)
+        check_range(o, "F_rw_max", self.F_rw_max, self.F_rw_min, math.inf,
+                    lo_open=True, allow_inf=True)
+        check_range(o, "omega_max", self.omega_max, 0.0, 7.0, lo_open=True)
+        check_range(o, "l_r_max", self.l_r_max, 0.0, 1e5, lo_open=True)
+        check_range(o, "w_cyl_max", self.w_cyl_max, 0.0, math.inf, lo_open=True, allow_inf=True)
+        if self.z_min >= self.l_r_max:
+            raise ValueError(
+                f"Limits.z_min = {self.z_min!r} must be below Limits.l_r_max = {self.l_r_max!r} "
+                "(the altitude cannot exceed the rope length)"
+            )
+
+    @classmethod
+    def with_spin_limit_rpm(cls, rpm: float, **kw: float) -> Limits:
+        """Limits with ``w_cyl_max = rpm * pi / 30`` (rpm > 0)."""
+        check_range("Limits", "spin_limit_rpm", rpm, 0.0, math.inf, lo_open=True)
+        return cls(w_cyl_max=rpm * math.pi / 30.0, **kw)
