@@ -1,0 +1,214 @@
+"""Truth plant: the model integrated with fixed-step RK4, zero-order-hold inputs.
+
+The transition is a pure function of (state, input, wind, params, dt), built
+once as a CasADi Function from ``magnus_mpc.model`` with the *exact* spin sign.
+``Plant`` is the stateful shell around it that keeps time, applies the input
+checks and reports events (ground contact, rope overload, a negative rope force
+requested) instead of integrating nonsense.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from magnus_mpc.model import Model
+from magnus_mpc.params import Limits, check_range
+
+__all__ = ["Event", "Plant", "PlantConfig", "rk4_function"]
+
+
+@dataclass(frozen=True)
+class PlantConfig:
+    """Integration settings of the plant.
+
+    Attributes
+    ----------
+    rate_hz : float
+        Integration (and limit-checking) rate, Hz; the step is ``1 / rate_hz`` s.
+    terminate_on_overload : bool
+        End the run when the ABM-side rope force exceeds the rope strength
+        (``Limits.F_r_max`` times ``overload_factor``): the rope breaks.
+    overload_factor : float
+        Multiple of the rope strength at which the rope breaks (>= 1).
+    """
+
+    rate_hz: float = 100.0
+    terminate_on_overload: bool = True
+    overload_factor: float = 1.5
+
+    def __post_init__(self) -> None:
+        check_range("PlantConfig", "rate_hz", self.rate_hz, 1.0, 10_000.0)
+        check_range("PlantConfig", "overload_factor", self.overload_factor, 1.0, 100.0)
+
+
+@dataclass(frozen=True)
+class Event:
+    """Something the plant or the world reports during a run.
+
+    Attributes
+    ----------
+    t : float
+        Time of the event, s.
+    kind : str
+        ``ground_contact``, ``rope_overload``, ``rope_break``, ``negative_force_request``, ...
+    detail : str
+        Human-readable description with the offending value.
+    terminal : bool
+        Whether the run ended because of it.
+    """
+
+    t: float
+    kind: str
+    detail: str
+    terminal: bool = False
+
+
+def rk4_function(f: ca.Function, name: str = "rk4") -> ca.Function:
+    """One classical RK4 step ``(x, u, wind, p, dt) -> x_next`` of ``f(x, u, wind, p)``."""
+    nx = f.size1_in(0)
+    x = ca.SX.sym("x", nx)
+    u = ca.SX.sym("u", f.size1_in(1))
+    w = ca.SX.sym("wind", f.size1_in(2))
+    p = ca.SX.sym("p", f.size1_in(3))
+    dt = ca.SX.sym("dt")
+    k1 = f(x, u, w, p)
+    k2 = f(x + dt / 2 * k1, u, w, p)
+    k3 = f(x + dt / 2 * k2, u, w, p)
+    k4 = f(x + dt * k3, u, w, p)
+    xn = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+    return ca.Function(name, [x, u, w, p, dt], [xn], ["x", "u", "wind", "p", "dt"], ["x_next"])
+
+
+class Plant:
+    """The model flown at a fixed rate (first version: constant or sampled wind).
+
+    Parameters
+    ----------
+    model
+        The machine's model (default ``Model()``); the plant uses its exact variant.
+    limits
+        Operating limits; the rope strength ``F_r_max`` decides rope overload.
+    config
+        Integration settings.
+    """
+
+    def __init__(
+        self,
+        model: Model | None = None,
+        limits: Limits | None = None,
+        config: PlantConfig | None = None,
+    ) -> None:
+        self.model = model if model is not None else Model()
+        self.limits = limits if limits is not None else Limits()
+        self.config = config if config is not None else PlantConfig()
+        self.dt = 1.0 / self.config.rate_hz
+        self._step = rk4_function(self.model.dynamics(smooth=False), "plant_rk4")
+        self._p = self.model.params.vector()
+        self._w_r = self.model.params.w_rope
+        self.x = np.array([40.0, 40.0, 0.0, 0.0])
+        self.t = 0.0
+        self.terminated = False
+        self._neg_force_active = False
+        self._overload_active = False
+
+    def reset(self, x0: np.ndarray, t0: float = 0.0) -> None:
+        """Set the state (m, m, m/s, m/s) and the time (s)."""
+        x0 = np.asarray(x0, dtype=float)
+        if x0.shape != (4,) or not np.all(np.isfinite(x0)):
+            raise ValueError(f"Plant.reset: x0 must be 4 finite numbers, got {x0!r}")
+        if x0[1] <= 0.0:
+            raise ValueError(f"Plant.reset: x0 altitude z = {x0[1]!r} m must be > 0")
+        self.x = x0.copy()
+        self.t = float(t0)
+        self.terminated = False
+        self._neg_force_active = False
+        self._overload_active = False
+
+    def transition(self, x: np.ndarray, u: np.ndarray, wind: np.ndarray) -> np.ndarray:
+        """Pure RK4 transition over one plant step (no checks, no events)."""
+        return np.asarray(self._step(x, u, wind, self._p, self.dt)).ravel()
+
+    def rope_force_abm(self, x: np.ndarray, F_rw: float) -> float:
+        """ABM-side rope-force magnitude, N, for winch force ``F_rw`` (N) at state ``x``."""
+        l_r = float(np.hypot(x[0], x[1]))
+        return float(np.hypot(F_rw * x[0] / l_r, F_rw * x[1] / l_r + self._w_r * l_r))
+
+    def step(self, u: np.ndarray, wind: np.ndarray) -> list[Event]:
+        """Advance one step ``dt`` with input ``u`` (N, rad/s) and wind ``wind`` (m/s).
+
+        A negative rope force is clipped to zero (a rope cannot push) and
+        reported once per episode; rope overload beyond ``overload_factor``
+        times the rope strength and ground contact end the run.
+        """
+        if self.terminated:
+            raise RuntimeError("Plant.step called after the run terminated; call reset()")
+        u = np.asarray(u, dtype=float)
+        wind = np.asarray(wind, dtype=float)
+        if not (np.all(np.isfinite(u)) and np.all(np.isfinite(wind))):
+            raise ValueError(f"Plant.step: non-finite input u={u!r} or wind={wind!r}")
+        events: list[Event] = []
+        if u[0] < 0.0:
+            if not self._neg_force_active:
+                events.append(Event(self.t, "negative_force_request",
+                                    f"rope force {u[0]:.1f} N requested; clipped to 0"))
+            self._neg_force_active = True
+            u = np.array([0.0, u[1]])
+        else:
+            self._neg_force_active = False
+        F_r = self.rope_force_abm(self.x, u[0])
+        over = F_r > self.limits.F_r_max
+        if over and not self._overload_active:
+            events.append(Event(self.t, "rope_overload",
+                                f"ABM-side rope force {F_r:.0f} N > {self.limits.F_r_max:.0f} N"))
+        self._overload_active = over
+        if self.config.terminate_on_overload and F_r > (
+            self.config.overload_factor * self.limits.F_r_max
+        ):
+            self.terminated = True
+            events.append(Event(self.t, "rope_break",
+                                f"ABM-side rope force {F_r:.0f} N broke the rope", True))
+            return events
+        x_next = self.transition(self.x, u, wind)
+        self.t += self.dt
+        if not np.all(np.isfinite(x_next)):
+            self.terminated = True
+            events.append(Event(self.t, "integration_failure", "non-finite state", True))
+            return events
+        self.x = x_next
+        if x_next[1] <= 0.0:
+            self.terminated = True
+            events.append(Event(self.t, "ground_contact",
+                                f"altitude {x_next[1]:.2f} m at x = {x_next[0]:.1f} m", True))
+        return events
+
+    def replay(
+        self,
+        x0: np.ndarray,
+        u_of_t: Callable[[float], np.ndarray],
+        duration_s: float,
+        wind: np.ndarray | Callable[[float, np.ndarray], np.ndarray] = (10.0, 0.0),
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Fly an open-loop input schedule; returns ``(t, x, u)`` sampled at the plant rate.
+
+        ``u_of_t(t)`` is sampled at the start of each step and held (ZOH);
+        ``wind`` is a constant vector or ``wind(t, x)``. Stops early at a
+        terminal event (the arrays then end there).
+        """
+        self.reset(x0)
+        n = round(duration_s * self.config.rate_hz)
+        ts, xs, us = [self.t], [self.x.copy()], []
+        for _ in range(n):
+            u = np.asarray(u_of_t(self.t), dtype=float)
+            w = wind(self.t, self.x) if callable(wind) else np.asarray(wind, dtype=float)
+            us.append(u)
+            self.step(u, w)
+            ts.append(self.t)
+            xs.append(self.x.copy())
+            if self.terminated:
+                break
+        us.append(us[-1] if us else np.zeros(2))
+        return np.array(ts), np.array(xs), np.array(us)
