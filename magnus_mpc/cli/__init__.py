@@ -1,0 +1,72 @@
+"""Command-line interface: ``magnus-mpc <command> ...``.
+
+Each command lives in its own module exposing ``add_parser(subparsers)``
+(which registers the sub-parser and sets ``func``) and is listed in
+``COMMANDS``. Exit codes: 0 success, 1 a job that ran but failed (a solver
+that did not converge, a run that crashed), 2 bad input (usage errors, invalid
+values or files). Errors are printed as one line on stderr.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+
+__all__ = ["EXIT_FAILED", "EXIT_OK", "EXIT_USAGE", "CliError", "main"]
+
+EXIT_OK = 0
+EXIT_FAILED = 1
+EXIT_USAGE = 2
+
+#: Sub-command modules, in the order ``--help`` lists them.
+COMMANDS: tuple[str, ...] = ("simulate",)
+
+
+class CliError(Exception):
+    """A failure to report as one line; ``code`` is the exit status."""
+
+    def __init__(self, message: str, code: int = EXIT_FAILED) -> None:
+        super().__init__(message)
+        self.code = code
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # one line, exit 2
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {message}\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The top-level parser with every sub-command registered."""
+    parser = _Parser(
+        prog="magnus-mpc",
+        description="Control stack for a Magnus-effect airborne wind energy system.",
+        epilog="Exit codes: 0 success, 1 the job failed, 2 bad input.",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    sub.required = True
+    for name in COMMANDS:
+        importlib.import_module(f"magnus_mpc.cli.{name}").add_parser(sub)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``magnus-mpc`` console script; returns the exit code."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or EXIT_OK)
+    except CliError as exc:
+        print(f"magnus-mpc {args.command}: error: {exc}", file=sys.stderr)
+        return exc.code
+    except ValueError as exc:
+        print(f"magnus-mpc {args.command}: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except KeyboardInterrupt:
+        print(f"magnus-mpc {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
