@@ -1,0 +1,329 @@
+"""Sensors: what the estimator gets to see of the world.
+
+Each channel of ``magnus_mpc.measurements.CHANNELS`` samples the truth plant at
+its own rate, adds its bias and Gaussian noise, rounds to its resolution and
+delivers the ``Measurement`` (stamped with the sampling time) after its
+latency. A missing sample (dropout fault, or simply no sample due at this step)
+is absent from the output, never zero. All randomness comes from the
+``numpy.random.Generator`` passed in (one independent child stream per channel,
+so a fault on one channel does not change the noise of the others).
+
+Default specifications and their reasoning (``DEFAULT_SPECS``):
+
+- ``gnss_pos``: RTK GNSS on the ABM, 10 Hz, noise 0.02 m horizontal / 0.04 m
+  vertical (RTK fixed solutions: ~1 cm + 1 ppm horizontal, about twice that
+  vertically; doubled for an airborne antenna's multipath), 50 ms latency
+  (receiver output delay at 10 Hz plus the radio link to the ground).
+- ``gnss_vel``: the same receiver's Doppler velocity, 10 Hz, 0.03 / 0.05 m/s, 50 ms.
+- ``winch_length``: drum encoder, 50 Hz, 1 mm resolution and 2 mm noise (a
+  4096-count encoder on a ~3 m drum circumference plus rope-layer effects), no latency.
+- ``winch_speed``: differentiated encoder, 50 Hz, 0.02 m/s noise, no latency.
+- ``load_cell``: winch load cell, 50 Hz, 50 N noise and a 100 N bias (0.05 % and
+  0.1 % of a 100 kN full scale: a typical calibration offset), no latency.
+- ``tachometer``: cylinder spin, 20 Hz, 0.05 rad/s noise, 50 ms latency (radio link).
+- ``anemometer``: ultrasonic anemometer on a 10 m mast 50 m upwind of the winch
+  (``x = -50 m``: out of the machine's wake), 10 Hz, 0.1 m/s noise per component.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field, fields, replace
+
+import numpy as np
+
+from magnus_mpc.measurements import (
+    ANEMOMETER,
+    CHANNELS,
+    GNSS_POS,
+    GNSS_VEL,
+    LOAD_CELL,
+    TACHOMETER,
+    WINCH_LENGTH,
+    WINCH_SPEED,
+    Measurement,
+)
+from magnus_mpc.params import check_range
+from sim.faults import FaultSchedule
+from sim.truth import TRUTH_OUTPUTS
+
+__all__ = ["DEFAULT_SPECS", "SensorConfig", "SensorSpec", "SensorSuite"]
+
+_EPS_T = 1e-9
+_NOISE_BLOCK = 1024
+
+
+@dataclass(frozen=True)
+class SensorSpec:
+    """Specification of one channel (units: the channel's, see ``CHANNELS``).
+
+    Attributes
+    ----------
+    rate_hz : float
+        Sampling rate, Hz (> 0).
+    noise_std : tuple of float
+        Standard deviation of the white Gaussian noise, per component (>= 0).
+    bias : tuple of float
+        Constant offset, per component.
+    latency_s : float
+        Delay between sampling and delivery, s (>= 0).
+    resolution : float
+        Quantization step (0 = none).
+    enabled : bool
+        Whether the channel exists in this run.
+    """
+
+    rate_hz: float
+    noise_std: tuple[float, ...]
+    bias: tuple[float, ...]
+    latency_s: float = 0.0
+    resolution: float = 0.0
+    enabled: bool = True
+
+    def __post_init__(self) -> None:
+        o = "SensorSpec"
+        check_range(o, "rate_hz", self.rate_hz, 0.0, 10_000.0, lo_open=True)
+        object.__setattr__(self, "noise_std", tuple(float(v) for v in self.noise_std))
+        object.__setattr__(self, "bias", tuple(float(v) for v in self.bias))
+        for v in self.noise_std:
+            check_range(o, "noise_std", v, 0.0, 1e6)
+        for v in self.bias:
+            check_range(o, "bias", v, -1e6, 1e6)
+        check_range(o, "latency_s", self.latency_s, 0.0, 10.0)
+        check_range(o, "resolution", self.resolution, 0.0, 1e3)
+        if not isinstance(self.enabled, bool):
+            raise ValueError(f"SensorSpec.enabled must be true or false, got {self.enabled!r}")
+
+
+DEFAULT_SPECS: dict[str, SensorSpec] = {
+    GNSS_POS: SensorSpec(10.0, (0.02, 0.04), (0.0, 0.0), latency_s=0.05),
+    GNSS_VEL: SensorSpec(10.0, (0.03, 0.05), (0.0, 0.0), latency_s=0.05),
+    WINCH_LENGTH: SensorSpec(50.0, (0.002,), (0.0,), resolution=0.001),
+    WINCH_SPEED: SensorSpec(50.0, (0.02,), (0.0,)),
+    LOAD_CELL: SensorSpec(50.0, (50.0,), (100.0,)),
+    TACHOMETER: SensorSpec(20.0, (0.05,), (0.0,), latency_s=0.05),
+    ANEMOMETER: SensorSpec(10.0, (0.1, 0.1), (0.0, 0.0)),
+}
+
+
+@dataclass(frozen=True)
+class SensorConfig:
+    """Specifications of all channels and where the anemometer stands.
+
+    Attributes
+    ----------
+    specs : dict
+        ``{channel: SensorSpec}`` for every channel of ``CHANNELS`` (missing ones take
+        ``DEFAULT_SPECS``).
+    anemometer_x_m, anemometer_z_m : float
+        Position of the ground anemometer, m (default 50 m upwind, 10 m mast).
+    """
+
+    specs: dict[str, SensorSpec] = field(default_factory=lambda: dict(DEFAULT_SPECS))
+    anemometer_x_m: float = -50.0
+    anemometer_z_m: float = 10.0
+
+    def __post_init__(self) -> None:
+        bad = sorted(set(self.specs) - set(CHANNELS))
+        if bad:
+            raise ValueError(f"SensorConfig: unknown sensor(s) {', '.join(bad)}; sensors: "
+                             f"{', '.join(CHANNELS)}")
+        full = {**DEFAULT_SPECS, **self.specs}
+        for name, spec in full.items():
+            dim = CHANNELS[name].dim
+            if len(spec.noise_std) != dim or len(spec.bias) != dim:
+                raise ValueError(f"SensorConfig.{name}: noise_std and bias need {dim} "
+                                 f"value(s) {CHANNELS[name].components}")
+        object.__setattr__(self, "specs", full)
+        check_range("SensorConfig", "anemometer_x_m", self.anemometer_x_m, -1e5, 1e5)
+        check_range("SensorConfig", "anemometer_z_m", self.anemometer_z_m, 0.0, 1e4)
+
+    @classmethod
+    def from_dict(cls, data: dict) -> SensorConfig:
+        """Build from ``{channel: {field: value}, "anemometer_x_m": ..., ...}``.
+
+        A channel's table overrides only the fields it names; an unknown channel or field
+        is an error naming it. Scalars are accepted for one-component noise and bias.
+        """
+        top = {"anemometer_x_m", "anemometer_z_m"}
+        bad = sorted(set(data) - set(CHANNELS) - top)
+        if bad:
+            raise ValueError(f"sensors: unknown key(s) {', '.join(bad)}; allowed keys: "
+                             f"{', '.join([*CHANNELS, *sorted(top)])}")
+        specs = {}
+        allowed = {f.name for f in fields(SensorSpec)}
+        for name in CHANNELS:
+            if name not in data:
+                continue
+            tab = data[name]
+            if not isinstance(tab, dict):
+                raise ValueError(f"sensors.{name} must be a table")
+            wrong = sorted(set(tab) - allowed)
+            if wrong:
+                raise ValueError(f"sensors.{name}: unknown key(s) {', '.join(wrong)}; "
+                                 f"allowed keys: {', '.join(sorted(allowed))}")
+            kw = dict(tab)
+            for k in ("noise_std", "bias"):
+                if k in kw and not isinstance(kw[k], (list, tuple)):
+                    kw[k] = (kw[k],) * CHANNELS[name].dim
+            specs[name] = replace(DEFAULT_SPECS[name], **kw)
+        return cls(specs, **{k: data[k] for k in top if k in data})
+
+
+_I_T = {k: i for i, k in enumerate(TRUTH_OUTPUTS)}
+
+
+class _Channel:
+    """Runtime state of one channel."""
+
+    __slots__ = ("bias", "dim", "faults", "i_noise", "last", "latency", "name", "next_t",
+                 "noise", "noise_std", "period", "res", "rng")
+
+    def __init__(self, name: str, spec: SensorSpec, faults: FaultSchedule,
+                 rng: np.random.Generator) -> None:
+        self.name = name
+        self.dim = CHANNELS[name].dim
+        self.period = 1.0 / spec.rate_hz
+        self.noise_std = np.array(spec.noise_std)
+        self.bias = np.array(spec.bias)
+        self.latency = spec.latency_s
+        self.res = spec.resolution
+        self.faults = faults.for_component(name)
+        self.rng = rng
+        self.noise = rng.standard_normal((_NOISE_BLOCK, self.dim))
+        self.i_noise = 0
+        self.next_t = 0.0
+        self.last: np.ndarray | None = None
+
+    def draw(self) -> np.ndarray:
+        if self.i_noise >= _NOISE_BLOCK:
+            self.noise = self.rng.standard_normal((_NOISE_BLOCK, self.dim))
+            self.i_noise = 0
+        n = self.noise[self.i_noise]
+        self.i_noise += 1
+        return n
+
+
+class SensorSuite:
+    """All sensors of a run.
+
+    Parameters
+    ----------
+    config
+        Channel specifications (default ``SensorConfig()``).
+    wind
+        The run's ``sim.wind.WindField`` (read by the anemometer); ``None`` disables the
+        anemometer.
+    rng
+        Generator or seed: the only source of noise.
+    faults
+        Sensor faults of the run (actuator faults in it are ignored here).
+    """
+
+    def __init__(self, config: SensorConfig | None = None, wind: object | None = None,
+                 rng: np.random.Generator | int | None = 0,
+                 faults: FaultSchedule | None = None) -> None:
+        self.config = config if config is not None else SensorConfig()
+        self.wind = wind
+        gen = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
+        self.faults = faults if faults is not None else FaultSchedule()
+        names = list(CHANNELS)
+        children = gen.spawn(len(names))
+        self._channels = [
+            _Channel(n, self.config.specs[n], self.faults, g)
+            for n, g in zip(names, children, strict=True)
+            if self.config.specs[n].enabled and not (n == ANEMOMETER and wind is None)
+        ]
+        self._pending: deque[tuple[float, Measurement]] = deque()
+        self.reset()
+
+    @property
+    def channels(self) -> tuple[str, ...]:
+        """Names of the channels that produce samples in this run."""
+        return tuple(c.name for c in self._channels)
+
+    def reset(self, t0: float = 0.0) -> None:
+        """First samples of every channel at ``t0`` (s); pending deliveries are dropped."""
+        for c in self._channels:
+            c.next_t = t0
+            c.last = None
+        self._pending.clear()
+        self._t_next = t0
+
+    def _truth(self, name: str, t: float, X: np.ndarray, y: np.ndarray) -> np.ndarray:
+        if name == GNSS_POS:
+            return X[0:2]
+        if name == GNSS_VEL:
+            return X[2:4]
+        if name == WINCH_LENGTH:
+            return y[_I_T["L_paid"] : _I_T["L_paid"] + 1]
+        if name == WINCH_SPEED:
+            return y[_I_T["v_d"] : _I_T["v_d"] + 1]
+        if name == LOAD_CELL:
+            return y[_I_T["F_winch"] : _I_T["F_winch"] + 1]
+        if name == TACHOMETER:
+            return y[_I_T["w_cyl"] : _I_T["w_cyl"] + 1]
+        cfg = self.config
+        return np.array(self.wind.sample_point(cfg.anemometer_x_m,  # type: ignore[union-attr]
+                                               cfg.anemometer_z_m, t))
+
+    def _sample(self, c: _Channel, t: float, X: np.ndarray, y: np.ndarray) -> Measurement | None:
+        noise_k = 1.0
+        offset = 0.0
+        stuck = False
+        for f in c.faults:
+            if not f.active(t):
+                continue
+            if f.kind == "dropout":
+                c.draw()  # keep the noise stream aligned with a fault-free run
+                return None
+            if f.kind == "stuck":
+                stuck = True
+            elif f.kind == "bias":
+                offset += f.magnitude
+            elif f.kind == "drift":
+                offset += f.magnitude * (t - f.start_s)
+            else:
+                noise_k *= f.magnitude
+        n = c.draw()
+        if stuck and c.last is not None:
+            return Measurement(c.name, t, c.last)
+        v = self._truth(c.name, t, X, y) + c.bias + noise_k * c.noise_std * n + offset
+        if c.res > 0.0:
+            v = np.round(v / c.res) * c.res
+        c.last = v
+        return Measurement(c.name, t, v)
+
+    def step(self, t: float, plant: object) -> list[Measurement]:
+        """Samples due at time ``t`` (s) and deliveries whose latency has passed.
+
+        ``plant`` is a ``sim.truth.TruthPlant`` (its ``X`` and ``y`` at time ``t``).
+        Returns the measurements that *arrive* at ``t`` (possibly none), in sampling order.
+        """
+        if t + _EPS_T < self._t_next:
+            return []
+        X, y = plant.X, plant.y  # type: ignore[attr-defined]
+        out: list[Measurement] = []
+        nxt = math.inf
+        for c in self._channels:
+            if t + _EPS_T >= c.next_t:
+                m = self._sample(c, t, X, y)
+                c.next_t += c.period
+                if c.next_t <= t + _EPS_T:  # plant slower than the sensor: skip ahead
+                    c.next_t = t + c.period
+                if m is not None:
+                    if c.latency > 0.0:
+                        self._pending.append((t + c.latency, m))
+                    else:
+                        out.append(m)
+            nxt = min(nxt, c.next_t)
+        if self._pending:
+            pend = sorted(self._pending, key=lambda e: e[0]) if len(self._pending) > 1 else \
+                list(self._pending)
+            self._pending = deque(e for e in pend if e[0] > t + _EPS_T)
+            out.extend(m for td, m in pend if td <= t + _EPS_T)
+            if self._pending:
+                nxt = min(nxt, self._pending[0][0])
+        self._t_next = nxt
+        return out
