@@ -9,6 +9,7 @@ requested) instead of integrating nonsense.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -16,6 +17,7 @@ import casadi as ca
 import numpy as np
 
 from magnus_mpc.model import Model
+from magnus_mpc.packed import PackedFunction
 from magnus_mpc.params import Limits, check_range
 
 __all__ = ["Event", "Plant", "PlantConfig", "rk4_function"]
@@ -106,7 +108,7 @@ class Plant:
         self.limits = limits if limits is not None else Limits()
         self.config = config if config is not None else PlantConfig()
         self.dt = 1.0 / self.config.rate_hz
-        self._step = rk4_function(self.model.dynamics(smooth=False), "plant_rk4")
+        self._step = PackedFunction(rk4_function(self.model.dynamics(smooth=False), "plant_rk4"))
         self._p = self.model.params.vector()
         self._w_r = self.model.params.w_rope
         self.x = np.array([40.0, 40.0, 0.0, 0.0])
@@ -130,12 +132,12 @@ class Plant:
 
     def transition(self, x: np.ndarray, u: np.ndarray, wind: np.ndarray) -> np.ndarray:
         """Pure RK4 transition over one plant step (no checks, no events)."""
-        return np.asarray(self._step(x, u, wind, self._p, self.dt)).ravel()
+        return self._step(x, u, wind, self._p, self.dt)
 
     def rope_force_abm(self, x: np.ndarray, F_rw: float) -> float:
         """ABM-side rope-force magnitude, N, for winch force ``F_rw`` (N) at state ``x``."""
-        l_r = float(np.hypot(x[0], x[1]))
-        return float(np.hypot(F_rw * x[0] / l_r, F_rw * x[1] / l_r + self._w_r * l_r))
+        l_r = math.hypot(x[0], x[1])
+        return math.hypot(F_rw * x[0] / l_r, F_rw * x[1] / l_r + self._w_r * l_r)
 
     def step(self, u: np.ndarray, wind: np.ndarray) -> list[Event]:
         """Advance one step ``dt`` with input ``u`` (N, rad/s) and wind ``wind`` (m/s).
@@ -146,20 +148,21 @@ class Plant:
         """
         if self.terminated:
             raise RuntimeError("Plant.step called after the run terminated; call reset()")
-        u = np.asarray(u, dtype=float)
-        wind = np.asarray(wind, dtype=float)
-        if not (np.all(np.isfinite(u)) and np.all(np.isfinite(wind))):
+        F, w_cyl = float(u[0]), float(u[1])
+        wx, wz = float(wind[0]), float(wind[1])
+        if not (math.isfinite(F) and math.isfinite(w_cyl) and math.isfinite(wx)
+                and math.isfinite(wz)):
             raise ValueError(f"Plant.step: non-finite input u={u!r} or wind={wind!r}")
         events: list[Event] = []
-        if u[0] < 0.0:
+        if F < 0.0:
             if not self._neg_force_active:
                 events.append(Event(self.t, "negative_force_request",
-                                    f"rope force {u[0]:.1f} N requested; clipped to 0"))
+                                    f"rope force {F:.1f} N requested; clipped to 0"))
             self._neg_force_active = True
-            u = np.array([0.0, u[1]])
+            F = 0.0
         else:
             self._neg_force_active = False
-        F_r = self.rope_force_abm(self.x, u[0])
+        F_r = self.rope_force_abm(self.x, F)
         over = F_r > self.limits.F_r_max
         if over and not self._overload_active:
             events.append(Event(self.t, "rope_overload",
@@ -172,9 +175,9 @@ class Plant:
             events.append(Event(self.t, "rope_break",
                                 f"ABM-side rope force {F_r:.0f} N broke the rope", True))
             return events
-        x_next = self.transition(self.x, u, wind)
+        x_next = self._step(self.x, (F, w_cyl), (wx, wz), self._p, self.dt)
         self.t += self.dt
-        if not np.all(np.isfinite(x_next)):
+        if not math.isfinite(float(x_next.sum())):
             self.terminated = True
             events.append(Event(self.t, "integration_failure", "non-finite state", True))
             return events

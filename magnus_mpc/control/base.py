@@ -1,0 +1,54 @@
+"""The controller protocol: one ``step`` call per control sample."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from magnus_mpc.estimation.base import Estimate
+
+__all__ = ["Command", "Controller"]
+
+
+@dataclass(frozen=True)
+class Command:
+    """What a controller asks of the actuators for the next control interval.
+
+    Attributes
+    ----------
+    F_rw : float
+        Rope-force set-point at the winch, N (>= 0).
+    w_cyl : float
+        Cylinder spin-rate set-point, rad/s (signed).
+    mode : str
+        The controller's own label for what it is doing (``reel-out``, ``reel-in``, ...).
+    info : dict
+        Diagnostics by name (SI units), recorded by the closed loop.
+    """
+
+    F_rw: float
+    w_cyl: float
+    mode: str = ""
+    info: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def u(self) -> np.ndarray:
+        """Input vector ``[F_rw, w_cyl]`` (N, rad/s)."""
+        return np.array([self.F_rw, self.w_cyl])
+
+
+@runtime_checkable
+class Controller(Protocol):
+    """A controller sees only its estimate, never the world."""
+
+    #: Control period, s.
+    dt: float
+
+    def reset(self) -> None:
+        """Forget all internal state (start of a run)."""
+
+    def step(self, t: float, estimate: Estimate) -> Command:
+        """Decide the input for the interval starting at ``t`` (s)."""
+        ...

@@ -1,0 +1,1 @@
+"""Visualization of what runs and cycles recorded (never imported by the controllers)."""

@@ -1,0 +1,81 @@
+"""Run summary figure: trajectory, power, rope speed and force, spin, with the limits drawn."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["plot_run"]
+
+
+def plot_run(run: Any, path: str | Path | None = None, title: str | None = None) -> Any:
+    """Draw a closed-loop run (a ``sim.closed_loop.Run``); save to ``path`` if given.
+
+    Returns the matplotlib Figure. Uses the non-interactive Agg backend when saving.
+    """
+    import matplotlib
+
+    if path is not None:
+        matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    lim = run.limits
+    t, x, y = run.t, run.x, run.outputs
+    fig, ax = plt.subplots(3, 2, figsize=(12, 9), constrained_layout=True)
+    a = ax[0, 0]
+    sc = a.scatter(x[::10, 0], x[::10, 1], c=y["P"][::10] / 1e3, s=2, cmap="coolwarm")
+    fig.colorbar(sc, ax=a, label="P [kW]")
+    a.axhline(lim.z_min, color="k", ls="--", lw=0.8, label=f"z_min = {lim.z_min:g} m")
+    ang = np.linspace(0, np.pi / 2, 100)
+    a.plot(lim.l_r_max * np.cos(ang), lim.l_r_max * np.sin(ang), "k:", lw=0.8,
+           label=f"l_r = {lim.l_r_max:g} m")
+    a.set(xlabel="x [m]", ylabel="z [m]", title="trajectory")
+    a.set_aspect("equal", adjustable="datalim")
+    a.legend(loc="upper left", fontsize=8)
+
+    a = ax[0, 1]
+    a.plot(t, y["P"] / 1e3, lw=0.8, label="P")
+    m = run.metrics
+    if np.isfinite(m.average_power_W):
+        a.axhline(m.average_power_W / 1e3, color="C3",
+                  label=f"whole-cycle average {m.average_power_W / 1e3:.1f} kW")
+    a.set(xlabel="t [s]", ylabel="P [kW]", title="winch power")
+    a.legend(fontsize=8)
+
+    a = ax[1, 0]
+    a.plot(t, y["v_r"], lw=0.8)
+    for v in (lim.v_r_min, lim.v_r_max):
+        a.axhline(v, color="k", ls="--", lw=0.8)
+    a.set(xlabel="t [s]", ylabel="v_r [m/s]", title="rope speed (limits dashed)")
+
+    a = ax[1, 1]
+    a.plot(t, run.u[:, 0] / 1e3, lw=0.8, label="F_rw (winch)")
+    a.plot(t, y["F_r_abm"] / 1e3, lw=0.8, label="|F_r| (ABM side)")
+    a.axhline(lim.F_r_max / 1e3, color="k", ls="--", lw=0.8, label="rope strength")
+    a.set(xlabel="t [s]", ylabel="force [kN]", title="rope force")
+    a.legend(fontsize=8)
+
+    a = ax[2, 0]
+    a.plot(t, run.u[:, 1], lw=0.8, label="w_cyl [rad/s]")
+    a2 = a.twinx()
+    a2.plot(t, y["Omega"], lw=0.8, color="C1", label="Omega")
+    a2.axhline(lim.omega_max, color="C1", ls="--", lw=0.8)
+    a.set(xlabel="t [s]", ylabel="w_cyl [rad/s]", title="spin and speed ratio")
+    a2.set_ylabel("Omega [-]")
+
+    a = ax[2, 1]
+    a.plot(t, x[:, 1], lw=0.8, label="z")
+    a.plot(t, y["l_r"], lw=0.8, label="l_r")
+    a.axhline(lim.z_min, color="k", ls="--", lw=0.8)
+    a.axhline(lim.l_r_max, color="k", ls=":", lw=0.8)
+    a.set(xlabel="t [s]", ylabel="[m]", title="altitude and rope length")
+    a.legend(fontsize=8)
+    if title:
+        fig.suptitle(title)
+    if path is not None:
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        fig.savefig(path, dpi=110)
+        plt.close(fig)
+    return fig

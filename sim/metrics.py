@@ -1,0 +1,194 @@
+"""Figures of merit of a run, judged at the plant's rate.
+
+Average power is taken over *whole* pumping cycles only (from the first start
+of a reel-out phase to the last one), so a partial cycle at either end of a
+run neither inflates nor deflates it. Every limit gets the time spent beyond
+it and the worst excess, from the plant-rate samples.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+
+from magnus_mpc.params import Limits
+
+__all__ = ["LimitViolation", "Metrics", "compute_metrics", "cycle_starts", "winch_energy"]
+
+
+@dataclass(frozen=True)
+class LimitViolation:
+    """How far and how long one limit was broken.
+
+    Attributes
+    ----------
+    limit : float
+        The limit's value (SI unit of the quantity).
+    seconds_beyond : float
+        Time spent beyond the limit, s.
+    worst_excess : float
+        Largest amount by which the limit was exceeded (0 if never), SI unit of the quantity.
+    """
+
+    limit: float
+    seconds_beyond: float
+    worst_excess: float
+
+
+@dataclass(frozen=True)
+class Metrics:
+    """Summary of a run (SI units).
+
+    ``average_power_W`` and ``cycle_time_s`` are NaN when the run holds no
+    complete cycle.
+    """
+
+    average_power_W: float
+    energy_J: float
+    whole_cycle_energy_J: float
+    cycles: int
+    cycle_durations_s: tuple[float, ...]
+    cycle_time_s: float
+    duration_s: float
+    min_altitude_m: float
+    max_rope_force_N: float
+    max_winch_force_N: float
+    rope_speed_range_m_s: tuple[float, float]
+    max_rope_length_m: float
+    max_omega: float
+    violations: dict[str, LimitViolation] = field(default_factory=dict)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready mapping (NaN becomes ``None``)."""
+
+        def clean(v: Any) -> Any:
+            if isinstance(v, float) and not math.isfinite(v):
+                return None
+            if isinstance(v, dict):
+                return {k: clean(w) for k, w in v.items()}
+            if isinstance(v, (list, tuple)):
+                return [clean(w) for w in v]
+            return v
+
+        d = asdict(self)
+        return clean(d)
+
+
+def cycle_starts(
+    t: np.ndarray, v_r: np.ndarray, threshold: float = 0.5, min_phase_s: float = 2.0
+) -> np.ndarray:
+    """Sample indices where reel-out phases begin.
+
+    A phase is reel-out once ``v_r > threshold`` and reel-in once
+    ``v_r < -threshold`` (m/s, hysteresis); a phase shorter than
+    ``min_phase_s`` (s) is absorbed into its neighbour, so turbulence around
+    zero rope speed does not count as cycles. The start of a reel-out phase is
+    the last sample before it where ``v_r`` crossed zero upward.
+    """
+    phase = 0  # 0 unknown, +1 reel-out, -1 reel-in
+    starts: list[int] = []
+    last_switch_t = -math.inf
+    appended = False  # whether the current reel-out phase opened a cycle
+    for i in range(len(v_r)):
+        if phase <= 0 and v_r[i] > threshold:
+            short_reel_in = phase == -1 and t[i] - last_switch_t < min_phase_s
+            if phase == -1 and not short_reel_in:
+                j = i
+                while j > 0 and v_r[j - 1] > 0.0:
+                    j -= 1
+                starts.append(j)
+                appended = True
+            elif phase == 0:
+                appended = False
+            phase, last_switch_t = 1, t[i]
+        elif phase >= 0 and v_r[i] < -threshold:
+            if phase == 1 and t[i] - last_switch_t < min_phase_s and appended:
+                starts.pop()  # a reel-out blip inside a reel-in phase
+                appended = False
+            phase, last_switch_t = -1, t[i]
+    return np.array(starts, dtype=int)
+
+
+def winch_energy(t: np.ndarray, F_rw: np.ndarray, v_r: np.ndarray) -> np.ndarray:
+    """Cumulative winch energy (J) at each sample, for a force held over each step (ZOH).
+
+    ``E[k+1] - E[k] = F_rw[k] (v_r[k] + v_r[k+1]) / 2 (t[k+1] - t[k])``.
+    """
+    dE = F_rw[:-1] * 0.5 * (v_r[:-1] + v_r[1:]) * np.diff(t)
+    return np.concatenate([[0.0], np.cumsum(dE)])
+
+
+def _violation(value: np.ndarray, limit: float, upper: bool, dt: np.ndarray) -> LimitViolation:
+    excess = (value - limit) if upper else (limit - value)
+    beyond = excess > 0.0
+    seconds = float(np.sum(dt[beyond])) if beyond.any() else 0.0
+    worst = float(np.max(excess)) if beyond.any() else 0.0
+    return LimitViolation(float(limit), seconds, worst)
+
+
+def compute_metrics(
+    t: np.ndarray,
+    x: np.ndarray,
+    u: np.ndarray,
+    outputs: dict[str, np.ndarray],
+    limits: Limits,
+) -> Metrics:
+    """Metrics from plant-rate samples.
+
+    Parameters
+    ----------
+    t : (N,) array
+        Sample times, s.
+    x : (N, 4) array
+        States.
+    u : (N, 2) array
+        Inputs applied over ``[t[k], t[k+1])``.
+    outputs : dict
+        Model outputs at the samples (``v_r``, ``Omega``, ``l_r``, ``F_r_abm``).
+    limits : Limits
+        The limits to judge against.
+    """
+    v_r = outputs["v_r"]
+    E = winch_energy(t, u[:, 0], v_r)
+    starts = cycle_starts(t, v_r)
+    if len(starts) >= 2:
+        t0, t1 = t[starts[0]], t[starts[-1]]
+        e_whole = float(E[starts[-1]] - E[starts[0]])
+        p_avg = e_whole / (t1 - t0)
+        durations = tuple(float(d) for d in np.diff(t[starts]))
+        cycle_time = float(np.mean(durations))
+    else:
+        e_whole, p_avg, durations, cycle_time = 0.0, math.nan, (), math.nan
+    dt = np.diff(t, append=t[-1] if len(t) < 2 else 2 * t[-1] - t[-2])
+    viol = {
+        "altitude_min": _violation(x[:, 1], limits.z_min, False, dt),
+        "rope_speed_min": _violation(v_r, limits.v_r_min, False, dt),
+        "rope_speed_max": _violation(v_r, limits.v_r_max, True, dt),
+        "rope_force_abm_max": _violation(outputs["F_r_abm"], limits.F_r_max, True, dt),
+        "winch_force_min": _violation(u[:, 0], limits.F_rw_min, False, dt),
+        "omega_max": _violation(outputs["Omega"], limits.omega_max, True, dt),
+        "rope_length_max": _violation(outputs["l_r"], limits.l_r_max, True, dt),
+    }
+    if math.isfinite(limits.w_cyl_max):
+        viol["spin_max"] = _violation(np.abs(u[:, 1]), limits.w_cyl_max, True, dt)
+    if math.isfinite(limits.F_rw_max):
+        viol["winch_force_max"] = _violation(u[:, 0], limits.F_rw_max, True, dt)
+    return Metrics(
+        average_power_W=float(p_avg),
+        energy_J=float(E[-1]),
+        whole_cycle_energy_J=e_whole,
+        cycles=max(len(starts) - 1, 0),
+        cycle_durations_s=durations,
+        cycle_time_s=cycle_time,
+        duration_s=float(t[-1] - t[0]),
+        min_altitude_m=float(np.min(x[:, 1])),
+        max_rope_force_N=float(np.max(outputs["F_r_abm"])),
+        max_winch_force_N=float(np.max(u[:, 0])),
+        rope_speed_range_m_s=(float(np.min(v_r)), float(np.max(v_r))),
+        max_rope_length_m=float(np.max(outputs["l_r"])),
+        max_omega=float(np.max(outputs["Omega"])),
+        violations=viol,
+    )

@@ -1,0 +1,56 @@
+"""The command line: JSON contract, one-line errors, exit codes."""
+
+import json
+import subprocess
+import sys
+
+import pytest
+
+from magnus_mpc.cli import main
+
+
+def _cli(*args):
+    return subprocess.run([sys.executable, "-m", "magnus_mpc", *args], capture_output=True,
+                          text=True, timeout=300)
+
+
+def test_simulate_json_is_one_object_with_the_stable_keys():
+    p = _cli("simulate", "--controller", "baseline", "--duration", "560", "--json")
+    assert p.returncode == 0, p.stderr
+    lines = [ln for ln in p.stdout.splitlines() if ln.strip()]
+    assert len(lines) == 1
+    s = json.loads(lines[0])
+    for key in ("average_power_W", "cycles", "cycle_time_s", "min_altitude_m",
+                "max_rope_force_N", "rope_speed_range_m_s", "realtime_factor", "violations"):
+        assert key in s
+    assert s["cycles"] >= 1
+    assert 36e3 < s["average_power_W"] < 44.2e3
+    lo, hi = s["rope_speed_range_m_s"]
+    assert -6.0 <= lo < hi <= 4.0
+    assert s["violations"]["altitude_min"]["seconds_beyond"] == 0.0
+
+
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["simulate", "--controller", "pid"], "invalid choice"),
+        (["simulate", "--duration", "-3"], "--duration"),
+        (["simulate", "--wind-speed", "nan"], "--wind-speed"),
+        (["simulate", "--frobnicate"], "unrecognized arguments"),
+        (["nonsense"], "invalid choice"),
+    ],
+)
+def test_usage_errors_exit_2_with_one_line(args, needle, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(args)
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and needle in err[0]
+
+
+def test_simulate_table_and_plot(tmp_path):
+    png = tmp_path / "run.png"
+    p = _cli("simulate", "--duration", "60", "--plot", str(png))
+    assert p.returncode == 0, p.stderr
+    assert "average power" in p.stdout and "real-time factor" in p.stdout
+    assert png.stat().st_size > 10_000
