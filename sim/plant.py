@@ -13,9 +13,9 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
-import casadi as ca
 import numpy as np
 
+from magnus_mpc.integrators import rk4_function
 from magnus_mpc.model import Model
 from magnus_mpc.packed import PackedFunction
 from magnus_mpc.params import Limits, check_range
@@ -67,22 +67,6 @@ class Event:
     kind: str
     detail: str
     terminal: bool = False
-
-
-def rk4_function(f: ca.Function, name: str = "rk4") -> ca.Function:
-    """One classical RK4 step ``(x, u, wind, p, dt) -> x_next`` of ``f(x, u, wind, p)``."""
-    nx = f.size1_in(0)
-    x = ca.SX.sym("x", nx)
-    u = ca.SX.sym("u", f.size1_in(1))
-    w = ca.SX.sym("wind", f.size1_in(2))
-    p = ca.SX.sym("p", f.size1_in(3))
-    dt = ca.SX.sym("dt")
-    k1 = f(x, u, w, p)
-    k2 = f(x + dt / 2 * k1, u, w, p)
-    k3 = f(x + dt / 2 * k2, u, w, p)
-    k4 = f(x + dt * k3, u, w, p)
-    xn = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-    return ca.Function(name, [x, u, w, p, dt], [xn], ["x", "u", "wind", "p", "dt"], ["x_next"])
 
 
 class Plant:

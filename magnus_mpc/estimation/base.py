@@ -2,11 +2,16 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
-__all__ = ["Estimate"]
+if TYPE_CHECKING:
+    from magnus_mpc.measurements import Measurement
+
+__all__ = ["Estimate", "Estimator"]
 
 
 @dataclass(frozen=True)
@@ -36,3 +41,15 @@ class Estimate:
     nis: float | None = None
     rejected: int = 0
     extra: dict[str, float] = field(default_factory=dict)
+
+
+class Estimator(Protocol):
+    """An estimator turns inputs and whatever sensors reported into an ``Estimate``."""
+
+    def reset(self, x0: np.ndarray, wind0: np.ndarray, t0: float = 0.0) -> None:
+        """Initialize at state ``x0`` (m, m/s) and wind ``wind0`` (m/s) at time ``t0`` (s)."""
+
+    def step(self, t: float, u: np.ndarray, measurements: Sequence[Measurement]) -> Estimate:
+        """Advance to time ``t`` (s) under input ``u`` (N, rad/s) applied since the last call,
+        and update with the measurements that arrived (possibly none)."""
+        ...
