@@ -27,15 +27,13 @@ import numpy as np
 
 from magnus_mpc.aero import OMEGA_BEST_CL_MINUS_CD
 from magnus_mpc.control.base import Command
+from magnus_mpc.control.winch import RopeForceSolver, max_winch_force
 from magnus_mpc.estimation.base import Estimate
-from magnus_mpc.model import OUTPUT_NAMES, Model
-from magnus_mpc.packed import PackedFunction
+from magnus_mpc.model import Model
 from magnus_mpc.params import Limits, check_range
 
-__all__ = ["BaselineConfig", "BaselineController", "max_winch_force"]
+__all__ = ["BaselineConfig", "BaselineController", "max_winch_force"]  # re-export
 
-_I_NET_X = OUTPUT_NAMES.index("F_net_x")
-_I_NET_Z = OUTPUT_NAMES.index("F_net_z")
 
 
 @dataclass(frozen=True)
@@ -117,19 +115,6 @@ class BaselineConfig:
         check_range(o, "spin_candidates", self.spin_candidates, 2, 10_000)
 
 
-def max_winch_force(x: np.ndarray, F_r_max: float, w_rope: float) -> float:
-    """Largest winch force F_rw (N) keeping the ABM-side rope force ``<= F_r_max`` (N).
-
-    Solves ``|F_rw e + [0, W_r]| = F_r_max`` for ``F_rw >= 0`` with ``e`` the
-    rope direction and ``W_r = w_rope l_r`` the rope weight.
-    """
-    l_r = math.hypot(x[0], x[1])
-    e_z = x[1] / l_r
-    W = w_rope * l_r
-    disc = (e_z * W) ** 2 - W**2 + F_r_max**2
-    return max(0.0, -e_z * W + math.sqrt(max(disc, 0.0)))
-
-
 class BaselineController:
     """The study's heuristic rule with a model-based inner winch loop.
 
@@ -164,12 +149,7 @@ class BaselineController:
                 f"{lim.z_min} m"
             )
         self.dt = c.dt
-        y = self.model.output_function(smooth=False)
-        self._y1 = PackedFunction(y)
-        self._yn = PackedFunction(y.map(c.spin_candidates))
-        self._ny = len(OUTPUT_NAMES)
-        self._p = self.model.params.vector()
-        self._m = self.model.params.m_abm
+        self._winch = RopeForceSolver(self.model, batch=c.spin_candidates)
         self.reset()
 
     def reset(self) -> None:
@@ -188,25 +168,6 @@ class BaselineController:
             return "reel-out"
         return self.phase
 
-    def _required_force(
-        self, x: np.ndarray, spins: np.ndarray, wind: np.ndarray, a_cmd: float
-    ) -> np.ndarray:
-        """Winch force (N) giving rope acceleration ``a_cmd`` (m/s^2) for each spin (rad/s)."""
-        n = len(spins)
-        if n == 1:
-            y = self._y1(x, (0.0, spins[0]), wind, self._p).reshape(self._ny, 1)
-        else:
-            u = np.zeros((2, n))
-            u[1] = spins
-            y = self._yn(np.tile(x[:, None], (1, n)), u, np.tile(wind[:, None], (1, n)),
-                         np.tile(self._p[:, None], (1, n))).reshape(self._ny, n, order="F")
-        l_r = math.hypot(x[0], x[1])
-        e = x[:2] / l_r
-        v_r = float(e @ x[2:])
-        centripetal = (float(x[2:] @ x[2:]) - v_r**2) / l_r
-        F = self._m * centripetal + e[0] * y[_I_NET_X] + e[1] * y[_I_NET_Z] - self._m * a_cmd
-        return F
-
     def step(self, t: float, estimate: Estimate) -> Command:
         """Rope-force and spin set-points for the next interval (N, rad/s)."""
         c, lim = self.config, self.limits
@@ -221,27 +182,16 @@ class BaselineController:
         v_cmd = c.v_out - c.speed_margin if self.phase == "reel-out" else c.v_in + c.speed_margin
         err = v_cmd - v_r
         a_cmd = c.k_p * err + c.k_i * self._integral
-        # the rope lengthens within the period (more rope weight at the ABM): take the cap
-        # at both ends of the interval so the limit holds between samples too
-        w_r = self.model.params.w_rope
-        x_end = np.concatenate([x[:2] + x[2:] * c.dt, x[2:]])
-        F_cap = min(max_winch_force(x, lim.F_r_max, w_r), max_winch_force(x_end, lim.F_r_max, w_r),
-                    lim.F_rw_max)
-
+        F_cap = self._winch.force_cap(x, lim.F_r_max, lim.F_rw_max, c.dt)
         if self.phase == "reel-out":
             vrel = math.hypot(wind[0] - x[2], wind[1] - x[3])
-            w_target = min(c.omega_out * vrel / self.model.params.r_cyl, lim.w_cyl_max)
-            F_req = float(self._required_force(x, np.array([w_target]), wind, a_cmd)[0])
-            w_cmd = w_target
+            w_cmd = min(c.omega_out * vrel / self.model.params.r_cyl, lim.w_cyl_max)
+            F_req = self._winch.force(x, w_cmd, wind, a_cmd)
             if F_req > F_cap:  # cut the spin to the largest value whose force fits
-                spins = np.linspace(w_target, 0.0, c.spin_candidates)
-                F = self._required_force(x, spins, wind, a_cmd)
-                ok = np.flatnonzero(F <= F_cap)
-                k = int(ok[0]) if ok.size else len(spins) - 1
-                w_cmd, F_req = float(spins[k]), float(F[k])
+                w_cmd, F_req = self._winch.spin_cut(x, w_cmd, wind, a_cmd, F_cap)
         else:
             w_cmd = min(c.K_cyl * abs(x[0] / max(x[1], 1e-3)), c.spin_in_max, lim.w_cyl_max)
-            F_req = float(self._required_force(x, np.array([w_cmd]), wind, a_cmd)[0])
+            F_req = self._winch.force(x, w_cmd, wind, a_cmd)
 
         F_cmd = min(max(F_req, lim.F_rw_min), F_cap)
         # conditional integration: only near the set-point and while the force is not

@@ -1,0 +1,109 @@
+"""The winch's inner loop: the force that gives a wanted rope acceleration, and its caps.
+
+Both controllers close the rope-speed loop faster than they plan: the baseline
+holds its rope-speed command with it, and the MPC uses it as an inter-sample
+guard that keeps ``v_r`` inside its limits between QP solves.
+
+Along the rope direction ``e`` (unit vector from the winch to the ABM), with
+``F0`` the net force on the ABM at zero rope force and ``m`` its mass,
+
+    dv_r/dt = (|v|^2 - v_r^2) / l_r + e.F0 / m - F_rw / m,
+
+so the winch force that gives the rope acceleration ``a`` is
+``F_rw = m (|v|^2 - v_r^2) / l_r + e.F0 - m a``. ``F0`` comes from the model's
+outputs (``F_net_x``, ``F_net_z`` at ``F_rw = 0``): no second copy of the equations.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from magnus_mpc.model import OUTPUT_NAMES, Model
+from magnus_mpc.packed import PackedFunction
+
+__all__ = ["RopeForceSolver", "max_winch_force"]
+
+_I_NET_X = OUTPUT_NAMES.index("F_net_x")
+_I_NET_Z = OUTPUT_NAMES.index("F_net_z")
+
+
+def max_winch_force(x: np.ndarray, F_r_max: float, w_rope: float) -> float:
+    """Largest winch force F_rw (N) keeping the ABM-side rope force ``<= F_r_max`` (N).
+
+    Solves ``|F_rw e + [0, W_r]| = F_r_max`` for ``F_rw >= 0`` with ``e`` the
+    rope direction and ``W_r = w_rope l_r`` the rope weight (N).
+    """
+    l_r = math.hypot(x[0], x[1])
+    e_z = x[1] / l_r
+    W = w_rope * l_r
+    disc = (e_z * W) ** 2 - W**2 + F_r_max**2
+    return max(0.0, -e_z * W + math.sqrt(max(disc, 0.0)))
+
+
+class RopeForceSolver:
+    """Winch force for a wanted rope acceleration, for one or many spin values.
+
+    Parameters
+    ----------
+    model
+        The controller's model (its exact spin sign is used).
+    batch
+        Number of spin candidates evaluated at once by ``forces``.
+    """
+
+    def __init__(self, model: Model, batch: int = 41) -> None:
+        y = model.output_function(smooth=False)
+        self._y1 = PackedFunction(y)
+        self._yn = PackedFunction(y.map(batch))
+        self.batch = batch
+        self._ny = len(OUTPUT_NAMES)
+        self._p = model.params.vector()
+        self._pn = np.tile(self._p[:, None], (1, batch))
+        self.m = model.params.m_abm
+        self.w_rope = model.params.w_rope
+
+    def _combine(self, x: np.ndarray, fx: np.ndarray | float, fz: np.ndarray | float,
+                 a: float) -> np.ndarray | float:
+        l_r = math.hypot(x[0], x[1])
+        ex, ez = x[0] / l_r, x[1] / l_r
+        v_r = ex * x[2] + ez * x[3]
+        centripetal = (x[2] * x[2] + x[3] * x[3] - v_r * v_r) / l_r
+        return self.m * centripetal + ex * fx + ez * fz - self.m * a
+
+    def force(self, x: np.ndarray, spin: float, wind: np.ndarray, a: float) -> float:
+        """Winch force (N) giving rope acceleration ``a`` (m/s^2) at spin ``spin`` (rad/s)."""
+        y = self._y1(x, (0.0, spin), wind, self._p)
+        return float(self._combine(x, y[_I_NET_X], y[_I_NET_Z], a))
+
+    def forces(self, x: np.ndarray, spins: np.ndarray, wind: np.ndarray, a: float) -> np.ndarray:
+        """``force`` for ``batch`` spin values at once (N)."""
+        if len(spins) != self.batch:
+            raise ValueError(f"RopeForceSolver.forces: expected {self.batch} spins, "
+                             f"got {len(spins)}")
+        u = np.zeros((2, self.batch))
+        u[1] = spins
+        y = self._yn(np.tile(x[:, None], (1, self.batch)), u,
+                     np.tile(np.asarray(wind, float)[:, None], (1, self.batch)),
+                     self._pn).reshape(self._ny, self.batch, order="F")
+        return np.asarray(self._combine(x, y[_I_NET_X], y[_I_NET_Z], a))
+
+    def force_cap(self, x: np.ndarray, F_r_max: float, F_rw_max: float, dt: float) -> float:
+        """Largest winch force (N) that keeps the ABM-side force within ``F_r_max`` (N)
+        over the next ``dt`` seconds (the rope lengthens, its weight grows)."""
+        x_end = np.array([x[0] + x[2] * dt, x[1] + x[3] * dt])
+        return min(max_winch_force(x, F_r_max, self.w_rope),
+                   max_winch_force(x_end, F_r_max, self.w_rope), F_rw_max)
+
+    def spin_cut(self, x: np.ndarray, w_target: float, wind: np.ndarray, a: float,
+                 F_cap: float) -> tuple[float, float]:
+        """Largest spin in ``[0, w_target]`` (rad/s) whose force for ``a`` fits under ``F_cap``.
+
+        Returns ``(spin, force)``; with no spin fitting, ``(0, force at zero spin)``.
+        """
+        spins = np.linspace(w_target, 0.0, self.batch)
+        F = self.forces(x, spins, wind, a)
+        ok = np.flatnonzero(F <= F_cap)
+        k = int(ok[0]) if ok.size else self.batch - 1
+        return float(spins[k]), float(F[k])
