@@ -1,0 +1,55 @@
+"""What an estimator hands the controller."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Protocol
+
+import numpy as np
+
+if TYPE_CHECKING:
+    from magnus_mpc.measurements import Measurement
+
+__all__ = ["Estimate", "Estimator"]
+
+
+@dataclass(frozen=True)
+class Estimate:
+    """The controller's belief about the machine at one instant.
+
+    Attributes
+    ----------
+    t : float
+        Time the estimate refers to, s.
+    x : numpy.ndarray
+        State ``[x, z, vx, vz]`` (m, m, m/s, m/s).
+    wind : numpy.ndarray
+        Wind at the ABM ``[v_wx, v_wz]``, m/s.
+    P : numpy.ndarray or None
+        Covariance of ``[x, wind]`` (6 x 6, SI units squared); ``None`` for perfect state.
+    nis : float or None
+        Normalized innovation squared of the last accepted update (dimensionless).
+    rejected : int
+        Measurements rejected by the innovation gate so far.
+    """
+
+    t: float
+    x: np.ndarray
+    wind: np.ndarray
+    P: np.ndarray | None = None
+    nis: float | None = None
+    rejected: int = 0
+    extra: dict[str, float] = field(default_factory=dict)
+
+
+class Estimator(Protocol):
+    """An estimator turns inputs and whatever sensors reported into an ``Estimate``."""
+
+    def reset(self, x0: np.ndarray, wind0: np.ndarray, t0: float = 0.0) -> None:
+        """Initialize at state ``x0`` (m, m/s) and wind ``wind0`` (m/s) at time ``t0`` (s)."""
+
+    def step(self, t: float, u: np.ndarray, measurements: Sequence[Measurement]) -> Estimate:
+        """Advance to time ``t`` (s) under input ``u`` (N, rad/s) applied since the last call,
+        and update with the measurements that arrived (possibly none)."""
+        ...
