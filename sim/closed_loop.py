@@ -19,10 +19,13 @@ from typing import Any, Protocol
 import numpy as np
 
 from magnus_mpc.control.base import Command, Controller
-from magnus_mpc.estimation.base import Estimate
+from magnus_mpc.estimation.base import Estimate, Estimator
+from magnus_mpc.measurements import Measurement
 from magnus_mpc.params import Limits, check_range
 from sim.metrics import Metrics, compute_metrics
 from sim.plant import Event, Plant
+from sim.scenarios import Scenario, World
+from sim.truth import TRUTH_OUTPUTS
 
 __all__ = ["Run", "RunLogger", "WindSource", "run"]
 
@@ -55,6 +58,12 @@ class Run:
     outputs by name, each (N,)). Control-rate series in ``control`` (``t``,
     ``F_rw_cmd``, ``w_cyl_cmd``, ``x_est`` (M, 4), ``wind_est`` (M, 2),
     ``step_s`` controller wall time, and each ``Command.info`` key).
+
+    With a scenario (truth plant) ``u`` is what the actuators delivered (rope
+    tension at the winch, actual spin), ``outputs`` holds the truth plant's
+    outputs (``sim.truth.TRUTH_OUTPUTS``) besides the model's, with ``v_r`` the
+    drum's rope speed (where the winch's speed limits apply), and
+    ``measurements`` every sensor sample delivered, in arrival order.
     """
 
     t: np.ndarray
@@ -68,6 +77,7 @@ class Run:
     limits: Limits
     wall_time_s: float
     meta: dict[str, Any] = field(default_factory=dict)
+    measurements: tuple[Measurement, ...] = ()
 
     @cached_property
     def metrics(self) -> Metrics:
@@ -99,12 +109,15 @@ def _wind_at(wind: WindSource, t: float, x: np.ndarray) -> np.ndarray:
 def run(
     controller: Controller,
     *,
-    duration_s: float = 600.0,
-    x0: Sequence[float] = (40.0, 40.0, 0.0, 0.0),
+    duration_s: float | None = None,
+    x0: Sequence[float] | None = None,
     wind: WindSource = (10.0, 0.0),
     plant: Plant | None = None,
     logger: RunLogger | None = None,
     meta: dict[str, Any] | None = None,
+    scenario: Scenario | World | None = None,
+    estimator: Estimator | None = None,
+    seed: int | None = None,
 ) -> Run:
     """Fly ``controller`` for ``duration_s`` seconds and record everything.
 
@@ -113,19 +126,49 @@ def run(
     controller
         Anything with ``dt``, ``reset()`` and ``step(t, estimate) -> Command``.
     duration_s
-        Simulated time, s (> 0).
+        Simulated time, s (> 0); default 600 s, or the scenario's.
     x0
-        Initial state (m, m, m/s, m/s).
+        Initial state (m, m, m/s, m/s); default ``(40, 40, 0, 0)``, or the scenario's.
     wind
-        Wind at the ABM (constant vector or ``f(t, position)``), m/s.
+        Wind at the ABM (constant vector or ``f(t, position)``), m/s. Ignored with a
+        scenario (its wind field is sampled at the ABM's position every plant step).
     plant
-        The truth plant (default: ``Plant()`` with the study's parameters).
+        The truth plant (default: ``Plant()`` with the study's parameters); not with a
+        scenario (it brings its own ``sim.truth.TruthPlant``).
     logger
         Optional observer (``RunLogger``); the loop never depends on it.
     meta
         Free-form labels stored on the run (scenario name, seed, ...).
+    scenario
+        A ``sim.scenarios.Scenario`` (built here with ``seed``) or an already built
+        ``World``: wind field, full plant, sensors and faults. Actuator faults are applied
+        before every plant step, sensors sample after it.
+    estimator
+        Fed at every control sample with the command held since the last one and the
+        measurements that arrived meanwhile; its ``Estimate`` goes to the controller.
+        Needs a scenario (the sensors). Without one the controller gets the true state
+        and the true wind at the ABM (an ideal airborne wind measurement).
+    seed
+        Seed for building ``scenario`` (default: the scenario's own).
     """
+    world: World | None = None
+    if scenario is not None:
+        if plant is not None:
+            raise ValueError("run: give either plant or scenario, not both")
+        world = scenario if isinstance(scenario, World) else scenario.build(seed)
+        plant = world.plant  # type: ignore[assignment]
+        sc = world.scenario
+        duration_s = sc.duration_s if duration_s is None else duration_s
+        x0 = sc.x0 if x0 is None else x0
+        meta = {"scenario": sc.name, "seed": sc.seed if seed is None else seed, **(meta or {})}
+    elif estimator is not None:
+        raise ValueError("run: an estimator needs a scenario (its sensors)")
+    duration_s = 600.0 if duration_s is None else duration_s
+    x0 = (40.0, 40.0, 0.0, 0.0) if x0 is None else x0
     check_range("run", "duration_s", duration_s, 0.0, 1e7, lo_open=True)
+    if world is not None and duration_s > world.scenario.duration_s + 1e-9:
+        raise ValueError(f"run: duration_s = {duration_s:g} s is longer than the scenario's "
+                         f"wind field ({world.scenario.duration_s:g} s)")
     plant = plant if plant is not None else Plant()
     ctrl_dt = float(controller.dt)
     n_sub = round(ctrl_dt / plant.dt)
@@ -148,9 +191,19 @@ def run(
     info: dict[str, np.ndarray] = {}
     modes: list[str] = []
     events: list[Event] = []
+    ys = np.empty((n + 1, len(TRUTH_OUTPUTS))) if world is not None else None
+    measured: list[Measurement] = []
+    inbox: list[Measurement] = []
 
     plant.reset(np.asarray(x0, dtype=float))
     controller.reset()
+    if world is not None:
+        wf, sensors, faults = world.wind, world.sensors, world.faults
+        wind = lambda t, p: wf.sample_point(float(p[0]), float(p[1]), t)  # noqa: E731
+        if estimator is not None:
+            z0 = float(plant.x[1])
+            estimator.reset(plant.x.copy(), np.asarray(wf.config.profile.velocity(z0)),
+                            plant.t)
     meta = dict(meta or {})
     if logger is not None:
         logger.start(meta)
@@ -165,12 +218,26 @@ def run(
     for k in range(n_ctrl):
         t = plant.t
         w_now = ws[i]
-        est = Estimate(t, plant.x.copy(), w_now.copy())
+        if estimator is not None:
+            est = estimator.step(t, c_u[k - 1] if k > 0 else np.zeros(2), tuple(inbox))
+        else:
+            est = Estimate(t, plant.x.copy(), w_now.copy())
+        if inbox:
+            measured.extend(inbox)
+            inbox.clear()
         tic = time.perf_counter()
         cmd = controller.step(t, est)
         c_dt[k] = time.perf_counter() - tic
         c_t[k], c_u[k], c_xe[k], c_we[k] = t, (cmd.F_rw, cmd.w_cyl), est.x, est.wind
         modes.append(cmd.mode)
+        if world is not None and k == 0:
+            # the machine is running, not cold: its actuators start settled at the first
+            # command (spin at speed, winch holding the force, rope stretched for it)
+            plant.reset(np.asarray(x0, dtype=float), t, u0=np.array([cmd.F_rw, cmd.w_cyl]),
+                        wind0=ws[0])
+            ys[0] = plant.y  # type: ignore[index]
+            sensors.reset(t)
+            inbox.extend(sensors.step(t, plant))
         for key, val in cmd.info.items():
             if key not in info:
                 info[key] = np.full(n_ctrl, np.nan)
@@ -180,14 +247,28 @@ def run(
         u = (cmd.F_rw, cmd.w_cyl)
         u_applied = (max(cmd.F_rw, 0.0), cmd.w_cyl)
         for _ in range(n_sub):
+            if world is not None:
+                faults.apply_to_plant(plant.t, plant)
             ev = plant.step(u, ws[i])
             if ev:
                 events.extend(ev)
-            us[i] = u_applied
             i += 1
             ts[i] = plant.t
             xs[i] = plant.x
-            ws[i] = const_wind if const_wind is not None else _wind_at(wind, plant.t, plant.x)
+            if world is not None:
+                y = plant.y  # type: ignore[attr-defined]
+                ys[i] = y  # type: ignore[index]
+                # delivered over the step (at its end, under its command): tension, spin
+                us[i - 1] = (y[0], y[4])
+                ws[i] = wf.sample_point(xs[i, 0], xs[i, 1], ts[i])
+                if not plant.terminated:
+                    got = sensors.step(ts[i], plant)
+                    if got:
+                        inbox.extend(got)
+            else:
+                us[i - 1] = u_applied
+                ws[i] = (const_wind if const_wind is not None
+                         else _wind_at(wind, plant.t, plant.x))
             if plant.terminated:
                 break
         if plant.terminated:
@@ -196,12 +277,20 @@ def run(
     m = k + 1
     us[i] = us[i - 1] if i > 0 else us[i]
     ts, xs, us, ws = ts[: i + 1], xs[: i + 1], us[: i + 1], ws[: i + 1]
-    outputs = plant.model.outputs(xs, us, ws)
+    outputs = dict(plant.model.outputs(xs, us, ws))
+    if ys is not None:
+        ys = ys[: i + 1]
+        truth = {k: ys[:, j].copy() for j, k in enumerate(TRUTH_OUTPUTS)}
+        outputs.update(truth)
+        outputs["v_r_abm"] = truth["v_r"]
+        outputs["v_r"] = truth["v_d"]  # the rope speed at the winch (drum)
+        outputs["P"] = truth["P_winch"]
+        measured.extend(inbox)
     control = {"t": c_t[:m], "F_rw_cmd": c_u[:m, 0], "w_cyl_cmd": c_u[:m, 1],
                "x_est": c_xe[:m], "wind_est": c_we[:m], "step_s": c_dt[:m]}
     control.update({key: v[:m] for key, v in info.items()})
     result = Run(ts, xs, us, ws, dict(outputs), control, tuple(modes), tuple(events),
-                 plant.limits, wall, meta)
+                 plant.limits, wall, meta, tuple(measured))
     if logger is not None:
         logger.finish(result)
     return result

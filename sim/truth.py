@@ -430,12 +430,14 @@ class TruthPlant:
         """One output by name (see ``TRUTH_OUTPUTS`` for units)."""
         return float(self.y[self._idx[name]])
 
-    def reset(self, x0: np.ndarray, t0: float = 0.0, u0: np.ndarray | None = None) -> None:
+    def reset(self, x0: np.ndarray, t0: float = 0.0, u0: np.ndarray | None = None,
+              wind0: np.ndarray | tuple[float, float] = (10.0, 0.0)) -> None:
         """Set the state and time (s).
 
         ``x0`` is the ABM state (4: m, m, m/s, m/s) or the augmented state (8). With a
         4-vector the actuators start at ``u0 = [F_rw N, w_cyl rad/s]`` (default zero force
         and spin), the drum at the ABM's rope speed and the rope stretched to carry ``u0[0]``.
+        ``wind0`` (m/s) only serves the outputs ``y`` at the reset state (speed ratio).
         """
         x0 = np.asarray(x0, dtype=float).reshape(-1)
         if x0.shape not in ((4,), (8,)) or not np.all(np.isfinite(x0)):
@@ -461,7 +463,7 @@ class TruthPlant:
         self.snag_force_N = 0.0
         self._neg_force_active = False
         self._overload_active = False
-        self._eval(X, X[4:6], np.zeros(2), 0.0)
+        self._eval(X, X[4:6], np.asarray(wind0, dtype=float), 0.0)
         self.y = self._zout[8:].copy()
 
     def step(self, u_cmd: np.ndarray, wind: np.ndarray) -> list[Event]:

@@ -557,7 +557,9 @@ def realized_statistics(v_along: np.ndarray, v_vert: np.ndarray, dt: float) -> d
         ``mean_m_s`` and ``std_m_s`` ([along, vertical], m/s), ``turbulence_intensity``
         ([along, vertical] std over the mean along speed), ``integral_length_m``
         ([along, vertical]: mean speed times the integral time scale, the integral of
-        the autocorrelation up to its first zero crossing), m.
+        the autocorrelation up to its first zero crossing), m. The estimate is noisy and,
+        for records shorter than a few hundred integral time scales, biased low (removing
+        the record's mean pulls the first zero crossing in).
     """
     means, stds, lengths = [], [], []
     u_mean = float(np.mean(v_along))

@@ -205,16 +205,21 @@ def test_gust_ramp_slope_direction_events():
     np.testing.assert_allclose(v(80.0), [3 * math.cos(a), 6 * math.sin(a)], atol=1e-12)
 
 
-def test_realized_statistics_recover_the_integral_length(fields):
-    # Kaimal u at 250 m: L_u = 8.1 * 42 = 340.2 m. One 30-min record is a noisy estimate;
-    # the seed average must be within 30 %.
-    ls = []
-    for wf in fields["kaimal"]:
-        v = _series(wf, 250.0)
+def test_realized_statistics_recover_the_integral_length():
+    # 16 records of 30 min at 250 m (Kaimal: L_u = 8.1 * 42 = 340.2 m, L_w = 0.66 * 42 =
+    # 27.72 m). The estimator (autocorrelation integrated to its first zero) is unbiased
+    # for w (record = 650 L_w/V) and biased low for u (record = 53 L_u/V; the mean removal
+    # pulls the first zero in): seed scatter ~8 m (w) and ~110 m (u) per record.
+    cfg = WindConfig(WindProfile(10.0), _turb())
+    lu, lw = [], []
+    for seed in range(16):
+        v = _series(WindField(cfg, DUR, 100 + seed), 250.0)
         st = realized_statistics(v[:, 0], v[:, 1], 1 / FS)
-        ls.append(st["integral_length_m"][0])
+        lu.append(st["integral_length_m"][0])
+        lw.append(st["integral_length_m"][1])
         assert st["turbulence_intensity"][0] == pytest.approx(st["std_m_s"][0] / 10.0, rel=0.02)
-    assert np.mean(ls) == pytest.approx(340.2, rel=0.3)
+    assert np.mean(lw) == pytest.approx(27.72, rel=0.15)
+    assert 0.6 * 340.2 < np.mean(lu) < 1.1 * 340.2
 
 
 def test_bad_input_is_named():

@@ -25,10 +25,16 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--controller", choices=CONTROLLERS, default="baseline",
                    help="controller to fly (default: baseline, the study's heuristic rule)")
-    p.add_argument("--duration", type=positive_float, default=600.0, metavar="S",
-                   help="simulated time in s (default 600)")
-    p.add_argument("--wind-speed", type=positive_float, default=10.0, metavar="V",
-                   help="uniform horizontal wind speed in m/s (default 10, the study's)")
+    p.add_argument("--duration", type=positive_float, default=None, metavar="S",
+                   help="simulated time in s (default 600, or the scenario's)")
+    p.add_argument("--wind-speed", type=positive_float, default=None, metavar="V",
+                   help="uniform horizontal wind speed in m/s (default 10, the study's); "
+                   "not with --scenario")
+    p.add_argument("--scenario", metavar="NAME|PATH", default=None,
+                   help="fly a world scenario: a built-in name (see 'magnus-mpc scenarios') "
+                   "or a scenario TOML file; full truth plant, wind field, sensors, faults")
+    p.add_argument("--seed", type=int, default=None, metavar="N",
+                   help="seed of the scenario's random processes (default: the scenario's)")
     p.add_argument("--json", action="store_true",
                    help="print exactly one JSON object on stdout instead of the table")
     p.add_argument("--out", metavar="PATH", help="also write the JSON summary to PATH")
@@ -103,8 +109,28 @@ def _main(args: argparse.Namespace) -> int:
     from sim.closed_loop import run
 
     controller = BaselineController()
-    r = run(controller, duration_s=args.duration, wind=(args.wind_speed, 0.0),
-            meta={"controller": args.controller, "wind_speed_m_s": args.wind_speed})
+    if args.scenario is not None:
+        from sim.scenarios import load_scenario
+
+        if args.wind_speed is not None:
+            raise ValueError("--wind-speed cannot be combined with --scenario (the scenario "
+                             "defines the wind)")
+        if args.seed is not None and args.seed < 0:
+            raise ValueError(f"--seed must be >= 0, got {args.seed}")
+        sc = load_scenario(args.scenario)
+        if args.duration is not None:
+            sc = sc.with_(duration_s=args.duration)
+        r = run(controller, scenario=sc, seed=args.seed,
+                meta={"controller": args.controller})
+        label = f"scenario {sc.name} (seed {r.meta['seed']}), {r.duration_s:g} s"
+    else:
+        if args.seed is not None:
+            raise ValueError("--seed needs --scenario (the study's world has no randomness)")
+        args.duration = 600.0 if args.duration is None else args.duration
+        args.wind_speed = 10.0 if args.wind_speed is None else args.wind_speed
+        r = run(controller, duration_s=args.duration, wind=(args.wind_speed, 0.0),
+                meta={"controller": args.controller, "wind_speed_m_s": args.wind_speed})
+        label = f"{args.duration:g} s, wind {args.wind_speed:g} m/s uniform"
     summary = run_summary(r)
     if args.out:
         write_json_atomic(args.out, summary)
@@ -116,8 +142,7 @@ def _main(args: argparse.Namespace) -> int:
         json.dump(summary, sys.stdout)
         sys.stdout.write("\n")
     else:
-        print(f"closed loop: {args.controller}, {args.duration:g} s, "
-              f"wind {args.wind_speed:g} m/s uniform")
+        print(f"closed loop: {args.controller}, {label}")
         print(summary_table(summary))
         if args.plot:
             print(f"  figure written to {args.plot}")
