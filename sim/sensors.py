@@ -172,33 +172,50 @@ class SensorConfig:
 
 
 _I_T = {k: i for i, k in enumerate(TRUTH_OUTPUTS)}
+_SOURCES: dict[str, tuple[str, int]] = {
+    GNSS_POS: ("X", 0), GNSS_VEL: ("X", 2), WINCH_LENGTH: ("y", _I_T["L_paid"]),
+    WINCH_SPEED: ("y", _I_T["v_d"]), LOAD_CELL: ("y", _I_T["F_winch"]),
+    TACHOMETER: ("y", _I_T["w_cyl"]), ANEMOMETER: ("wind", 0),
+}
+
+
+def _measurement(sensor: str, t: float, value: np.ndarray) -> Measurement:
+    """A ``Measurement`` from values this module already shaped (read-only float arrays of
+    the channel's dimension): skips the public constructor's checks in the hot loop."""
+    m = object.__new__(Measurement)
+    object.__setattr__(m, "sensor", sensor)
+    object.__setattr__(m, "t", t)
+    object.__setattr__(m, "value", value)
+    return m
 
 
 class _Channel:
     """Runtime state of one channel."""
 
     __slots__ = ("bias", "dim", "faults", "i_noise", "last", "latency", "name", "next_t",
-                 "noise", "noise_std", "period", "res", "rng")
+                 "noise", "noise_std", "period", "res", "rng", "src")
 
     def __init__(self, name: str, spec: SensorSpec, faults: FaultSchedule,
                  rng: np.random.Generator) -> None:
         self.name = name
         self.dim = CHANNELS[name].dim
         self.period = 1.0 / spec.rate_hz
-        self.noise_std = np.array(spec.noise_std)
-        self.bias = np.array(spec.bias)
+        self.noise_std = spec.noise_std
+        self.bias = spec.bias
+        # where the truth comes from: ("X", i0) state slice, ("y", i) output, ("wind", 0)
+        self.src = _SOURCES[name]
         self.latency = spec.latency_s
         self.res = spec.resolution
         self.faults = faults.for_component(name)
         self.rng = rng
-        self.noise = rng.standard_normal((_NOISE_BLOCK, self.dim))
+        self.noise: list[list[float]] = rng.standard_normal((_NOISE_BLOCK, self.dim)).tolist()
         self.i_noise = 0
         self.next_t = 0.0
         self.last: np.ndarray | None = None
 
-    def draw(self) -> np.ndarray:
+    def draw(self) -> list[float]:
         if self.i_noise >= _NOISE_BLOCK:
-            self.noise = self.rng.standard_normal((_NOISE_BLOCK, self.dim))
+            self.noise = self.rng.standard_normal((_NOISE_BLOCK, self.dim)).tolist()
             self.i_noise = 0
         n = self.noise[self.i_noise]
         self.i_noise += 1
@@ -251,22 +268,15 @@ class SensorSuite:
         self._pending.clear()
         self._t_next = t0
 
-    def _truth(self, name: str, t: float, X: np.ndarray, y: np.ndarray) -> np.ndarray:
-        if name == GNSS_POS:
-            return X[0:2]
-        if name == GNSS_VEL:
-            return X[2:4]
-        if name == WINCH_LENGTH:
-            return y[_I_T["L_paid"] : _I_T["L_paid"] + 1]
-        if name == WINCH_SPEED:
-            return y[_I_T["v_d"] : _I_T["v_d"] + 1]
-        if name == LOAD_CELL:
-            return y[_I_T["F_winch"] : _I_T["F_winch"] + 1]
-        if name == TACHOMETER:
-            return y[_I_T["w_cyl"] : _I_T["w_cyl"] + 1]
+    def _truth(self, c: _Channel, t: float, X: np.ndarray, y: np.ndarray) -> list[float]:
+        kind, i = c.src
+        if kind == "X":
+            return [float(X[i]), float(X[i + 1])]
+        if kind == "y":
+            return [float(y[i])]
         cfg = self.config
-        return np.array(self.wind.sample_point(cfg.anemometer_x_m,  # type: ignore[union-attr]
-                                               cfg.anemometer_z_m, t))
+        return list(self.wind.sample_point(cfg.anemometer_x_m,  # type: ignore[union-attr]
+                                           cfg.anemometer_z_m, t))
 
     def _sample(self, c: _Channel, t: float, X: np.ndarray, y: np.ndarray) -> Measurement | None:
         noise_k = 1.0
@@ -288,12 +298,16 @@ class SensorSuite:
                 noise_k *= f.magnitude
         n = c.draw()
         if stuck and c.last is not None:
-            return Measurement(c.name, t, c.last)
-        v = self._truth(c.name, t, X, y) + c.bias + noise_k * c.noise_std * n + offset
+            return _measurement(c.name, t, c.last)
+        tr = self._truth(c, t, X, y)
+        vals = [tr[j] + c.bias[j] + noise_k * c.noise_std[j] * n[j] + offset
+                for j in range(c.dim)]
         if c.res > 0.0:
-            v = np.round(v / c.res) * c.res
+            vals = [round(v / c.res) * c.res for v in vals]
+        v = np.array(vals)
+        v.flags.writeable = False
         c.last = v
-        return Measurement(c.name, t, v)
+        return _measurement(c.name, t, v)
 
     def step(self, t: float, plant: object) -> list[Measurement]:
         """Samples due at time ``t`` (s) and deliveries whose latency has passed.
@@ -303,6 +317,7 @@ class SensorSuite:
         """
         if t + _EPS_T < self._t_next:
             return []
+        t = float(t)
         X, y = plant.X, plant.y  # type: ignore[attr-defined]
         out: list[Measurement] = []
         nxt = math.inf
