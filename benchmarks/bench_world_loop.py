@@ -3,7 +3,9 @@
 Plant and limit checks at 100 Hz, baseline at 50 Hz, sensors at their rates, on the
 ``turbulent-10`` and ``sensor-faults`` scenarios (600 s each). Target: real-time factor
 >= 100 (simulated seconds per wall-clock second of the loop; the one-off wind synthesis
-is timed separately). Also the cost per plant step of the pieces, measured alone.
+is timed separately). The machine is shared: the wall-clock figure drops under load, so
+the factor on process CPU time is printed too. Also the cost per plant step of the
+pieces, measured alone.
 Run: ``.venv/bin/python benchmarks/bench_world_loop.py``; last line: one JSON object.
 """
 
@@ -21,15 +23,20 @@ from sim.scenarios import BUILTIN
 
 def _loop(name: str, repeats: int = 3) -> dict[str, float]:
     sc = BUILTIN[name]
-    best_rtf, best_build = 0.0, float("inf")
+    best_rtf, best_cpu, best_build = 0.0, 0.0, float("inf")
     for _ in range(repeats):
         t0 = time.perf_counter()
         world = sc.build()
         build = time.perf_counter() - t0
+        c0 = time.process_time()
         r = run(BaselineController(), scenario=world)
+        cpu = time.process_time() - c0
         best_rtf = max(best_rtf, r.realtime_factor)
+        best_cpu = max(best_cpu, r.duration_s / cpu)
         best_build = min(best_build, build)
-    return {"realtime_factor": round(best_rtf, 1), "world_build_s": round(best_build, 3),
+    return {"realtime_factor": round(best_rtf, 1),
+            "realtime_factor_cpu_time": round(best_cpu, 1),
+            "world_build_s": round(best_build, 3),
             "simulated_s": round(r.duration_s, 2), "measurements": len(r.measurements),
             "average_power_W": r.metrics.average_power_W}
 

@@ -268,22 +268,12 @@ class SensorSuite:
         self._pending.clear()
         self._t_next = t0
 
-    def _truth(self, c: _Channel, t: float, X: np.ndarray, y: np.ndarray) -> list[float]:
-        kind, i = c.src
-        if kind == "X":
-            return [float(X[i]), float(X[i + 1])]
-        if kind == "y":
-            return [float(y[i])]
-        cfg = self.config
-        return list(self.wind.sample_point(cfg.anemometer_x_m,  # type: ignore[union-attr]
-                                           cfg.anemometer_z_m, t))
-
     def _sample(self, c: _Channel, t: float, X: np.ndarray, y: np.ndarray) -> Measurement | None:
         noise_k = 1.0
         offset = 0.0
         stuck = False
         for f in c.faults:
-            if not f.active(t):
+            if not (f.start_s <= t < f.end_s):
                 continue
             if f.kind == "dropout":
                 c.draw()  # keep the noise stream aligned with a fault-free run
@@ -299,9 +289,19 @@ class SensorSuite:
         n = c.draw()
         if stuck and c.last is not None:
             return _measurement(c.name, t, c.last)
-        tr = self._truth(c, t, X, y)
-        vals = [tr[j] + c.bias[j] + noise_k * c.noise_std[j] * n[j] + offset
-                for j in range(c.dim)]
+        kind, i = c.src
+        b, s = c.bias, c.noise_std
+        if kind == "y":
+            vals = [float(y[i]) + b[0] + noise_k * s[0] * n[0] + offset]
+        else:
+            if kind == "X":
+                a0, a1 = float(X[i]), float(X[i + 1])
+            else:
+                cfg = self.config
+                a0, a1 = self.wind.sample_point(  # type: ignore[union-attr]
+                    cfg.anemometer_x_m, cfg.anemometer_z_m, t)
+            vals = [a0 + b[0] + noise_k * s[0] * n[0] + offset,
+                    a1 + b[1] + noise_k * s[1] * n[1] + offset]
         if c.res > 0.0:
             vals = [round(v / c.res) * c.res for v in vals]
         v = np.array(vals)

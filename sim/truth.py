@@ -7,9 +7,10 @@ module only adds effects around them, each switchable in ``TruthConfig``:
 - **winch drive** (``winch_drive``): the controller commands a rope-force
   set-point; the drive delivers ``F_m`` with a first-order response of
   bandwidth ``bandwidth_rad_s``, a rate limit and a force limit (the motor's
-  rating, and a fault's cap), plus a hardware speed governor that adds braking
-  (or driving) force proportional to the excess drum speed beyond
-  ``[v_hw_min, v_hw_max]`` (beyond the operating rope-speed limits).
+  rating, and a fault's cap), and a hardware drum-speed limit
+  ``[v_hw_min, v_hw_max]`` beyond the operating rope-speed limits: at the limit
+  the drive takes whatever force (within its rating) holds the speed, and a
+  proportional governor pulls back any overshoot the discrete step leaves.
 - **drum inertia** (``drum_inertia``): the drum and the motor's reflected
   inertia as an equivalent mass ``m_drum`` at the rope. With a rigid rope the
   rope tension then solves ``T = F_m + m_drum dv_r/dt`` together with the ABM's
@@ -288,6 +289,7 @@ def _build_step(model: Model, cfg: TruthConfig) -> ca.Function:
             F_mot = ca.fmin(ca.fmax(F_m + gov, -lim), lim)
         else:
             dF = zero
+            lim = cap
             F_mot = ca.fmin(ca.fmax(u[0], 0.0), cap)
         M = m_abm + m_added if cfg.added_mass else m_abm
         # extra forces on the ABM besides the model's (rope drag)
@@ -300,35 +302,51 @@ def _build_step(model: Model, cfg: TruthConfig) -> ca.Function:
                 f = 0.5 * rho * rp.cd * rp.diameter_m * l_r * vn * ca.fabs(vn)
                 ex += wgt * xi * f * (-uz_)
                 ey += wgt * xi * f * ux_
-        # rope tension at the winch and drum dynamics
+        # rope tension at the winch and drum dynamics. At the hardware speed limits the
+        # drive takes whatever force (within its rating) holds the drum speed: F_hold.
+        vmax, vmin = wp.v_hw_max_m_s, wp.v_hw_min_m_s
+
+        def hold(F: ca.SX, F_hold: ca.SX, v: ca.SX) -> ca.SX:
+            if not cfg.winch_drive:
+                return F
+            F = ca.if_else(v >= vmax, ca.fmax(F, F_hold), F)
+            F = ca.if_else(v <= vmin, ca.fmin(F, F_hold), F)
+            return ca.fmin(ca.fmax(F, -lim), lim)
+
         if cfg.rope_elasticity:
             k = rp.EA_N / ca.fmax(L_u, 1.0)
             c = 2.0 * rp.damping_ratio * ca.sqrt(k * M)
             if cfg.drum_inertia:
                 T = ca.fmax(k * (l_r - L_u) + c * (v_r - v_d), 0.0)
+                F_mot = hold(F_mot, T, v_d)
                 dv = (T - F_mot) / wp.m_drum_kg
                 dL = v_d
             else:
+                if cfg.winch_drive:  # v_d <= vmax and v_d >= vmin, v_d algebraic below
+                    F_mot = ca.fmax(F_mot, k * (l_r - L_u) + c * (v_r - vmax))
+                    F_mot = ca.fmin(F_mot, k * (l_r - L_u) + c * (v_r - vmin))
+                    F_mot = ca.fmin(ca.fmax(F_mot, -lim), lim)
                 T = ca.fmax(F_mot, 0.0)
                 vd_alg = v_r + (k * (l_r - L_u) - F_mot) / c
                 dv = zero
                 dL = vd_alg
                 v_drum = vd_alg
-        elif cfg.drum_inertia:
-            # rigid rope: T = F_mot + m_d dv_r/dt, with the model's forces affine in F_rw
-            t0 = model_terms(x4, ca.vertcat(snag, w_eff), wind, p, smooth=False)
-            F0x, F0z = t0["F_net_x"] + ex, t0["F_net_z"] + ey
-            ex_r, ez_r = px / l_r, pz / l_r
-            centr = (vx**2 + vz**2 - v_r**2) / l_r
-            md = wp.m_drum_kg
-            T = (F_mot + md * (centr + (ex_r * F0x + ez_r * F0z) / M)) / (1.0 + md / M)
-            T = ca.fmax(T, 0.0)
-            dv = zero
-            dL = zero
         else:
-            T = F_mot
             dv = zero
             dL = zero
+            if cfg.drum_inertia or cfg.winch_drive:
+                # rigid rope, the model's forces affine in F_rw: dv_r/dt = centr + (e.F0 - T)/M
+                t0 = model_terms(x4, ca.vertcat(snag, w_eff), wind, p, smooth=False)
+                F0x, F0z = t0["F_net_x"] + ex, t0["F_net_z"] + ey
+                eF0 = (px * F0x + pz * F0z) / l_r
+                centr = (vx**2 + vz**2 - v_r**2) / l_r
+                F_mot = hold(F_mot, M * centr + eF0, v_r)
+            if cfg.drum_inertia:
+                # T = F_mot + m_d dv_r/dt (the drum rides on the rope)
+                md = wp.m_drum_kg
+                T = ca.fmax((F_mot + md * (centr + eF0 / M)) / (1.0 + md / M), 0.0)
+            else:
+                T = F_mot
         tm = model_terms(x4, ca.vertcat(T + snag, w_eff), wind, p, smooth=False)
         if cfg.added_mass or cfg.rope_drag:
             acc = ca.vertcat((tm["F_net_x"] + ex) / M, (tm["F_net_z"] + ey) / M)
@@ -478,8 +496,7 @@ class TruthPlant:
         """
         if self.terminated:
             raise RuntimeError("TruthPlant.step called after the run terminated; call reset()")
-        u = np.asarray(u_cmd, dtype=float)
-        w = np.asarray(wind, dtype=float)
+        u, w = u_cmd, wind
         if not (math.isfinite(u[0] + u[1]) and math.isfinite(w[0] + w[1])):
             raise ValueError(f"TruthPlant.step: non-finite input u={u!r} or wind={w!r}")
         events: list[Event] = []
@@ -493,7 +510,7 @@ class TruthPlant:
         self._eval(self.X, u, w, self.dt)
         Xn = self._zout[:8].copy()
         self.t += self.dt
-        if not np.all(np.isfinite(Xn)):
+        if not math.isfinite(float(Xn.sum())):
             self.terminated = True
             events.append(Event(self.t, "integration_failure", "non-finite state", True))
             return events

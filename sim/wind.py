@@ -346,6 +346,7 @@ class WindField:
         if self.sigma_u > 0.0:
             self._u, self._w = self._synthesize(gen)
         # scalar fast path constants
+        self._uniform = float(prof.speed_m_s) if prof.kind == "uniform" else None
         self._has_turb = self._u is not None
         self._nz = len(self.z_levels)
         self._zmax = float(self.z_levels[-1])
@@ -532,7 +533,9 @@ class WindField:
             wp = (a00 * (1 - fq) + a01 * fq) * (1 - fr) + (a10 * (1 - fq) + a11 * fq) * fr
         du, dw, slope, theta = self._event_terms(t) if self._events else (
             0.0, 0.0, self._slope0, 0.0)
-        along = float(self.config.profile.speed(z)) + du + up
+        mean = self._uniform if self._uniform is not None else float(
+            self.config.profile.speed(z))
+        along = mean + du + up
         normal = dw + wp
         c, s = math.cos(slope), math.sin(slope)
         vx = (along * c - normal * s) * (math.cos(theta) if theta else 1.0)
