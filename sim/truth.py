@@ -8,9 +8,10 @@ module only adds effects around them, each switchable in ``TruthConfig``:
   set-point; the drive delivers ``F_m`` with a first-order response of
   bandwidth ``bandwidth_rad_s``, a rate limit and a force limit (the motor's
   rating, and a fault's cap), and a hardware drum-speed limit
-  ``[v_hw_min, v_hw_max]`` beyond the operating rope-speed limits: at the limit
-  the drive takes whatever force (within its rating) holds the speed, and a
-  proportional governor pulls back any overshoot the discrete step leaves.
+  ``[v_hw_min, v_hw_max]`` beyond the operating rope-speed limits: the drive's
+  speed limiter caps the drum's acceleration toward a limit at
+  ``(v_lim - v) / hold_time_s`` with whatever force (within its rating) that
+  takes, so the speed approaches the limit exponentially and holds it.
 - **drum inertia** (``drum_inertia``): the drum and the motor's reflected
   inertia as an equivalent mass ``m_drum`` at the rope. With a rigid rope the
   rope tension then solves ``T = F_m + m_drum dv_r/dt`` together with the ABM's
@@ -69,7 +70,7 @@ TRUTH_STATES: tuple[str, ...] = ("x", "z", "vx", "vz", "F_m", "w_cyl", "v_d", "L
 #: geometric rope speed ``d l_r / dt``, ``v_d`` the drum's rope speed (the encoder's),
 #: ``L_paid`` the rope paid out (= ``l_r`` for a rigid rope), ``P_winch = F_winch v_d``,
 #: ``F_r_abm`` the ABM-side rope-force magnitude (the rope-strength limit's),
-#: ``F_motor`` the force the motor applies (set-point response + speed governor).
+#: ``F_motor`` the force the motor applies (set-point response, or the hardware speed limit's).
 TRUTH_OUTPUTS: tuple[str, ...] = (
     "F_winch", "v_r", "l_r", "F_r_abm", "w_cyl", "v_d", "L_paid", "P_winch", "Omega",
     "F_motor", "F_rope_abm",
@@ -100,8 +101,11 @@ class WinchDriveParams:
         (a 1 m drum with ~100 kg m^2 reflected inertia).
     v_hw_min_m_s, v_hw_max_m_s : float
         Hardware drum-speed limits, m/s, beyond the operating -6 / +4 m/s. Defaults -7.5 / 5.5.
-    governor_N_per_m_s : float
-        Gain of the hardware speed governor, N per m/s of excess speed. Default 50 kN/(m/s).
+    hold_time_s : float
+        Time constant of the speed limiter: the drum's acceleration toward a hardware limit
+        is capped at ``(v_lim - v) / hold_time_s``, s. Default 0.05 s (five plant steps at
+        100 Hz; a drive's speed loop is faster, the integration step is the bound). At
+        1.5 m/s from a limit (the operating limits) that cap is 30 m/s^2.
     """
 
     F_max_N: float = 55_000.0
@@ -110,7 +114,7 @@ class WinchDriveParams:
     m_drum_kg: float = 400.0
     v_hw_min_m_s: float = -7.5
     v_hw_max_m_s: float = 5.5
-    governor_N_per_m_s: float = 50_000.0
+    hold_time_s: float = 0.05
 
     def __post_init__(self) -> None:
         o = "WinchDriveParams"
@@ -120,7 +124,7 @@ class WinchDriveParams:
         check_range(o, "m_drum_kg", self.m_drum_kg, 0.0, 1e5, lo_open=True)
         check_range(o, "v_hw_min_m_s", self.v_hw_min_m_s, -100.0, 0.0, hi_open=True)
         check_range(o, "v_hw_max_m_s", self.v_hw_max_m_s, 0.0, 100.0, lo_open=True)
-        check_range(o, "governor_N_per_m_s", self.governor_N_per_m_s, 0.0, 1e8)
+        check_range(o, "hold_time_s", self.hold_time_s, 0.001, 10.0)
 
 
 @dataclass(frozen=True)
@@ -283,10 +287,8 @@ def _build_step(model: Model, cfg: TruthConfig) -> ca.Function:
             F_tgt = ca.fmin(ca.fmax(u[0], 0.0), ca.fmin(cap, wp.F_max_N))
             dF = ca.fmin(ca.fmax(wp.bandwidth_rad_s * (F_tgt - F_m), -wp.rate_N_s),
                          wp.rate_N_s)
-            gov = wp.governor_N_per_m_s * (ca.fmax(v_drum - wp.v_hw_max_m_s, 0.0)
-                                           - ca.fmax(wp.v_hw_min_m_s - v_drum, 0.0))
             lim = ca.fmin(cap, wp.F_max_N)
-            F_mot = ca.fmin(ca.fmax(F_m + gov, -lim), lim)
+            F_mot = ca.fmin(ca.fmax(F_m, -lim), lim)
         else:
             dF = zero
             lim = cap
@@ -302,15 +304,20 @@ def _build_step(model: Model, cfg: TruthConfig) -> ca.Function:
                 f = 0.5 * rho * rp.cd * rp.diameter_m * l_r * vn * ca.fabs(vn)
                 ex += wgt * xi * f * (-uz_)
                 ey += wgt * xi * f * ux_
-        # rope tension at the winch and drum dynamics. At the hardware speed limits the
-        # drive takes whatever force (within its rating) holds the drum speed: F_hold.
+        # rope tension at the winch and drum dynamics. The drive's speed limiter caps the
+        # drum's acceleration toward each hardware limit at (v_lim - v) / hold_time, with
+        # whatever force (within the rating) that takes: F_zero - M_eff (v_lim - v) /
+        # hold_time, F_zero being the force of zero drum acceleration and M_eff the inertia
+        # the drive moves. The speed approaches a limit exponentially and cannot chatter
+        # (a switch at the limit would, inside the RK4 stages).
         vmax, vmin = wp.v_hw_max_m_s, wp.v_hw_min_m_s
 
-        def hold(F: ca.SX, F_hold: ca.SX, v: ca.SX) -> ca.SX:
+        def hold(F: ca.SX, F_zero: ca.SX, M_eff: ca.SX, v: ca.SX) -> ca.SX:
             if not cfg.winch_drive:
                 return F
-            F = ca.if_else(v >= vmax, ca.fmax(F, F_hold), F)
-            F = ca.if_else(v <= vmin, ca.fmin(F, F_hold), F)
+            th = wp.hold_time_s
+            F = ca.fmax(F, F_zero - M_eff * (vmax - v) / th)
+            F = ca.fmin(F, F_zero - M_eff * (vmin - v) / th)
             return ca.fmin(ca.fmax(F, -lim), lim)
 
         if cfg.rope_elasticity:
@@ -318,7 +325,7 @@ def _build_step(model: Model, cfg: TruthConfig) -> ca.Function:
             c = 2.0 * rp.damping_ratio * ca.sqrt(k * M)
             if cfg.drum_inertia:
                 T = ca.fmax(k * (l_r - L_u) + c * (v_r - v_d), 0.0)
-                F_mot = hold(F_mot, T, v_d)
+                F_mot = hold(F_mot, T, wp.m_drum_kg, v_d)
                 dv = (T - F_mot) / wp.m_drum_kg
                 dL = v_d
             else:
@@ -340,10 +347,10 @@ def _build_step(model: Model, cfg: TruthConfig) -> ca.Function:
                 F0x, F0z = t0["F_net_x"] + ex, t0["F_net_z"] + ey
                 eF0 = (px * F0x + pz * F0z) / l_r
                 centr = (vx**2 + vz**2 - v_r**2) / l_r
-                F_mot = hold(F_mot, M * centr + eF0, v_r)
+                md = wp.m_drum_kg if cfg.drum_inertia else 0.0
+                F_mot = hold(F_mot, M * centr + eF0, M + md, v_r)
             if cfg.drum_inertia:
                 # T = F_mot + m_d dv_r/dt (the drum rides on the rope)
-                md = wp.m_drum_kg
                 T = ca.fmax((F_mot + md * (centr + eF0 / M)) / (1.0 + md / M), 0.0)
             else:
                 T = F_mot

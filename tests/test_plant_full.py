@@ -9,7 +9,7 @@ import pytest
 
 from magnus_mpc.params import SystemParams
 from sim.plant import Plant, PlantConfig
-from sim.truth import TRUTH_OUTPUTS, TruthConfig, TruthPlant
+from sim.truth import TRUTH_OUTPUTS, TruthConfig, TruthPlant, WinchDriveParams
 
 X0 = np.array([40.0, 40.0, 0.0, 0.0])
 WIND = np.array([10.0, 0.0])
@@ -65,7 +65,9 @@ def test_added_mass_scales_the_acceleration():
 
 
 def test_winch_drive_rate_limit_bandwidth_and_force_limit():
-    tp = TruthPlant(config=_only(winch_drive=True))
+    # hardware speed limits out of the way: this test is about the force response
+    wide = WinchDriveParams(v_hw_min_m_s=-90.0, v_hw_max_m_s=90.0)
+    tp = TruthPlant(config=TruthConfig(**{**ALL_OFF, "winch_drive": True}, winch=wide))
     tp.reset(np.array([300.0, 300.0, 0.0, 0.0]))
     wp = tp.config.winch
     F = []
@@ -82,11 +84,13 @@ def test_winch_drive_rate_limit_bandwidth_and_force_limit():
     assert tp.output("F_winch") == pytest.approx(wp.F_max_N, rel=1e-6)  # motor rating
 
 
-def test_hardware_speed_governor_holds_the_drum_speed():
-    # zero force set-point with lift: the rope runs away in the model; the governor brakes
+def test_hardware_speed_limit_holds_the_drum_speed():
+    # zero force set-point with lift: the rope runs away in the model; the drive brakes
     u = np.array([0.0, 35.0])
     vmax = {}
-    for name, cfg in (("model", TruthConfig.model_only()), ("drive", _only(winch_drive=True))):
+    strong = WinchDriveParams(F_max_N=1e6)
+    for name, cfg in (("model", TruthConfig.model_only()),
+                      ("drive", TruthConfig(**{**ALL_OFF, "winch_drive": True}, winch=strong))):
         tp = TruthPlant(config=cfg)
         tp.reset(np.array([200.0, 200.0, 0.0, 0.0]))
         v = []
@@ -95,7 +99,36 @@ def test_hardware_speed_governor_holds_the_drum_speed():
             v.append(tp.output("v_d"))
         vmax[name] = max(v)
     assert vmax["model"] > 8.0
-    assert vmax["drive"] < tp.config.winch.v_hw_max_m_s + 0.5
+    assert vmax["drive"] < tp.config.winch.v_hw_max_m_s + 0.05  # held at the hardware limit
+
+
+@pytest.mark.parametrize("extra", [{}, {"drum_inertia": True}, {"rope_elasticity": True},
+                                   {"rope_elasticity": True, "drum_inertia": True}])
+@pytest.mark.parametrize(("u", "side"), [((0.0, 30.0), "out"), ((50_000.0, 0.0), "in")])
+def test_drum_speed_held_at_the_hardware_limits(extra, u, side):
+    # a motor strong enough to hold any speed here (its rating is tested above)
+    strong = WinchDriveParams(F_max_N=1e6)
+    tp = TruthPlant(config=TruthConfig(**{**ALL_OFF, "winch_drive": True, **extra},
+                                       winch=strong))
+    tp.reset(np.array([300.0, 300.0, 0.0, 0.0]), u0=np.array([5000.0, u[1]]))
+    wp = tp.config.winch
+    v = []
+    wind = np.array([12.0, 0.0]) if side == "out" else WIND  # enough lift to run away
+    for _ in range(1000):
+        tp.step(np.array(u), wind)
+        v.append(tp.output("v_d"))
+        if tp.terminated:
+            break
+    v = np.array(v)
+    assert not tp.terminated
+    lim = wp.v_hw_max_m_s if side == "out" else wp.v_hw_min_m_s
+    beyond = np.nonzero(np.abs(v - lim) < 1e-3)[0]
+    assert beyond.size, "the drum never reached its limit: the test does not test it"
+    # the limiter makes the speed approach the limit exponentially: never past it (to
+    # rounding), and held there once reached
+    assert np.all(v <= lim + 1e-6) if side == "out" else np.all(v >= lim - 1e-6)
+    i0 = beyond[0]
+    np.testing.assert_allclose(v[i0:], lim, atol=1e-3)
 
 
 def test_spin_drive_acceleration_and_speed_limits():
