@@ -43,7 +43,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field, fields
+from dataclasses import asdict, dataclass, field, fields
 from pathlib import Path
 from types import MappingProxyType
 from typing import Any
@@ -153,6 +153,45 @@ class Scenario:
             kw["faults"] = tuple(Fault.from_dict(_table(f"faults[{i}]", f))
                                  for i, f in enumerate(data["faults"]))
         return cls(**kw)
+
+    def to_dict(self) -> dict[str, Any]:
+        """TOML-shaped mapping that ``from_dict`` reads back to an equal scenario."""
+
+        def clean(d: dict[str, Any]) -> dict[str, Any]:
+            return {k: list(v) if isinstance(v, tuple) else v for k, v in d.items()
+                    if v is not None}
+
+        w = self.wind
+        wind: dict[str, Any] = {"profile": clean(asdict(w.profile)),
+                                "turbulence": clean(asdict(w.turbulence))}
+        if w.events:
+            wind["events"] = [clean(asdict(e)) for e in w.events]
+        pl = self.plant
+        plant: dict[str, Any] = {k: getattr(pl, k) for k in TruthConfig.SWITCHES}
+        for k in ("winch", "spin", "rope", "plant"):
+            plant[k] = clean(asdict(getattr(pl, k)))
+        sensors: dict[str, Any] = {n: clean(asdict(sp)) for n, sp in self.sensors.specs.items()}
+        sensors["anemometer_x_m"] = self.sensors.anemometer_x_m
+        sensors["anemometer_z_m"] = self.sensors.anemometer_z_m
+        out: dict[str, Any] = {"name": self.name, "description": self.description,
+                               "duration_s": self.duration_s, "seed": int(self.seed),
+                               "x0": list(self.x0), "wind": wind, "plant": plant,
+                               "sensors": sensors}
+        if self.faults:
+            out["faults"] = [asdict(f) for f in self.faults]
+        return out
+
+    def to_toml(self, path: str | Path | None = None) -> str:
+        """TOML text of the scenario; also written atomically to ``path`` if given."""
+        import tomli_w
+
+        text = tomli_w.dumps(self.to_dict())
+        if path is not None:
+            p = Path(path)
+            tmp = p.with_name(f".{p.name}.tmp")
+            tmp.write_text(text)
+            tmp.replace(p)
+        return text
 
     @classmethod
     def from_toml(cls, source: str | Path) -> Scenario:

@@ -17,7 +17,9 @@ part ``cos(theta) v_x`` of the horizontal wind.
 Turbulence (``u'`` longitudinal, ``w'`` vertical) is synthesized once per run
 by the spectral (Veers) method on a grid of heights and of the advection
 coordinate ``xi = x - V_hub t`` (Taylor's frozen hypothesis with the hub-height
-mean speed ``V_hub``). The one-sided spectra are IEC 61400-1:
+mean speed ``V_hub``, advected along ``x``; for a sloped mean wind the along-slope
+advection differs by ``1 - cos(slope)``, 3.4 % at 15 deg, which is neglected).
+The one-sided spectra are IEC 61400-1:
 
 - ``kaimal`` (Ed. 3, Annex C): ``S_k(f) = 4 s_k^2 (L_k/V) / (1 + 6 f L_k/V)^(5/3)``
   with ``L_u = 8.1 Lambda_1``, ``L_w = 0.66 Lambda_1``, ``s_w = 0.5 s_u``,

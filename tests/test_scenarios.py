@@ -108,6 +108,14 @@ def test_bad_toml_is_an_error_naming_it(old, new, needle):
     assert needle in str(exc.value)
 
 
+@pytest.mark.parametrize("name", sorted(BUILTIN))
+def test_toml_round_trip_of_every_builtin(name, tmp_path):
+    sc = BUILTIN[name]
+    path = tmp_path / f"{name}.toml"
+    sc.to_toml(path)
+    assert Scenario.from_toml(path) == sc
+
+
 def test_unknown_scenario_name_lists_the_builtins():
     with pytest.raises(ValueError, match=r"unknown scenario 'windy'.*calm"):
         get_scenario("windy")
