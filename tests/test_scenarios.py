@@ -213,3 +213,14 @@ def test_limits_are_judged_on_the_truth_at_the_plant_rate(builtin_runs):
     assert viol.worst_excess == pytest.approx(np.max(v) - r.limits.v_r_max)
     # the truth differs from what the controller commanded: the drive and rope lag
     assert not np.allclose(r.u[:-1, 0], np.repeat(r.control["F_rw_cmd"], 2)[: len(r.u) - 1])
+
+
+def test_same_seed_same_closed_loop_run_bit_for_bit():
+    sc = BUILTIN["sensor-faults"].with_(duration_s=60.0, faults=())
+    a = run(BaselineController(), scenario=sc, estimator=_GnssEstimator())
+    b = run(BaselineController(), scenario=sc, estimator=_GnssEstimator())
+    c = run(BaselineController(), scenario=sc, estimator=_GnssEstimator(), seed=99)
+    np.testing.assert_array_equal(a.x, b.x)
+    assert [(m.sensor, m.t, *m.value) for m in a.measurements] == \
+        [(m.sensor, m.t, *m.value) for m in b.measurements]
+    assert not np.array_equal(a.x, c.x)
