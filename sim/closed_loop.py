@@ -194,11 +194,13 @@ def run(
     ys = np.empty((n + 1, len(TRUTH_OUTPUTS))) if world is not None else None
     measured: list[Measurement] = []
     inbox: list[Measurement] = []
+    act_faults = False
 
     plant.reset(np.asarray(x0, dtype=float))
     controller.reset()
     if world is not None:
         wf, sensors, faults = world.wind, world.sensors, world.faults
+        act_faults = faults.has_actuator_faults
         wind = lambda t, p: wf.sample_point(float(p[0]), float(p[1]), t)  # noqa: E731
         if estimator is not None:
             z0 = float(plant.x[1])
@@ -247,7 +249,7 @@ def run(
         u = (cmd.F_rw, cmd.w_cyl)
         u_applied = (max(cmd.F_rw, 0.0), cmd.w_cyl)
         for _ in range(n_sub):
-            if world is not None:
+            if world is not None and act_faults:
                 faults.apply_to_plant(plant.t, plant)
             ev = plant.step(u, ws[i])
             if ev:

@@ -125,6 +125,11 @@ class FaultSchedule:
     def __bool__(self) -> bool:
         return bool(self.faults)
 
+    @property
+    def has_actuator_faults(self) -> bool:
+        """Whether any fault acts on the winch, the spin drive or the rope."""
+        return bool(self._actuator)
+
     def for_component(self, component: str) -> tuple[Fault, ...]:
         """Faults scheduled on ``component`` (possibly none)."""
         return self._by_comp.get(component, ())
