@@ -15,7 +15,9 @@ module only adds effects around them, each switchable in ``TruthConfig``:
 - **drum inertia** (``drum_inertia``): the drum and the motor's reflected
   inertia as an equivalent mass ``m_drum`` at the rope. With a rigid rope the
   rope tension then solves ``T = F_m + m_drum dv_r/dt`` together with the ABM's
-  dynamics (closed form: the model's forces are affine in ``F_rw``).
+  dynamics (closed form: the model's forces are affine in ``F_rw``); where that
+  tension would be negative it is clipped to zero (a rigid rope cannot model
+  the drum overrunning a slack rope; the elastic rope can).
 - **rope elasticity** (``rope_elasticity``): the rope is a spring-damper
   ``T = max(0, k (l - L_u) + c (v_r - v_d))`` between the drum (paid-out length
   ``L_u``, speed ``v_d``) and the ABM, ``k = EA / L_u``, ``c = 2 zeta sqrt(k M)``.
@@ -35,7 +37,8 @@ factor on the spin drive's command (0 = failed drive) and a snag force along
 the rope at the ABM (not seen by the winch's load cell).
 
 With every effect off and no fault, ``TruthPlant`` is ``Plant``: the same RK4
-graph on the same model terms (the test checks the trajectories are equal).
+graph on the same model terms (the tests check the trajectories are equal bit for
+bit, open loop and in the closed loop).
 
 Augmented state ``X = [x, z, vx, vz, F_m, w_cyl, v_d, L_u]`` (m, m, m/s, m/s,
 N, rad/s, m/s, m). States of a switched-off effect stay constant.
