@@ -75,7 +75,10 @@ class PackedFunction:
     """
 
     def __init__(self, f: ca.Function, compiled: bool = True) -> None:
-        ins = [ca.SX.sym(f.name_in(i), f.sparsity_in(i)) for i in range(f.n_in())]
+        # keep the Function's own kind: calling an MX graph on SX symbols would inline
+        # (and blow up) every function call inside it
+        sym = ca.SX if f.is_a("SXFunction") else ca.MX
+        ins = [sym.sym(f.name_in(i), f.sparsity_in(i)) for i in range(f.n_in())]
         outs = f.call(ins)
         self.in_sizes = tuple(int(v.numel()) for v in ins)
         self.out_shapes = tuple((int(v.size1()), int(v.size2())) for v in outs)
