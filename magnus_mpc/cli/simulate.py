@@ -33,6 +33,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="print exactly one JSON object on stdout instead of the table")
     p.add_argument("--out", metavar="PATH", help="also write the JSON summary to PATH")
     p.add_argument("--plot", metavar="PATH", help="write a run summary figure (PNG/PDF/SVG)")
+    from magnus_mpc.viz.rerun_log import add_rerun_argument
+
+    add_rerun_argument(p)
     p.set_defaults(func=_main)
 
 
@@ -100,10 +103,12 @@ def summary_table(s: dict[str, Any]) -> str:
 
 def _main(args: argparse.Namespace) -> int:
     from magnus_mpc.control.baseline import BaselineController
+    from magnus_mpc.viz.rerun_log import rerun_logger_from_arg
     from sim.closed_loop import run
 
     controller = BaselineController()
-    r = run(controller, duration_s=args.duration, wind=(args.wind_speed, 0.0),
+    logger = rerun_logger_from_arg(args.rerun, wind=(args.wind_speed, 0.0))
+    r = run(controller, duration_s=args.duration, wind=(args.wind_speed, 0.0), logger=logger,
             meta={"controller": args.controller, "wind_speed_m_s": args.wind_speed})
     summary = run_summary(r)
     if args.out:
@@ -121,4 +126,6 @@ def _main(args: argparse.Namespace) -> int:
         print(summary_table(summary))
         if args.plot:
             print(f"  figure written to {args.plot}")
+    if logger is not None:
+        logger.keep_alive()  # serve: keeps the web viewer up until Ctrl+C
     return 1 if r.terminated_early else 0
