@@ -14,7 +14,7 @@ Modes (``RerunLogger(mode)`` or ``rerun_logger_from_arg(text)``):
     Start the native viewer and stream to it. Without a display (no ``DISPLAY``
     or ``WAYLAND_DISPLAY`` on Linux) or when the viewer cannot start, say so on
     stderr and save to ``fallback_path`` instead.
-``serve`` / ``serve:WEB_PORT``
+``serve`` / ``serve:WEB_PORT[:GRPC_PORT]``
     Serve the data over gRPC and host rerun's web viewer on localhost; the URL
     is printed on stderr. ``keep_alive()`` keeps the process (and the servers)
     alive until Ctrl+C.
@@ -89,7 +89,7 @@ __all__ = [
 #: The timeline every sample is logged on (a duration, s).
 TIMELINE = "sim_time"
 #: Accepted mode words (``save`` takes ``:PATH``, ``serve`` an optional ``:WEB_PORT``).
-MODES: tuple[str, ...] = ("off", "spawn", "save:PATH", "serve", "serve:WEB_PORT")
+MODES: tuple[str, ...] = ("off", "spawn", "save:PATH", "serve", "serve:WEB_PORT[:GRPC_PORT]")
 #: Time-series groups of the default blueprint: entity folder under ``ts/`` -> view title.
 SERIES_GROUPS: dict[str, str] = {
     "force": "rope force [N]: winch commanded / delivered, ABM side",
@@ -135,20 +135,23 @@ class RerunMode:
         Target file of ``save`` (a ``.rrd``).
     web_port : int or None
         Web-viewer port of ``serve`` (``None``: rerun's default 9090).
+    grpc_port : int or None
+        Data-server port of ``serve`` (``None``: rerun's default 9876).
     """
 
     kind: str
     path: Path | None = None
     web_port: int | None = None
+    grpc_port: int | None = None
 
 
 def parse_rerun_mode(text: str) -> RerunMode:
-    """Parse ``off | spawn | save:PATH | serve | serve:WEB_PORT``.
+    """Parse ``off | spawn | save:PATH | serve[:WEB_PORT[:GRPC_PORT]]``.
 
     Raises ``ValueError`` naming the value and the accepted forms.
     """
     s = str(text).strip()
-    allowed = "off, spawn, save:PATH, serve or serve:WEB_PORT"
+    allowed = "off, spawn, save:PATH or serve[:WEB_PORT[:GRPC_PORT]]"
     if s in ("off", "spawn", "serve"):
         return RerunMode(s)
     if s.startswith("save:"):
@@ -157,16 +160,21 @@ def parse_rerun_mode(text: str) -> RerunMode:
             raise ValueError(f"rerun mode: save needs a path (save:PATH.rrd), got {text!r}")
         return RerunMode("save", path=Path(path))
     if s.startswith("serve:"):
-        port = s[len("serve:"):]
-        try:
-            p = int(port)
-        except ValueError:
-            raise ValueError(
-                f"rerun mode: serve port must be a whole number in [1, 65535], got {port!r}"
-            ) from None
-        if not 1 <= p <= 65535:
-            raise ValueError(f"rerun mode: serve port must be in [1, 65535], got {p}")
-        return RerunMode("serve", web_port=p)
+        parts = s[len("serve:"):].split(":")
+        if len(parts) > 2:
+            raise ValueError(f"rerun mode: expected serve:WEB_PORT[:GRPC_PORT], got {text!r}")
+        ports = []
+        for name, port in zip(("web port", "gRPC port"), parts, strict=False):
+            try:
+                v = int(port)
+            except ValueError:
+                raise ValueError(f"rerun mode: serve {name} must be a whole number in "
+                                 f"[1, 65535], got {port!r}") from None
+            if not 1 <= v <= 65535:
+                raise ValueError(f"rerun mode: serve {name} must be in [1, 65535], got {v}")
+            ports.append(v)
+        return RerunMode("serve", web_port=ports[0],
+                         grpc_port=ports[1] if len(ports) > 1 else None)
     raise ValueError(f"rerun mode must be one of {allowed}; got {text!r}")
 
 
@@ -233,7 +241,7 @@ class RerunLogger:
     Parameters
     ----------
     mode
-        ``off | spawn | save:PATH | serve | serve:WEB_PORT`` (text or ``RerunMode``).
+        ``off | spawn | save:PATH | serve[:WEB_PORT[:GRPC_PORT]]`` (text or ``RerunMode``).
     wind
         The wind the run flies in (constant ``[v_wx, v_wz]`` m/s or
         ``f(t, position) -> [v_wx, v_wz]``), used for the arrows along the rope;
@@ -253,7 +261,7 @@ class RerunLogger:
     fallback_path
         Where ``spawn`` saves without a display.
     grpc_port
-        gRPC port of ``serve`` (default 9876).
+        gRPC port of ``serve`` when the mode names none (default 9876).
     out
         Text stream for the logger's messages (default ``sys.stderr``).
     """
@@ -369,9 +377,8 @@ class RerunLogger:
             self._tmp = Path(tmp)
             self.rec.save(self._tmp, default_blueprint=bp)
         elif kind == "serve":
-            grpc_url = self.rec.serve_grpc(
-                grpc_port=self.grpc_port if self.grpc_port is not None else _DEFAULT_GRPC_PORT,
-                default_blueprint=bp)
+            port = self.mode.grpc_port or self.grpc_port or _DEFAULT_GRPC_PORT
+            grpc_url = self.rec.serve_grpc(grpc_port=port, default_blueprint=bp)
             web_port = self.mode.web_port or _DEFAULT_WEB_PORT
             rr.serve_web_viewer(web_port=web_port, open_browser=False, connect_to=grpc_url)
             self.url = (f"http://localhost:{web_port}/?url="
@@ -748,5 +755,5 @@ def add_rerun_argument(parser: Any) -> None:
     parser.add_argument(
         "--rerun", type=rerun_mode_arg, default="off", metavar="MODE",
         help="rerun visualization: off (default), spawn (native viewer; saves to "
-             "out/rerun/run.rrd without a display), save:PATH.rrd, serve[:WEB_PORT] "
-             "(web viewer on localhost, URL printed; Ctrl+C stops)")
+             "out/rerun/run.rrd without a display), save:PATH.rrd, serve[:WEB_PORT[:GRPC_PORT]] "
+             "(web viewer on localhost, default ports 9090 and 9876, URL printed; Ctrl+C stops)")

@@ -1,0 +1,276 @@
+"""The rerun logger: a saved recording read back through rerun's dataframe (catalog) API."""
+
+from __future__ import annotations
+
+import io
+import itertools
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from magnus_mpc.control.base import Command
+from magnus_mpc.control.baseline import BaselineController
+from magnus_mpc.viz.rerun_log import (
+    TIMELINE,
+    RerunLogger,
+    parse_rerun_mode,
+    rerun_logger_from_arg,
+)
+from sim.closed_loop import run
+
+rr = pytest.importorskip("rerun")
+pytest.importorskip("datafusion", reason="rerun's dataframe API needs rerun-sdk[catalog]")
+
+DURATION = 20.0
+HORIZON = 8
+EVENT_STEP = 251  # the controller's 251st call, at t = 5.0 s
+
+
+@dataclass(frozen=True)
+class _MpcCommand(Command):
+    """A command carrying the optional MPC diagnostics of the logger's contract."""
+
+    predicted: np.ndarray | None = None
+    reference: np.ndarray | None = None
+
+
+class _FakeMpc:
+    """The baseline, dressed as an MPC: info scalars, a predicted path and a reference."""
+
+    def __init__(self) -> None:
+        self.inner = BaselineController()
+        self.dt = self.inner.dt
+        self.k = 0
+
+    def reset(self) -> None:
+        self.inner.reset()
+        self.k = 0
+
+    def step(self, t, estimate):
+        c = self.inner.step(t, estimate)
+        self.k += 1
+        x = np.asarray(estimate.x)
+        steps = np.arange(HORIZON)[:, None] * self.dt
+        pred = np.hstack([x[:2] + x[2:] * steps, np.tile(x[2:], (HORIZON, 1))])
+        ref = pred + np.array([1.0, 2.0, 0.0, 0.0])
+        info = {**c.info, "solve_time_s": 1e-3 * (1 + self.k % 3), "status": float(self.k % 2),
+                "slack": 0.5 * t}
+        F = -10.0 if self.k == EVENT_STEP else c.F_rw  # one push request: a plant event
+        return _MpcCommand(F, c.w_cyl, c.mode, info, predicted=pred, reference=ref)
+
+
+class _WithCovariance:
+    """Forwards to a RerunLogger, handing it estimates that carry P and NIS (as a UKF would)."""
+
+    def __init__(self, inner: RerunLogger) -> None:
+        self.inner = inner
+
+    def start(self, meta):
+        self.inner.start(meta)
+
+    def control_step(self, t, x_true, estimate, command, wind_true):
+        P = np.diag([1.0, 4.0, 0.25, 0.01, 9.0, 16.0]) * (1.0 + t)
+        est = replace(estimate, P=P, nis=2.0 + np.sin(t), rejected=int(t))
+        self.inner.control_step(t, x_true, est, command, wind_true)
+
+    def finish(self, r):
+        self.inner.finish(r)
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory):
+    d = tmp_path_factory.mktemp("rerun")
+    path = d / "run.rrd"
+    lg = RerunLogger(f"save:{path}", wind=(10.0, 0.0), recording_id="test-run", out=io.StringIO())
+    r = run(_FakeMpc(), duration_s=DURATION, wind=(10.0, 0.0), logger=_WithCovariance(lg))
+    with rr.server.Server(datasets={"d": [str(path)]}) as srv:
+        ds = srv.client().get_dataset("d")
+        yield r, path, ds
+
+
+def _read(ds, entity: str, component: str):
+    """(times in s, list of values per row) of one component, rows where it is set."""
+    tbl = ds.filter_contents([entity]).reader(index=TIMELINE).to_arrow_table()
+    name = f"{entity}:{component}"
+    vals = tbl.column(name).to_pylist()
+    t = np.asarray(tbl.column(TIMELINE).cast("int64").to_numpy(), dtype=float) * 1e-9
+    keep = [i for i, v in enumerate(vals) if v is not None]
+    return t[keep], [vals[i] for i in keep]
+
+
+def _static(ds, entity: str, component: str):
+    tbl = ds.filter_contents([entity]).reader(index=None).to_arrow_table()
+    return tbl.column(f"{entity}:{component}").to_pylist()[0]
+
+
+def test_saved_file_is_renamed_into_place(recorded):
+    _, path, _ = recorded
+    assert path.is_file() and path.stat().st_size > 10_000
+    assert not list(path.parent.glob(".run.rrd.*.tmp"))
+
+
+def test_entities_present(recorded):
+    _, _, ds = recorded
+    entities = {c.entity_path for c in ds.schema().component_columns()}
+    expected = {
+        "/scene/abm", "/scene/rope", "/scene/estimate", "/scene/reference",
+        "/scene/mpc/predicted", "/scene/wind/abm", "/scene/wind/rope",
+        "/scene/trajectory/actual", "/scene/trajectory/estimated",
+        "/scene/trajectory/reference", "/scene/limits/z_min", "/scene/limits/l_r_max",
+        "/ts/force/plant", "/ts/force/F_rw_cmd", "/ts/force/limits", "/ts/spin/w_cyl",
+        "/ts/spin/w_cyl_cmd", "/ts/rope_speed/v_r", "/ts/rope_speed/limits", "/ts/power/plant",
+        "/ts/altitude/z", "/ts/altitude/limits", "/ts/omega/Omega", "/ts/aero/plant",
+        "/ts/rope_length/l_r", "/ts/wind/true", "/ts/wind/estimated",
+        "/ts/controller/solve_time_s", "/ts/controller/status", "/ts/controller/slack",
+        "/ts/controller/step_s", "/ts/estimator/nis", "/ts/estimator/sigma",
+        "/ts/estimator/rejected", "/events",
+    }
+    assert expected <= entities, sorted(expected - entities)
+
+
+def test_plant_rate_series_match_the_run(recorded):
+    r, _, ds = recorded
+    n = len(r.t)
+    assert n == round(DURATION / 0.01) + 1
+    t, z = _read(ds, "/ts/altitude/z", "Scalars:scalars")
+    assert len(z) == n
+    np.testing.assert_allclose(t, r.t, atol=1e-9)
+    np.testing.assert_allclose([v[0] for v in z], r.x[:, 1], rtol=0, atol=1e-12)
+    t, fp = _read(ds, "/ts/force/plant", "Scalars:scalars")
+    assert len(fp) == n and all(len(v) == 2 for v in fp)
+    fp = np.asarray(fp)
+    np.testing.assert_allclose(fp[:, 0], r.u[:, 0])
+    np.testing.assert_allclose(fp[:, 1], r.outputs["F_r_abm"])
+    names = _static(ds, "/ts/force/plant", "SeriesLines:names")
+    assert names == ["F_rw delivered (winch)", "|F_r| ABM side"]
+    # the running cycle average is a power average, bounded by the extremes of P
+    _, pw = _read(ds, "/ts/power/plant", "Scalars:scalars")
+    pw = np.asarray(pw)
+    np.testing.assert_allclose(pw[:, 0], r.outputs["P"])
+    avg = pw[1:, 1]
+    assert np.all(avg <= r.outputs["P"].max() + 1e-6) and np.all(avg >= r.outputs["P"].min() - 1e-6)
+    # the cumulative average at the end is the run's energy over its duration
+    e = np.sum(r.u[:-1, 0] * 0.5 * (r.outputs["v_r"][:-1] + r.outputs["v_r"][1:])
+               * np.diff(r.t))
+    assert avg[-1] == pytest.approx(e / r.duration_s, rel=1e-9)
+
+
+def test_limits_are_drawn(recorded):
+    r, _, ds = recorded
+    t, v = _read(ds, "/ts/rope_speed/limits", "Scalars:scalars")
+    np.testing.assert_allclose(t, [r.t[0], r.t[-1]])
+    np.testing.assert_allclose(v, [[r.limits.v_r_min, r.limits.v_r_max]] * 2)
+    _, v = _read(ds, "/ts/force/limits", "Scalars:scalars")
+    assert v[0] == [r.limits.F_r_max]  # the infinite winch rating is left out
+
+
+def test_control_rate_series_and_mpc_diagnostics(recorded):
+    r, _, ds = recorded
+    m = len(r.control["t"])
+    assert m == round(DURATION / BaselineController().dt)
+    t, s = _read(ds, "/ts/controller/solve_time_s", "Scalars:scalars")
+    assert len(s) == m
+    np.testing.assert_allclose([v[0] for v in s], 1e-3 * (1 + np.arange(1, m + 1) % 3))
+    _, c = _read(ds, "/ts/force/F_rw_cmd", "Scalars:scalars")
+    np.testing.assert_allclose([v[0] for v in c], r.control["F_rw_cmd"])
+    # predicted path: one strip of HORIZON points per scene frame, at ~10 Hz
+    t, strips = _read(ds, "/scene/mpc/predicted", "LineStrips2D:strips")
+    assert all(len(s[0]) == HORIZON for s in strips)
+    assert DURATION * 10 <= len(t) <= DURATION * 10 + 2
+    assert np.all(np.diff(t[:-1]) == pytest.approx(0.1, abs=0.011))
+    k = int(np.searchsorted(r.control["t"], t[5] - 1e-9))
+    x = r.control["x_est"][k]
+    np.testing.assert_allclose(strips[5][0][0], [x[0], -x[1]])  # scene y is -z
+
+
+def test_estimator_diagnostics(recorded):
+    r, _, ds = recorded
+    t, sig = _read(ds, "/ts/estimator/sigma", "Scalars:scalars")
+    sig = np.asarray(sig)
+    ct = r.control["t"]
+    assert sig.shape == (len(ct), 6)
+    np.testing.assert_allclose(t, ct, atol=1e-9)  # the timeline is in whole nanoseconds
+    expected = np.sqrt(np.outer(1.0 + ct, [1.0, 4.0, 0.25, 0.01, 9.0, 16.0]))
+    np.testing.assert_allclose(sig, expected, rtol=1e-12)
+    _, nis = _read(ds, "/ts/estimator/nis", "Scalars:scalars")
+    np.testing.assert_allclose([v[0] for v in nis], 2.0 + np.sin(ct), rtol=1e-12)
+
+
+def test_scene_matches_the_run(recorded):
+    r, _, ds = recorded
+    t, pos = _read(ds, "/scene/abm", "Points2D:positions")
+    assert DURATION * 10 <= len(t) <= DURATION * 10 + 2
+    i = np.searchsorted(r.t, t - 1e-9)
+    np.testing.assert_allclose(np.asarray(pos)[:, 0], np.c_[r.x[i, 0], -r.x[i, 1]], atol=1e-9)
+    _, rope = _read(ds, "/scene/rope", "LineStrips2D:strips")
+    np.testing.assert_allclose(rope[7][0][0], [0.0, 0.0])
+    np.testing.assert_allclose(rope[7][0][1], pos[7][0])
+    t, arrows = _read(ds, "/scene/wind/rope", "Arrows2D:vectors")
+    assert DURATION <= len(t) <= DURATION + 2  # 1 Hz
+    assert all(len(a) == 6 for a in arrows)
+    np.testing.assert_allclose(arrows[3], [[30.0, 0.0]] * 6)  # 10 m/s x 3 m per m/s
+    traj = _static(ds, "/scene/trajectory/actual", "LineStrips2D:strips")
+    assert len(traj[0]) == len(r.t)
+
+
+def test_events_log_plant_events_and_mode_changes(recorded):
+    r, _, ds = recorded
+    modes = list(r.modes)
+    changes = 1 + sum(a != b for a, b in itertools.pairwise(modes))
+    t, text = _read(ds, "/events", "TextLog:text")
+    _, level = _read(ds, "/events", "TextLog:level")
+    lines = [v[0] for v in text]
+    assert sum(s.startswith("mode: ") for s in lines) == changes
+    assert lines[0] == f"mode: {modes[0]}"
+    assert [e.kind for e in r.events] == ["negative_force_request"]
+    assert len(lines) == changes + 1
+    i = next(i for i, s in enumerate(lines) if s.startswith("negative_force_request"))
+    assert t[i] == pytest.approx(5.0, abs=1e-6) and level[i] == ["WARN"]
+    assert "-10.0 N" in lines[i]
+    assert np.all(np.diff(t) >= 0)
+
+
+def test_spawn_without_display_falls_back_to_saving(tmp_path, monkeypatch):
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    msgs = io.StringIO()
+    target = tmp_path / "fallback.rrd"
+    lg = RerunLogger("spawn", fallback_path=target, out=msgs)
+    run(BaselineController(), duration_s=1.0, logger=lg)
+    assert "no display" in msgs.getvalue() and str(target) in msgs.getvalue()
+    assert target.is_file() and target.stat().st_size > 1000
+
+
+def test_off_logs_nothing(tmp_path):
+    assert rerun_logger_from_arg("off") is None
+    lg = RerunLogger("off")
+    run(BaselineController(), duration_s=0.5, logger=lg)
+    assert lg.rec is None and lg.path is None
+
+
+@pytest.mark.parametrize("bad", ["", "save:", "serve:x", "serve:0", "serve:1:2:3", "show"])
+def test_bad_modes_are_rejected(bad):
+    with pytest.raises(ValueError, match="rerun mode"):
+        parse_rerun_mode(bad)
+
+
+def test_simulate_cli_saves_a_recording(tmp_path, capsys):
+    from magnus_mpc.cli import main
+
+    path = tmp_path / "cli.rrd"
+    assert main(["simulate", "--duration", "3", "--json", "--rerun", f"save:{path}"]) == 0
+    out, err = capsys.readouterr()
+    assert out.count("\n") == 1 and out.startswith("{")  # stdout stays one JSON object
+    assert "magnus-mpc view" in err
+    with rr.server.Server(datasets={"c": [str(path)]}) as srv:
+        t, z = _read(srv.client().get_dataset("c"), "/ts/altitude/z", "Scalars:scalars")
+    assert len(z) == 301 and t[-1] == pytest.approx(3.0)
+
+
+def test_view_rejects_a_missing_file(tmp_path, capsys):
+    from magnus_mpc.cli import main
+
+    assert main(["view", str(Path(tmp_path) / "missing.rrd")]) == 2
+    assert "is not a file" in capsys.readouterr().err
