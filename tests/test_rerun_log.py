@@ -123,8 +123,9 @@ def test_entities_present(recorded):
         "/ts/spin/w_cyl_cmd", "/ts/rope_speed/v_r", "/ts/rope_speed/limits", "/ts/power/plant",
         "/ts/altitude/z", "/ts/altitude/limits", "/ts/omega/Omega", "/ts/aero/plant",
         "/ts/rope_length/l_r", "/ts/wind/true", "/ts/wind/estimated",
-        "/ts/controller/solve_time_s", "/ts/controller/status", "/ts/controller/slack",
-        "/ts/controller/step_s", "/ts/estimator/nis", "/ts/estimator/sigma",
+        "/ts/controller/timing/solve_time_s", "/ts/controller/status/status",
+        "/ts/controller/info/slack", "/ts/controller/timing/step_s", "/ts/estimator/nis",
+        "/ts/estimator/sigma",
         "/ts/estimator/rejected", "/events",
     }
     assert expected <= entities, sorted(expected - entities)
@@ -170,7 +171,7 @@ def test_control_rate_series_and_mpc_diagnostics(recorded):
     r, _, ds = recorded
     m = len(r.control["t"])
     assert m == round(DURATION / BaselineController().dt)
-    t, s = _read(ds, "/ts/controller/solve_time_s", "Scalars:scalars")
+    t, s = _read(ds, "/ts/controller/timing/solve_time_s", "Scalars:scalars")
     assert len(s) == m
     np.testing.assert_allclose([v[0] for v in s], 1e-3 * (1 + np.arange(1, m + 1) % 3))
     _, c = _read(ds, "/ts/force/F_rw_cmd", "Scalars:scalars")

@@ -36,9 +36,12 @@ What is logged, on the timeline ``sim_time`` (a duration, s):
 
 Optional diagnostics (logged when present, nothing to configure):
 
-- every ``Command.info`` key becomes ``ts/controller/<key>`` (control rate);
-  the MPC's ``solve_time_s``, ``status``, ``slack`` land there and in the
-  default blueprint's "controller" view;
+- every ``Command.info`` key becomes a control-rate series, grouped by name:
+  keys ending in ``_s`` or holding ``time`` (e.g. ``solve_time_s``) go to
+  ``ts/controller/timing/<key>`` (beside ``step_s``, the controller's measured
+  wall time per step), keys holding ``status`` (e.g. a solver status code) to
+  ``ts/controller/status/<key>``, the others (e.g. ``slack``) to
+  ``ts/controller/info/<key>``; each group has a view in the default blueprint;
 - ``Command.predicted``: an (N, >= 2) array of predicted states ``[x, z, ...]``
   over the horizon (m), drawn as ``scene/mpc/predicted``;
 - ``Command.reference``: the reference the controller tracks, (N, >= 2)
@@ -101,7 +104,9 @@ SERIES_GROUPS: dict[str, str] = {
     "aero": "lift and drag coefficients Cl, Cd [-]",
     "rope_length": "rope length l_r [m]",
     "wind": "wind at the ABM [m/s]: true / estimated",
-    "controller": "controller diagnostics (solve time [s], status, slack, ...)",
+    "controller/timing": "controller timing [s]: step wall time, solve time",
+    "controller/status": "controller / solver status",
+    "controller/info": "controller diagnostics (slack, internal set-points, ...)",
     "estimator": "estimator: NIS [-], 1-sigma [SI], rejected",
 }
 
@@ -189,28 +194,48 @@ def _rgb(c: Sequence[int]) -> list[int]:
     return [int(v) for v in c]
 
 
-def default_blueprint() -> Any:
-    """The default viewer layout: x–z scene and events on the left, time series on the right."""
+def default_blueprint(scene_bounds: Sequence[float] | None = None) -> Any:
+    """The default viewer layout: x–z scene and events on the left, time series on the right.
+
+    ``scene_bounds`` ``(x_min, x_max, z_min, z_max)`` (m) frames the scene
+    (``finish`` sends the layout again framed on the flown trajectory).
+    """
     import rerun.blueprint as rrb
 
     def ts(group: str) -> Any:
-        return rrb.TimeSeriesView(origin=f"/ts/{group}", name=SERIES_GROUPS[group])
+        return rrb.TimeSeriesView(origin=f"/ts/{group}", name=SERIES_GROUPS[group],
+                                  plot_legend=rrb.PlotLegend(rrb.components.Corner2D.LeftTop))
 
+    bounds = None
+    if scene_bounds is not None:
+        x0, x1, z0, z1 = (float(v) for v in scene_bounds)
+        bounds = rrb.VisualBounds2D(x_range=[x0, x1], y_range=[-z1, -z0])
     left = rrb.Vertical(
-        rrb.Spatial2DView(origin="/scene", name="x–z scene (vertical axis is -z)"),
+        rrb.Spatial2DView(origin="/scene", name="x–z scene (vertical axis is -z)",
+                          visual_bounds=bounds),
         rrb.TextLogView(origin="/events", name="events"),
         row_shares=[3, 1],
     )
     main = rrb.Grid(ts("force"), ts("power"), ts("rope_speed"), ts("spin"),
                     ts("altitude"), ts("omega"), grid_columns=2)
-    more = rrb.Tabs(ts("controller"), ts("estimator"), ts("wind"), ts("aero"),
-                    ts("rope_length"))
+    more = rrb.Tabs(ts("controller/timing"), ts("controller/status"), ts("controller/info"),
+                    ts("estimator"), ts("wind"), ts("aero"), ts("rope_length"))
     right = rrb.Vertical(main, more, row_shares=[3, 1])
     return rrb.Blueprint(
         rrb.Horizontal(left, right, column_shares=[2, 3]),
         rrb.TimePanel(timeline=TIMELINE),
         collapse_panels=False,
     )
+
+
+def _info_group(key: str) -> str:
+    """Folder of a ``Command.info`` key under ``ts/controller/``."""
+    k = key.lower()
+    if k.endswith("_s") or "time" in k:
+        return "timing"
+    if "status" in k:
+        return "status"
+    return "info"
 
 
 def _decimate_idx(t: np.ndarray, rate_hz: float) -> np.ndarray:
@@ -466,6 +491,12 @@ class RerunLogger:
         if not self.enabled or self.rec is None:
             return
         self._log_run(run)
+        x = np.asarray(run.x)
+        if len(x):
+            lo, hi = x[:, :2].min(axis=0), x[:, :2].max(axis=0)
+            pad = 0.1 * max(float(np.max(hi - lo)), 20.0)
+            self.rec.send_blueprint(default_blueprint(
+                (min(0.0, lo[0]) - pad, hi[0] + pad, min(0.0, lo[1]) - pad, hi[1] + pad)))
         self.rec.flush()
         if self._tmp is not None and self.path is not None:
             self.rec.disconnect()
@@ -561,12 +592,14 @@ class RerunLogger:
                      [_C_EST, _C_EXTRA[1]], 1.0)
 
         # --- controller diagnostics (control rate): step time and every info key
-        self._series("ts/controller/step_s", ct, c["step_s"], "controller step wall time [s]",
+        self._series("ts/controller/timing/step_s", ct, c["step_s"],
+                     "controller step wall time [s]",
                      _C_LIMIT, 1.0)
         std = {"t", "F_rw_cmd", "w_cyl_cmd", "x_est", "wind_est", "step_s"}
         extra_keys = [k for k in c if k not in std and np.ndim(c[k]) == 1]
         for i, key in enumerate(extra_keys):
-            self._series(f"ts/controller/{key}", ct, c[key], key, _C_EXTRA[i % len(_C_EXTRA)],
+            self._series(f"ts/controller/{_info_group(key)}/{key}", ct, c[key], key,
+                         _C_EXTRA[i % len(_C_EXTRA)],
                          1.0)
 
         # --- estimator diagnostics
