@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import os
 import shutil
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -34,9 +35,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def _rerun_exe() -> list[str]:
-    exe = Path(sys.executable).with_name("rerun")
-    if exe.exists():
-        return [str(exe)]
+    """The rerun viewer binary shipped with rerun-sdk (not its Python wrapper script)."""
+    import importlib.util
+
+    spec = importlib.util.find_spec("rerun_cli")
+    if spec is not None and spec.submodule_search_locations:
+        exe = Path(next(iter(spec.submodule_search_locations))) / "rerun"
+        if exe.exists():
+            return [str(exe)]
     found = shutil.which("rerun")
     return [found] if found else [sys.executable, "-m", "rerun"]
 
@@ -66,7 +72,22 @@ def _main(args: argparse.Namespace) -> int:
                f"{args.grpc_port}%2Fproxy")
         print(f"view: web viewer at {url} — press Ctrl+C to stop", flush=True)
     env = dict(os.environ, RERUN_ANALYTICS=os.environ.get("RERUN_ANALYTICS", "false"))
+    proc = subprocess.Popen(cmd, env=env)
+
+    def _stop(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt
+
+    previous = signal.signal(signal.SIGTERM, _stop)
     try:
-        return subprocess.call(cmd, env=env)
+        return proc.wait()
     except KeyboardInterrupt:
         return 0
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+        if proc.poll() is None:
+            proc.terminate()
+            try:
+                proc.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()

@@ -202,8 +202,12 @@ def default_blueprint(scene_bounds: Sequence[float] | None = None) -> Any:
     """
     import rerun.blueprint as rrb
 
+    whole_run = rrb.TimeAxis(view_range=rrb.TimeRange(rrb.TimeRangeBoundary.infinite(),
+                                                      rrb.TimeRangeBoundary.infinite()))
+
     def ts(group: str) -> Any:
         return rrb.TimeSeriesView(origin=f"/ts/{group}", name=SERIES_GROUPS[group],
+                                  axis_x=whole_run,
                                   plot_legend=rrb.PlotLegend(rrb.components.Corner2D.LeftTop))
 
     bounds = None
@@ -399,6 +403,7 @@ class RerunLogger:
             fd, tmp = tempfile.mkstemp(dir=self.path.parent, prefix=f".{self.path.name}.",
                                        suffix=".tmp")
             os.close(fd)
+            os.chmod(tmp, 0o644)  # mkstemp makes it private; a recording is for sharing
             self._tmp = Path(tmp)
             self.rec.save(self._tmp, default_blueprint=bp)
         elif kind == "serve":
@@ -734,16 +739,16 @@ class RerunLogger:
         step = max(1, len(t) // n_max)
         rec.log("scene/trajectory/actual",
                 rr.LineStrips2D([_scene(x[::step, :2])], colors=[_rgb(_C_TRUE)], radii=[0.4],
-                                labels=["actual"]), static=True)
+                                draw_order=[20.0]), static=True)
         cstep = max(1, len(ct) // n_max)
         rec.log("scene/trajectory/estimated",
                 rr.LineStrips2D([_scene(xe[::cstep, :2])], colors=[_rgb(_C_EST)], radii=[0.3],
-                                labels=["estimated"]), static=True)
+                                draw_order=[10.0]), static=True)
         if ref_pts is not None:
             rstep = max(1, len(ref_pts) // n_max)
             rec.log("scene/trajectory/reference",
                     rr.LineStrips2D([_scene(ref_pts[::rstep])], colors=[_rgb(_C_REF)],
-                                    radii=[0.4], labels=["reference"]), static=True)
+                                    radii=[0.4]), static=True)
         x_hi = max(float(np.max(x[:, 0])) * 1.1, 50.0)
         rec.log("scene/limits/z_min",
                 rr.LineStrips2D([_scene(np.array([[0.0, lim.z_min], [x_hi, lim.z_min]]))],
