@@ -275,3 +275,40 @@ def test_view_rejects_a_missing_file(tmp_path, capsys):
 
     assert main(["view", str(Path(tmp_path) / "missing.rrd")]) == 2
     assert "is not a file" in capsys.readouterr().err
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_view_web_serves_the_recording_and_stops_with_the_command(recorded):
+    import subprocess
+    import sys
+    import time
+    import urllib.request
+
+    _, path, _ = recorded
+    web, grpc = _free_port(), _free_port()
+    proc = subprocess.Popen([sys.executable, "-m", "magnus_mpc", "view", str(path), "--web",
+                             "--web-port", str(web), "--grpc-port", str(grpc)],
+                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    try:
+        first = proc.stdout.readline()
+        assert f"http://localhost:{web}/?url=" in first and f"{grpc}%2Fproxy" in first
+        html, deadline = "", time.monotonic() + 30
+        while time.monotonic() < deadline and not html:
+            try:
+                html = urllib.request.urlopen(f"http://127.0.0.1:{web}/", timeout=2).read().decode()
+            except OSError:
+                time.sleep(0.3)
+        assert "rerun" in html.lower()
+    finally:
+        proc.terminate()
+        proc.wait(timeout=15)
+    time.sleep(0.5)
+    with pytest.raises(OSError):  # the viewer went down with the command
+        urllib.request.urlopen(f"http://127.0.0.1:{web}/", timeout=2)
