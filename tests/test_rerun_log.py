@@ -312,3 +312,22 @@ def test_view_web_serves_the_recording_and_stops_with_the_command(recorded):
     time.sleep(0.5)
     with pytest.raises(OSError):  # the viewer went down with the command
         urllib.request.urlopen(f"http://127.0.0.1:{web}/", timeout=2)
+
+
+def test_live_frames_and_reuse(tmp_path):
+    """Live frames (forced on while saving) add rows at the control steps; a second run
+    through the same logger writes a fresh recording."""
+    path = tmp_path / "live.rrd"
+    lg = RerunLogger(f"save:{path}", live=True, live_fps=1e9, out=io.StringIO())
+    run(_FakeMpc(), duration_s=1.0, logger=lg)
+    r = run(_FakeMpc(), duration_s=2.0, logger=lg)
+    with rr.server.Server(datasets={"l": [str(path)]}) as srv:
+        ds = srv.client().get_dataset("l")
+        t, strips = _read(ds, "/scene/mpc/predicted", "LineStrips2D:strips")
+        tz, _ = _read(ds, "/ts/altitude/z", "Scalars:scalars")
+    m = len(r.control["t"])
+    # a live frame at every control step (the batched frames alone are 21, at 10 Hz; the
+    # reader keeps one row per time value)
+    assert len(strips) >= m
+    assert t[-1] == pytest.approx(r.control["t"][-1], abs=1e-6)
+    assert tz.max() == pytest.approx(2.0)  # the second run only

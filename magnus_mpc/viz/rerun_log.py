@@ -286,7 +286,10 @@ class RerunLogger:
     wind_arrow_scale
         Arrow length per wind speed, m per m/s.
     live_fps
-        Live frames per wall-clock second when a viewer watches (0: none).
+        Live frames per wall-clock second, at most (> 0).
+    live
+        Whether ``control_step`` logs live frames: ``None`` (default) when a
+        viewer watches (``spawn``, ``serve``), not when saving.
     fallback_path
         Where ``spawn`` saves without a display.
     grpc_port
@@ -308,6 +311,7 @@ class RerunLogger:
         rope_arrows: int = 6,
         wind_arrow_scale: float = 3.0,
         live_fps: float = 10.0,
+        live: bool | None = None,
         fallback_path: str | Path = "out/rerun/run.rrd",
         grpc_port: int | None = None,
         out: Any = None,
@@ -320,9 +324,9 @@ class RerunLogger:
         if series_hz is not None and not (math.isfinite(series_hz) and series_hz > 0):
             raise ValueError(f"RerunLogger: series_hz must be None or a finite number > 0, "
                              f"got {series_hz!r}")
-        if not (math.isfinite(live_fps) and live_fps >= 0):
+        if not (math.isfinite(live_fps) and live_fps > 0):
             raise ValueError(
-                f"RerunLogger: live_fps must be a finite number >= 0, got {live_fps!r}")
+                f"RerunLogger: live_fps must be a finite number > 0, got {live_fps!r}")
         if not (isinstance(rope_arrows, int) and 0 <= rope_arrows <= 100):
             raise ValueError(f"RerunLogger: rope_arrows must be a whole number in [0, 100], "
                              f"got {rope_arrows!r}")
@@ -341,6 +345,7 @@ class RerunLogger:
         self.rope_arrows = rope_arrows
         self.wind_arrow_scale = float(wind_arrow_scale)
         self.live_fps = float(live_fps)
+        self.live = live
         self.fallback_path = Path(fallback_path)
         self.grpc_port = grpc_port
         self._out = out if out is not None else sys.stderr
@@ -392,7 +397,7 @@ class RerunLogger:
             else:
                 try:
                     self.rec.spawn(default_blueprint=bp)
-                    self._live = self.live_fps > 0
+                    self._live = True
                 except Exception as exc:  # the viewer binary may fail to start
                     self._say(f"could not spawn the viewer ({exc}); saving to "
                               f"{self.fallback_path} instead")
@@ -414,7 +419,9 @@ class RerunLogger:
             self.url = (f"http://localhost:{web_port}/?url="
                         f"{urllib.parse.quote(grpc_url, safe='')}")
             self._say(f"web viewer at {self.url}")
-            self._live = self.live_fps > 0
+            self._live = True
+        if self.live is not None:
+            self._live = self.live
 
     # ------------------------------------------------------- RunLogger protocol
     def start(self, meta: dict[str, Any]) -> None:
@@ -505,6 +512,7 @@ class RerunLogger:
         self.rec.flush()
         if self._tmp is not None and self.path is not None:
             self.rec.disconnect()
+            self.rec = None  # a further run opens a new recording
             os.replace(self._tmp, self.path)
             self._tmp = None
             self._say(f"recording saved to {self.path}; open it with "
@@ -633,10 +641,13 @@ class RerunLogger:
         ev_t: list[float] = []
         ev_text: list[str] = []
         ev_level: list[str] = []
-        for e in run.events:
+        for e in run.events:  # plant and scenario events: t, kind, detail, terminal
+            terminal = bool(getattr(e, "terminal", False))
+            detail = getattr(e, "detail", "")
             ev_t.append(float(e.t))
-            ev_text.append(f"{e.kind}: {e.detail}" + (" (run ended)" if e.terminal else ""))
-            ev_level.append("ERROR" if e.terminal else "WARN")
+            ev_text.append(f"{getattr(e, 'kind', 'event')}: {detail}"
+                           + (" (run ended)" if terminal else ""))
+            ev_level.append("ERROR" if terminal else "WARN")
         prev = None
         ct_all = np.asarray(run.control["t"], dtype=float)
         for k, m in enumerate(run.modes[: len(ct_all)]):
