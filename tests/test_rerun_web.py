@@ -50,6 +50,16 @@ def _data_pixels(png: bytes) -> tuple[int, np.ndarray]:
     return n, img
 
 
+def _poll(page, done, timeout_s: float) -> tuple[int, np.ndarray]:
+    """Screenshot ``page`` about every second until ``done(n_data_pixels, image)`` or timeout."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        page.wait_for_timeout(1000)
+        n, img = _data_pixels(page.screenshot())
+        if done(n, img) or time.monotonic() > deadline:
+            return n, img
+
+
 @pytest.fixture
 def served_run():
     web, grpc = _free_port(), _free_port()
@@ -99,19 +109,14 @@ def test_web_viewer_renders_the_run(served_run, tmp_path):
             page = ctx.new_page()
             page.goto("about:blank")
             blank, blank_img = _data_pixels(page.screenshot())
-            # the same viewer with no recording: its welcome screen
+            # the same viewer with no recording: its welcome screen, once it has booted
             page.goto(f"http://localhost:{web}/")
-            page.wait_for_timeout(4000)
+            welcome, welcome_img = _poll(page, lambda n, img: img.std() > 5.0, 90.0)
+            page.wait_for_timeout(1000)
             welcome, welcome_img = _data_pixels(page.screenshot())
             page.goto(url)
-            shown, img = 0, None
-            for _ in range(30):
-                page.wait_for_timeout(1000)
-                png = page.screenshot()
-                shown, img = _data_pixels(png)
-                if shown >= 300:
-                    break
-            (tmp_path / "viewer.png").write_bytes(png)
+            shown, img = _poll(page, lambda n, img: n >= 300, 120.0)
+            (tmp_path / "viewer.png").write_bytes(page.screenshot())
         finally:
             ctx.close()
     assert blank == 0 and float(blank_img.std()) < 1.0
