@@ -55,9 +55,11 @@ Optional diagnostics (logged when present, nothing to configure):
 
 ``control_step`` only keeps references to what it needs (a few microseconds);
 everything is sent in batches (``send_columns``) at ``finish``. When a viewer
-watches (``spawn``/``serve``), ``control_step`` also logs a light live frame
-(ABM, rope, wind arrow, prediction, commands) at most ``live_fps`` times per
-wall-clock second; those frames land on the same entities as the batched data.
+watches (``spawn``/``serve``, or ``live=True``), ``control_step`` also logs a
+light live frame (ABM, rope, estimate, wind arrow, prediction, commands,
+altitude) at most ``live_fps`` times per wall-clock second; those frames land
+on the same entities as the batched data. If a run fails before ``finish``,
+``close()`` removes the unfinished temporary file of ``save``.
 """
 
 from __future__ import annotations
