@@ -39,6 +39,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="print exactly one JSON object on stdout instead of the table")
     p.add_argument("--out", metavar="PATH", help="also write the JSON summary to PATH")
     p.add_argument("--plot", metavar="PATH", help="write a run summary figure (PNG/PDF/SVG)")
+    from magnus_mpc.viz.rerun_log import add_rerun_argument
+
+    add_rerun_argument(p)
     p.set_defaults(func=_main)
 
 
@@ -106,6 +109,7 @@ def summary_table(s: dict[str, Any]) -> str:
 
 def _main(args: argparse.Namespace) -> int:
     from magnus_mpc.control.baseline import BaselineController
+    from magnus_mpc.viz.rerun_log import rerun_logger_from_arg
     from sim.closed_loop import run
 
     controller = BaselineController()
@@ -120,7 +124,8 @@ def _main(args: argparse.Namespace) -> int:
         sc = load_scenario(args.scenario)
         if args.duration is not None:
             sc = sc.with_(duration_s=args.duration)
-        r = run(controller, scenario=sc, seed=args.seed,
+        logger = rerun_logger_from_arg(args.rerun)
+        r = run(controller, scenario=sc, seed=args.seed, logger=logger,
                 meta={"controller": args.controller})
         label = f"scenario {sc.name} (seed {r.meta['seed']}), {r.duration_s:g} s"
     else:
@@ -128,7 +133,9 @@ def _main(args: argparse.Namespace) -> int:
             raise ValueError("--seed needs --scenario (the study's world has no randomness)")
         args.duration = 600.0 if args.duration is None else args.duration
         args.wind_speed = 10.0 if args.wind_speed is None else args.wind_speed
+        logger = rerun_logger_from_arg(args.rerun, wind=(args.wind_speed, 0.0))
         r = run(controller, duration_s=args.duration, wind=(args.wind_speed, 0.0),
+                logger=logger,
                 meta={"controller": args.controller, "wind_speed_m_s": args.wind_speed})
         label = f"{args.duration:g} s, wind {args.wind_speed:g} m/s uniform"
     summary = run_summary(r)
@@ -146,4 +153,6 @@ def _main(args: argparse.Namespace) -> int:
         print(summary_table(summary))
         if args.plot:
             print(f"  figure written to {args.plot}")
+    if logger is not None:
+        logger.keep_alive()  # serve: keeps the web viewer up until Ctrl+C
     return 1 if r.terminated_early else 0
