@@ -1,0 +1,254 @@
+"""``magnus-mpc optimize``: optimize a periodic cycle, verify it by simulation, save and plot it.
+
+The verification replays the optimized controls open loop through
+``sim.plant`` (the exact model at 100 Hz, each control held over a step at
+its mid-step value) and reports the replayed power-only average and the
+closure error of the orbit. This module is the application face: it is the
+one place here that composes the cycle optimizer with the world (``sim``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import math
+import sys
+from typing import Any
+
+import numpy as np
+
+from magnus_mpc.cli import EXIT_FAILED, EXIT_OK, CliError
+from magnus_mpc.cycle import Cycle, CycleOptimizationError, formulation, optimize
+from magnus_mpc.cycle.formulations import CASES
+from magnus_mpc.model import Model
+from magnus_mpc.params import check_range
+from magnus_mpc.site import WindProfile
+
+__all__ = ["SPIN_SWEEP_RPM", "add_parser", "replay_cycle", "run"]
+
+#: The study's spin-limit sweep, rpm.
+SPIN_SWEEP_RPM: tuple[float, ...] = (25, 50, 75, 100, 125, 150, 175, 200)
+#: Largest relative disagreement between replayed and optimized Pavg accepted.
+REPLAY_TOL = 0.01
+
+
+def add_parser(sub: Any) -> None:
+    """Register the ``optimize`` sub-command."""
+    p = sub.add_parser("optimize", help="optimize a periodic cycle (spec section 6)",
+                       description=__doc__)
+    p.add_argument("--formulation", type=int, default=4, choices=sorted(CASES),
+                   help="formulation of the study (default 4)")
+    p.add_argument("--case", type=int, default=3, help="case of the formulation (default 3)")
+    p.add_argument("--spin-limit-rpm", type=float, default=None,
+                   help="limit |w_cyl| to R rpm")
+    p.add_argument("--wind-slope-deg", type=float, default=0.0,
+                   help="wind inclination, deg (+ = upward)")
+    p.add_argument("--wind-speed", type=float, default=10.0,
+                   help="wind speed (at z_ref for shear), m/s")
+    p.add_argument("--shear-alpha", type=float, default=None,
+                   help="power-law shear exponent (wind speed given at --z-ref)")
+    p.add_argument("--z-ref", type=float, default=10.0, help="shear reference height, m")
+    p.add_argument("--n-starts", type=int, default=3, help="number of generated starts")
+    p.add_argument("--seed", type=int, default=0, help="seed of the random starts")
+    p.add_argument("--intervals", type=int, default=None,
+                   help="collocation intervals per phase")
+    p.add_argument("--penalty-scale", type=float, default=1.0,
+                   help="multiplier on the rate-penalty weight lambda")
+    p.add_argument("--penalty-units", choices=("SI", "kN"), default="SI",
+                   help="force-rate unit of the penalty integrand (N/s or kN/s)")
+    p.add_argument("--warm-start", default=None, help="start from a saved cycle (.npz)")
+    p.add_argument("--best-effort", action="store_true",
+                   help="return the best iterate even if no start converged")
+    p.add_argument("--sweep", choices=("spin-limit",), default=None,
+                   help="run the study's spin-limit sweep on formulation 4-3")
+    p.add_argument("--out", default=None, help="write the cycle to this .npz (+ .json)")
+    p.add_argument("--plot", default=None, help="write the study-style figure here")
+    p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    p.add_argument("--quiet", action="store_true", help="no progress on stderr")
+    p.set_defaults(func=run)
+
+
+def _wind(args: argparse.Namespace) -> WindProfile:
+    check_range("--wind-speed", "value", args.wind_speed, 0.0, 60.0, lo_open=True)
+    if args.shear_alpha is None:
+        return WindProfile(speed_m_s=args.wind_speed, slope_deg=args.wind_slope_deg)
+    return WindProfile(speed_m_s=args.wind_speed, slope_deg=args.wind_slope_deg,
+                       kind="power", alpha=args.shear_alpha, z_ref_m=args.z_ref)
+
+
+def replay_cycle(cycle: Cycle, rate_hz: float = 100.0) -> dict[str, float]:
+    """Fly the cycle's controls open loop through ``sim.plant``; compare with the optimizer.
+
+    Returns ``replayed_average_power_W`` (W), ``replay_power_error_rel`` (relative
+    to the optimizer's Pavg), ``closure_error`` (|position(t_f) - position(0)|, m),
+    ``closure_error_velocity_m_s`` and ``replay_completed`` (1.0 if no terminal event).
+    """
+    from sim.plant import Plant, PlantConfig
+
+    model = Model(cycle.params, spin_sign_eps=cycle.metadata.get("spin_sign_eps", 0.1))
+    wind = WindProfile(**cycle.metadata["formulation"]["wind"])
+    plant = Plant(model, cycle.limits, PlantConfig(rate_hz=rate_hz,
+                                                   terminate_on_overload=False))
+    dt = plant.dt
+    x0, _ = cycle.at(0.0)
+
+    def u_of_t(t: float) -> np.ndarray:
+        return cycle.at(t + dt / 2.0)[1]
+
+    t, x, u = plant.replay(x0, u_of_t, cycle.cycle_time_s,
+                           lambda _t, xx: wind.velocity(float(xx[1])))
+    n = len(t) - 1
+    w0 = wind.velocity(x[:-1, 1])
+    w1 = wind.velocity(x[1:, 1])
+    p0 = model.outputs(x[:-1], u[:-1], w0)["P"]
+    p1 = model.outputs(x[1:], u[:-1], w1)["P"]
+    energy = float(np.sum(0.5 * (p0 + p1)) * dt)
+    pavg = energy / (n * dt)
+    xf = x[-1]
+    return {
+        "replayed_average_power_W": pavg,
+        "replay_power_error_rel": abs(pavg - cycle.average_power_W) / abs(cycle.average_power_W),
+        "closure_error": float(np.hypot(*(xf[:2] - x0[:2]))),
+        "closure_error_velocity_m_s": float(np.hypot(*(xf[2:] - x0[2:]))),
+        "replay_completed": float(abs(n * dt - cycle.cycle_time_s) < 2 * dt),
+    }
+
+
+def _summary(cycle: Cycle, replay: dict[str, float]) -> dict[str, Any]:
+    s = cycle.solver
+    return {
+        "formulation": cycle.metadata["formulation"]["name"],
+        "average_power_W": cycle.average_power_W,
+        "net_objective_W": cycle.net_objective_W,
+        "energy_J": cycle.energy_J,
+        "penalty_J": cycle.penalty_J,
+        "cycle_time_s": cycle.cycle_time_s,
+        "phase_durations_s": list(cycle.phase_durations_s),
+        "status": s["status"],
+        "accepted": s["accepted"],
+        "solve_time_s": s["solve_time_s"],
+        "total_solve_time_s": s["total_solve_time_s"],
+        "iterations": s["iterations"],
+        "n_starts": s["n_starts"],
+        **replay,
+    }
+
+
+def _progress(args: argparse.Namespace) -> Any:
+    if args.quiet:
+        return None
+    return lambda msg: print(msg, file=sys.stderr, flush=True)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the command; returns the exit code."""
+    if args.n_starts < 1:
+        raise ValueError(f"--n-starts = {args.n_starts} must be >= 1")
+    if args.spin_limit_rpm is not None and not args.spin_limit_rpm > 0:
+        raise ValueError(f"--spin-limit-rpm = {args.spin_limit_rpm} must be > 0 rpm")
+    wind = _wind(args)
+    if args.sweep == "spin-limit":
+        return _run_sweep(args, wind)
+    form = formulation(args.formulation, args.case, wind=wind,
+                       spin_limit_rpm=args.spin_limit_rpm, penalty_scale=args.penalty_scale,
+                       penalty_units=args.penalty_units, intervals_per_phase=args.intervals)
+    warm = Cycle.load(args.warm_start) if args.warm_start else None
+    try:
+        cycle = optimize(form, n_starts=args.n_starts, seed=args.seed, warm_start=warm,
+                         best_effort=args.best_effort, progress=_progress(args))
+    except CycleOptimizationError as exc:
+        raise CliError(f"{exc} (try --n-starts more, or --best-effort to inspect the iterate)",
+                       EXIT_FAILED) from None
+    replay = replay_cycle(cycle)
+    out = _summary(cycle, replay)
+    if args.out:
+        out["out"] = str(cycle.save(args.out))
+    if args.plot:
+        from magnus_mpc.viz.plots import plot_cycle
+
+        plot_cycle(cycle, args.plot)
+        out["plot"] = args.plot
+    if args.json:
+        print(json.dumps(out))
+    else:
+        print(f"formulation {out['formulation']}: {out['status']}"
+              f"{'' if out['accepted'] else ' (NOT converged: best effort)'}")
+        print(f"  average power (power-only) {cycle.average_power_W / 1e3:9.3f} kW")
+        print(f"  net objective              {cycle.net_objective_W / 1e3:9.3f} kW")
+        print(f"  energy per cycle           {cycle.energy_J / 1e6:9.3f} MJ")
+        print(f"  cycle time                 {cycle.cycle_time_s:9.2f} s  (phases "
+              + ", ".join(f"{lab} {d:.1f} s" for lab, d in
+                          zip(cycle.phase_labels, cycle.phase_durations_s, strict=True)) + ")")
+        print(f"  replayed average power     {replay['replayed_average_power_W'] / 1e3:9.3f} kW"
+              f"  ({100 * replay['replay_power_error_rel']:.2f} % off)")
+        print(f"  closure error              {replay['closure_error']:9.3f} m, "
+              f"{replay['closure_error_velocity_m_s']:.3f} m/s")
+    if not cycle.accepted:
+        return EXIT_FAILED
+    if replay["replay_power_error_rel"] > REPLAY_TOL:
+        print(f"magnus-mpc optimize: warning: replayed Pavg differs by "
+              f"{100 * replay['replay_power_error_rel']:.2f} % (> 1 %)", file=sys.stderr)
+        return EXIT_FAILED
+    return EXIT_OK
+
+
+def spin_limit_sweep(
+    rpm: tuple[float, ...] = SPIN_SWEEP_RPM, *, wind: WindProfile | None = None,
+    n_starts: int = 3, seed: int = 0, intervals: int | None = None, progress: Any = None,
+) -> list[Cycle]:
+    """Formulation 4-3 for each spin limit (ascending rpm), each warm-started from the last.
+
+    The previous limit's optimum is feasible for the next (looser) limit, so a
+    warm start from it cannot make the net objective fall unless the solver
+    fails; the first limit uses ``n_starts`` generated starts, later ones the
+    warm start plus ``n_starts - 1`` generated starts.
+    """
+    if list(rpm) != sorted(rpm):
+        raise ValueError(f"spin_limit_sweep: rpm = {rpm!r} must be ascending")
+    out: list[Cycle] = []
+    prev: Cycle | None = None
+    for r in rpm:
+        f = formulation(4, 3, wind=wind, spin_limit_rpm=r, intervals_per_phase=intervals)
+        cyc = optimize(f, n_starts=n_starts if prev is None else max(n_starts, 1), seed=seed,
+                       warm_start=prev, progress=progress)
+        out.append(cyc)
+        prev = cyc
+    return out
+
+
+def _run_sweep(args: argparse.Namespace, wind: WindProfile) -> int:
+    prog = _progress(args)
+    try:
+        cycles = spin_limit_sweep(wind=wind, n_starts=args.n_starts, seed=args.seed,
+                                  intervals=args.intervals, progress=prog)
+    except CycleOptimizationError as exc:
+        raise CliError(str(exc), EXIT_FAILED) from None
+    rows = []
+    for r, c in zip(SPIN_SWEEP_RPM, cycles, strict=True):
+        rows.append({"spin_limit_rpm": r, "average_power_W": c.average_power_W,
+                     "net_objective_W": c.net_objective_W, "cycle_time_s": c.cycle_time_s,
+                     "max_spin_rpm": float(np.max(np.abs(c.u[:, 1])) * 30 / math.pi),
+                     "status": c.solver["status"]})
+    nets = [row["net_objective_W"] for row in rows]
+    monotone = all(b >= a - 1e-6 * abs(a) for a, b in itertools.pairwise(nets))
+    best = nets[-1]
+    sat = next((row["spin_limit_rpm"] for row in rows
+                if row["net_objective_W"] >= best - 0.005 * abs(best)), None)
+    if args.plot:
+        from magnus_mpc.viz.plots import plot_spin_sweep
+
+        plot_spin_sweep([r["spin_limit_rpm"] for r in rows],
+                        [r["average_power_W"] for r in rows], nets, args.plot)
+    if args.json:
+        print(json.dumps({"rows": rows, "net_objective_non_decreasing": monotone,
+                          "saturation_rpm": sat}))
+    else:
+        print(f"{'rpm':>6} {'Pavg kW':>9} {'net kW':>9} {'t_f s':>7} {'max rpm':>8}  status")
+        for row in rows:
+            print(f"{row['spin_limit_rpm']:6.0f} {row['average_power_W'] / 1e3:9.3f} "
+                  f"{row['net_objective_W'] / 1e3:9.3f} {row['cycle_time_s']:7.1f} "
+                  f"{row['max_spin_rpm']:8.1f}  {row['status']}")
+        print(f"net objective non-decreasing: {monotone}; within 0.5 % of the loosest limit "
+              f"from {sat} rpm")
+    return EXIT_OK if monotone else EXIT_FAILED

@@ -1,0 +1,464 @@
+"""``optimize(formulation, params) -> Cycle``: initialization, multi-start, homotopy, IPOPT.
+
+No guess is needed from the caller. Each start is a generated closed loop
+(``LoopGuess``: a smooth ascent and a descent bulging to one side, with
+constant-per-phase controls); start 0 is a deterministic default scaled to the
+formulation's limits and wind, the others are drawn from a seeded
+``numpy.random.Generator``. Each start is solved through a homotopy on the
+rate-penalty weight (``homotopy`` factors, the last one 1 = the full
+problem), every stage warm-started from the previous one. The best accepted
+start (by net objective) is returned. A saved ``Cycle`` can seed the solve
+instead (``warm_start``), resampled onto the current mesh.
+
+Every IPOPT return status maps to accepted or rejected (``STATUS_ACCEPTED``);
+an accepted status must also pass a numeric check (finite values, constraint
+violation below ``CONSTRAINT_TOL``). If no start is accepted, ``optimize``
+raises ``CycleOptimizationError`` carrying the status and the best iterate,
+unless ``best_effort=True`` (then the best iterate is returned as a Cycle whose
+``accepted`` is False).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, replace
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from magnus_mpc.cycle.formulations import Formulation
+from magnus_mpc.cycle.reference import Cycle
+from magnus_mpc.cycle.transcription import Trajectory, Transcription
+from magnus_mpc.model import Model
+from magnus_mpc.params import SystemParams
+
+__all__ = [
+    "CONSTRAINT_TOL",
+    "STATUS_ACCEPTED",
+    "CycleOptimizationError",
+    "LoopGuess",
+    "SolverOptions",
+    "check_feasible_inputs",
+    "optimize",
+]
+
+#: IPOPT return statuses mapped to accepted; every other status is rejected.
+STATUS_ACCEPTED: frozenset[str] = frozenset({"Solve_Succeeded", "Solved_To_Acceptable_Level"})
+#: Largest scaled constraint violation an accepted solution may show.
+CONSTRAINT_TOL = 1e-6
+
+
+class CycleOptimizationError(RuntimeError):
+    """No start converged to an accepted optimum.
+
+    Attributes
+    ----------
+    status : str
+        IPOPT's return status of the best start (or a description).
+    best_iterate : Cycle or None
+        The best iterate found (not an optimum), for inspection.
+    """
+
+    def __init__(self, status: str, best_iterate: Cycle | None, message: str = "") -> None:
+        super().__init__(message or f"cycle optimization failed: IPOPT status {status}")
+        self.status = status
+        self.best_iterate = best_iterate
+
+
+@dataclass(frozen=True)
+class SolverOptions:
+    """IPOPT settings.
+
+    Attributes
+    ----------
+    max_iter : int
+        Iteration cap per stage.
+    tol : float
+        IPOPT's convergence tolerance (scaled problem).
+    linear_solver : str
+        IPOPT linear solver (``mumps`` ships with CasADi).
+    max_wall_time_s : float
+        Wall-time cap per stage, s.
+    print_level : int
+        IPOPT verbosity (0 = silent).
+    """
+
+    max_iter: int = 1500
+    tol: float = 1e-8
+    linear_solver: str = "mumps"
+    max_wall_time_s: float = 300.0
+    print_level: int = 0
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.max_iter, int) or self.max_iter < 1:
+            raise ValueError(f"SolverOptions.max_iter = {self.max_iter!r} must be an int >= 1")
+        if not (self.tol > 0):
+            raise ValueError(f"SolverOptions.tol = {self.tol!r} must be > 0")
+        if not (self.max_wall_time_s > 0):
+            raise ValueError(f"SolverOptions.max_wall_time_s = {self.max_wall_time_s!r} "
+                             "must be > 0 s")
+
+    def ipopt(self) -> dict[str, Any]:
+        """Options dict for ``casadi.nlpsol``."""
+        return {
+            "ipopt.max_iter": self.max_iter,
+            "ipopt.tol": self.tol,
+            "ipopt.linear_solver": self.linear_solver,
+            "ipopt.max_wall_time": self.max_wall_time_s,
+            "ipopt.print_level": self.print_level,
+            "ipopt.sb": "yes",
+            "print_time": False,
+        }
+
+
+@dataclass(frozen=True)
+class LoopGuess:
+    """A generated closed loop used as an initial guess (SI units).
+
+    The loop starts at ``anchor`` (its lowest point), rises by ``rise_m`` while
+    drifting ``drift_m`` downwind, then descends back to the anchor along a
+    path offset horizontally by ``bulge_m`` at mid-descent. Velocities vanish at
+    the loop's ends. Controls are constant per phase.
+    """
+
+    anchor: tuple[float, float]
+    rise_m: float
+    drift_m: float
+    bulge_m: float
+    t_ascend_s: float
+    t_descend_s: float
+    F_ascend_N: float
+    F_descend_N: float
+    w_ascend: float
+    w_descend: float
+    n_loops: int = 1
+
+
+def check_feasible_inputs(f: Formulation) -> None:
+    """Raise ``ValueError`` for limits that no cycle can meet (known before solving)."""
+    lim = f.limits
+    if f.boundary_position is None and lim.z_min >= lim.l_r_max:
+        raise ValueError(f"Limits.z_min = {lim.z_min!r} m is not below the rope length limit "
+                         f"l_r_max = {lim.l_r_max!r} m: no position is reachable")
+    if lim.w_cyl_max <= 0:
+        raise ValueError(f"Limits.w_cyl_max = {lim.w_cyl_max!r} rad/s must be > 0")
+
+
+# ----- guesses ----------------------------------------------------------------------------
+def _segments(f: Formulation, g: LoopGuess) -> tuple[np.ndarray, list[tuple[str, float, float]]]:
+    """Phase durations and the (kind, t_start, t_end) segments of the guess."""
+    segs: list[tuple[str, float, float]] = []
+    durations = []
+    t0 = 0.0
+    for ph in f.phases:
+        if ph.vz_sign != 0:
+            T = g.t_ascend_s if ph.vz_sign > 0 else g.t_descend_s
+            if f.horizon_s is not None:
+                # share the horizon among the phases in proportion to the guess
+                tot = sum((g.t_ascend_s if p.vz_sign > 0 else g.t_descend_s) for p in f.phases)
+                T = f.horizon_s * T / tot
+            T = float(np.clip(T, ph.min_duration_s, ph.max_duration_s))
+            segs.append(("A" if ph.vz_sign > 0 else "D", t0, t0 + T))
+        else:
+            T = f.horizon_s if (f.horizon_s is not None and f.n_phases == 1) else (
+                g.n_loops * (g.t_ascend_s + g.t_descend_s))
+            T = float(np.clip(T, ph.min_duration_s, ph.max_duration_s))
+            per = T / g.n_loops
+            fa = g.t_ascend_s / (g.t_ascend_s + g.t_descend_s)
+            for i in range(g.n_loops):
+                a = t0 + i * per
+                segs.append(("A", a, a + fa * per))
+                segs.append(("D", a + fa * per, a + per))
+        durations.append(T)
+        t0 += T
+    return np.array(durations), segs
+
+
+def _guess_state(g: LoopGuess, segs: list[tuple[str, float, float]]) -> Callable[[float],
+                                                                                  np.ndarray]:
+    ax, az = g.anchor
+
+    def s_of_t(t: float) -> np.ndarray:
+        i = next((i for i, seg in enumerate(segs) if t <= seg[2] + 1e-12), len(segs) - 1)
+        kind, a, b = segs[i]
+        T = b - a
+        s = min(max((t - a) / T, 0.0), 1.0)
+        c = (1.0 - math.cos(math.pi * s)) / 2.0
+        cd = math.pi * math.sin(math.pi * s) / 2.0 / T
+        if kind == "A":
+            x = ax + g.drift_m * c
+            z = az + g.rise_m * c
+            vx, vz = g.drift_m * cd, g.rise_m * cd
+            F, w = g.F_ascend_N, g.w_ascend
+        else:
+            x = ax + g.drift_m * (1 - c) + g.bulge_m * math.sin(math.pi * s)
+            z = az + g.rise_m * (1 - c)
+            vx = -g.drift_m * cd + g.bulge_m * math.pi * math.cos(math.pi * s) / T
+            vz = -g.rise_m * cd
+            F, w = g.F_descend_N, g.w_descend
+        return np.array([x, z, vx, vz, F, w])
+
+    return s_of_t
+
+
+def default_guess(f: Formulation, rng: np.random.Generator | None = None) -> LoopGuess:
+    """The deterministic start (``rng`` None) or a random one drawn from ``rng``."""
+    lim = f.limits
+    v = f.wind.speed_m_s
+    w_max = lim.w_cyl_max if math.isfinite(lim.w_cyl_max) else math.inf
+    F_a = min(0.6 * lim.F_r_max * min(1.0, (v / 10.0) ** 2), 0.9 * lim.F_r_max)
+    w_a = min(15.0 * v / 10.0, 0.8 * w_max)
+    w_d = min(3.0 * v / 10.0, 0.5 * w_max)
+    F_d = min(3000.0, 0.1 * lim.F_r_max)
+    L = lim.l_r_max
+    if f.boundary_position is None:
+        if rng is None:
+            xa, z0, zr, bulge, ta, td = 0.7 * L, 0.25 * L, 0.4 * L, 0.0, 60.0, 30.0
+        else:
+            xa = rng.uniform(0.35, 0.8) * L
+            z0 = max(rng.uniform(0.08, 0.35) * L, lim.z_min + 5.0)
+            top = math.sqrt(max((0.95 * L) ** 2 - xa**2, (z0 + 10.0) ** 2))
+            zr = rng.uniform(0.4, 1.0) * (top - z0)
+            bulge = rng.uniform(-0.1, 0.1) * L
+            ta, td = rng.uniform(25.0, 80.0), rng.uniform(12.0, 45.0)
+        return LoopGuess((xa, z0), zr, 0.0, bulge, ta, td, F_a, F_d, w_a, w_d)
+    ax, az = f.boundary_position
+    n_loops = 1
+    if f.phases[0].vz_sign == 0:
+        n_loops = 3 if rng is None else int(rng.integers(1, 7))
+    if rng is None:
+        rise, drift, bulge = 0.25 * L, 0.25 * L, -0.05 * L
+        ta, td = (40.0, 25.0) if f.horizon_s is None else (60.0, 40.0)
+    else:
+        rise = rng.uniform(0.05, 0.45) * L / n_loops ** 0.5
+        drift = rng.uniform(0.0, 1.0) * rise
+        bulge = rng.uniform(-0.1, 0.05) * L / n_loops ** 0.5
+        ta, td = rng.uniform(5.0, 80.0), rng.uniform(4.0, 50.0)
+    return LoopGuess((ax, az), rise, drift, bulge, ta, td, F_a, F_d, w_a, w_d, n_loops)
+
+
+def guess_trajectory(tr: Transcription, g: LoopGuess) -> Trajectory:
+    """Sample a ``LoopGuess`` on the transcription's mesh."""
+    durations, segs = _segments(tr.f, g)
+    return tr.trajectory_from_dense(durations, _guess_state(g, segs))
+
+
+def trajectory_from_cycle(tr: Transcription, cycle: Cycle) -> Trajectory:
+    """Resample a saved cycle onto the transcription's mesh (phases matched by position)."""
+    if len(cycle.phase_durations_s) != tr.f.n_phases:
+        raise ValueError(f"warm_start cycle has {len(cycle.phase_durations_s)} phases; the "
+                         f"formulation has {tr.f.n_phases}")
+    dur = np.array(cycle.phase_durations_s, float)
+    for i, ph in enumerate(tr.f.phases):
+        dur[i] = np.clip(dur[i], ph.min_duration_s, ph.max_duration_s)
+
+    def s_of_t(t: float) -> np.ndarray:
+        x, u = cycle.at(min(t, cycle.cycle_time_s * (1 - 1e-12)))
+        return np.concatenate([x, u])
+
+    return tr.trajectory_from_dense(dur, s_of_t)
+
+
+# ----- solving ----------------------------------------------------------------------------
+@dataclass
+class _StartResult:
+    index: int
+    status: str
+    accepted: bool
+    iterations: int
+    solve_time_s: float
+    w: np.ndarray
+    net: float
+    pavg: float
+    violation: float
+    stages: list[str]
+
+
+def _solver(tr: Transcription, opts: SolverOptions) -> Any:
+    return ca.nlpsol("cycle", "ipopt", {"x": tr.w, "f": tr.J, "g": tr.g, "p": tr.p},
+                     opts.ipopt())
+
+
+def _violation(tr: Transcription, gfun: Any, w: np.ndarray) -> float:
+    gv = np.asarray(gfun(w)).ravel()
+    v = np.maximum(tr.lbg - gv, 0.0) + np.maximum(gv - tr.ubg, 0.0)
+    vb = np.maximum(tr.lbw - w, 0.0) + np.maximum(w - tr.ubw, 0.0)
+    return float(max(v.max(initial=0.0), vb.max(initial=0.0)))
+
+
+def _net_and_pavg(tr: Transcription, w: np.ndarray) -> tuple[float, float, float, float, float]:
+    E, R, T = (float(v) for v in tr.metrics(w))
+    return (E - R) / T, E / T, E, R, T
+
+
+def optimize(
+    formulation: Formulation,
+    params: SystemParams | None = None,
+    *,
+    n_starts: int = 3,
+    seed: int | np.random.Generator = 0,
+    warm_start: Cycle | None = None,
+    homotopy: tuple[float, ...] = (1.0,),
+    best_effort: bool = False,
+    options: SolverOptions | None = None,
+    progress: Callable[[str], None] | None = None,
+    spin_sign_eps: float | None = None,
+) -> Cycle:
+    """Optimize a periodic cycle.
+
+    Parameters
+    ----------
+    formulation
+        The problem (see ``formulations.formulation``).
+    params
+        Machine parameters (default: the study's).
+    n_starts
+        Number of generated starts (>= 1); ignored when ``warm_start`` is given
+        (then one start from it, plus ``n_starts - 1`` generated ones if > 1 —
+        see ``warm_only``).
+    seed
+        Seed or generator of the random starts (start 0 is deterministic).
+    warm_start
+        A previous ``Cycle`` (e.g. loaded from disk) to start from; it is the
+        first start, generated starts follow only if ``n_starts > 1``.
+    homotopy
+        Rate-penalty factors of the stages of each start, ending with 1.0
+        (e.g. ``(10.0, 1.0)``: a heavily smoothed problem first).
+    best_effort
+        Return the best iterate (``accepted`` False) instead of raising.
+    options
+        IPOPT settings.
+    progress
+        Called with one-line messages (start, stage, result).
+    spin_sign_eps
+        Width of the smooth spin sign, rad/s (default: the model's).
+
+    Returns
+    -------
+    Cycle
+        The best accepted solution.
+
+    Raises
+    ------
+    ValueError
+        Bad input or limits that cannot be met (before solving).
+    CycleOptimizationError
+        No start accepted (and not ``best_effort``).
+    """
+    if not isinstance(n_starts, int) or isinstance(n_starts, bool) or n_starts < 1:
+        raise ValueError(f"optimize: n_starts = {n_starts!r} must be an integer >= 1")
+    if not homotopy or homotopy[-1] != 1.0 or any(not (h >= 0) for h in homotopy):
+        raise ValueError(f"optimize: homotopy = {homotopy!r} must be non-negative factors "
+                         "ending with 1.0")
+    check_feasible_inputs(formulation)
+    params = params if params is not None else SystemParams()
+    model = Model(params) if spin_sign_eps is None else Model(params, spin_sign_eps=spin_sign_eps)
+    opts = options if options is not None else SolverOptions()
+    say = progress if progress is not None else (lambda _m: None)
+    rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
+
+    t_build = time.perf_counter()
+    tr = Transcription(formulation, model)
+    solver = _solver(tr, opts)
+    gfun = ca.Function("g", [tr.w, tr.p], [tr.g])
+    build_s = time.perf_counter() - t_build
+
+    starts: list[tuple[str, Trajectory]] = []
+    if warm_start is not None:
+        starts.append(("warm start", trajectory_from_cycle(tr, warm_start)))
+    n_gen = n_starts if warm_start is None else n_starts - 1
+    for i in range(n_gen):
+        g = default_guess(formulation, None if i == 0 else rng)
+        starts.append((f"generated loop {i}", guess_trajectory(tr, g)))
+
+    results: list[_StartResult] = []
+    for i, (label, traj) in enumerate(starts):
+        w = tr.pack(traj)
+        t0 = time.perf_counter()
+        iters = 0
+        status = "not run"
+        stages = []
+        for k, fac in enumerate(homotopy):
+            say(f"[{formulation.name}] start {i + 1}/{len(starts)} ({label}), homotopy stage "
+                f"{k + 1}/{len(homotopy)} (penalty x{fac:g})")
+            sol = solver(x0=w, lbx=tr.lbw, ubx=tr.ubw, lbg=tr.lbg, ubg=tr.ubg, p=fac)
+            st = solver.stats()
+            status = str(st["return_status"])
+            iters += int(st.get("iter_count", 0))
+            stages.append(status)
+            w = np.asarray(sol["x"]).ravel()
+            if status not in STATUS_ACCEPTED and k < len(homotopy) - 1:
+                continue  # later stages may still recover
+        elapsed = time.perf_counter() - t0
+        finite = bool(np.all(np.isfinite(w)))
+        viol = _violation(tr, lambda v: gfun(v, 1.0), w) if finite else math.inf
+        net, pavg = (_net_and_pavg(tr, w)[:2]) if finite else (-math.inf, -math.inf)
+        ok = status in STATUS_ACCEPTED and finite and viol <= CONSTRAINT_TOL \
+            and math.isfinite(net)
+        results.append(_StartResult(i, status, ok, iters, elapsed, w, net, pavg, viol, stages))
+        say(f"[{formulation.name}] start {i + 1}/{len(starts)}: {status}"
+            f"{'' if ok else ' (rejected)'}, {iters} iterations, {elapsed:.2f} s, "
+            f"Pavg {pavg / 1e3:.2f} kW, net {net / 1e3:.2f} kW")
+
+    accepted = [r for r in results if r.accepted]
+    pool = accepted if accepted else [r for r in results if np.all(np.isfinite(r.w))]
+    if not pool:
+        raise CycleOptimizationError(results[0].status, None,
+                                     "cycle optimization failed: no finite iterate")
+    best = max(pool, key=lambda r: (r.net if math.isfinite(r.net) else -math.inf,
+                                    -r.violation))
+    summary = {
+        "status": best.status,
+        "accepted": best.accepted,
+        "iterations": best.iterations,
+        "solve_time_s": best.solve_time_s,
+        "total_solve_time_s": float(sum(r.solve_time_s for r in results)),
+        "build_time_s": build_s,
+        "n_starts": len(results),
+        "n_accepted": len(accepted),
+        "best_start": best.index,
+        "constraint_violation": best.violation,
+        "homotopy": list(homotopy),
+        "linear_solver": opts.linear_solver,
+        "starts": [
+            {"index": r.index, "label": starts[r.index][0], "status": r.status,
+             "accepted": r.accepted, "iterations": r.iterations,
+             "solve_time_s": r.solve_time_s,
+             "average_power_W": r.pavg if math.isfinite(r.pavg) else None,
+             "net_objective_W": r.net if math.isfinite(r.net) else None,
+             "stages": r.stages}
+            for r in results
+        ],
+    }
+    cycle = build_cycle(tr, best.w, summary)
+    if not best.accepted and not best_effort:
+        raise CycleOptimizationError(best.status, cycle)
+    return cycle
+
+
+def build_cycle(tr: Transcription, w: np.ndarray, solver_summary: dict[str, Any]) -> Cycle:
+    """Assemble a ``Cycle`` from an NLP solution vector."""
+    traj = tr.unpack(w)
+    t, s, ph = tr.times(traj)
+    _, _, E, R, T = _net_and_pavg(tr, w)
+    y = tr.model.outputs(s[:, :4], s[:, 4:6], tr.f.wind.velocity(s[:, 1]), smooth=True)
+    meta = {
+        "params": tr.model.params.to_dict(),
+        "formulation": tr.f.describe(),
+        "spin_sign_eps": tr.model.spin_sign_eps,
+    }
+    return Cycle(
+        t=t, x=s[:, :4].copy(), u=s[:, 4:6].copy(), phase=ph.astype(int),
+        phase_labels=tuple(p.label for p in tr.f.phases),
+        phase_durations_s=tuple(float(d) for d in traj.durations), P=np.asarray(y["P"]),
+        interval_tau=tr.tau.copy(), average_power_W=E / T, net_objective_W=(E - R) / T,
+        energy_J=E, penalty_J=R, solver=solver_summary, metadata=meta,
+    )
+
+
+def sweep_formulation(base: Formulation, **changes: Any) -> Formulation:
+    """``dataclasses.replace`` on a formulation (helper for sweeps)."""
+    return replace(base, **changes)

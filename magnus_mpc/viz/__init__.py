@@ -1,0 +1,1 @@
+"""Figures (matplotlib) of cycles and runs."""
