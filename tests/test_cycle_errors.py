@@ -1,0 +1,104 @@
+"""Bad input and failed solves: clear errors, statuses the caller can act on."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+
+import magnus_mpc.cli as cli
+from magnus_mpc.cycle import (
+    STATUS_ACCEPTED,
+    Cycle,
+    CycleOptimizationError,
+    Formulation,
+    Phase,
+    RatePenalty,
+    SolverOptions,
+    formulation,
+    optimize,
+)
+from magnus_mpc.params import Limits
+from magnus_mpc.site import WindProfile
+
+
+def test_unreachable_altitude_is_rejected_before_solving():
+    with pytest.raises(ValueError, match="z_min"):
+        formulation(4, 3, limits=Limits(z_min=900.0, l_r_max=800.0))
+    # a fixed boundary position below z_min (formulations 1-3)
+    with pytest.raises(ValueError, match="boundary_position"):
+        formulation(3, 1, limits=Limits(z_min=50.0))
+
+
+def test_bad_numbers_are_rejected():
+    with pytest.raises(ValueError, match="spin_limit_rpm"):
+        formulation(4, 3, spin_limit_rpm=0.0)
+    with pytest.raises(ValueError, match="speed_m_s"):
+        WindProfile(speed_m_s=0.0)
+    with pytest.raises(ValueError, match="case"):
+        formulation(4, 4)
+    with pytest.raises(ValueError, match="formulation number"):
+        formulation(5, 1)
+    with pytest.raises(ValueError, match=r"RatePenalty\.weight"):
+        RatePenalty(weight=-1.0)
+    with pytest.raises(ValueError, match="units"):
+        RatePenalty(units="lbf")
+    with pytest.raises(ValueError, match="vz_sign"):
+        Phase("A", 2)
+    with pytest.raises(ValueError, match="horizon_s"):
+        Formulation("x", (Phase("A", 1, 1.0, 10.0),), objective="energy", horizon_s=300.0)
+    with pytest.raises(ValueError, match="n_starts"):
+        optimize(formulation(4, 3), n_starts=0)
+    with pytest.raises(ValueError, match="homotopy"):
+        optimize(formulation(4, 3), homotopy=(1.0, 0.5))
+
+
+def test_iteration_cap_raises_with_status_and_iterate():
+    with pytest.raises(CycleOptimizationError) as exc:
+        optimize(formulation(4, 3), n_starts=1, options=SolverOptions(max_iter=5))
+    err = exc.value
+    assert err.status == "Maximum_Iterations_Exceeded"
+    assert err.status not in STATUS_ACCEPTED
+    assert isinstance(err.best_iterate, Cycle)
+    assert not err.best_iterate.accepted
+    cyc = optimize(formulation(4, 3), n_starts=1, options=SolverOptions(max_iter=5),
+                   best_effort=True)
+    assert not cyc.accepted and cyc.solver["status"] == "Maximum_Iterations_Exceeded"
+
+
+def test_infeasible_limits_give_rejected_status():
+    """A rope too weak to hold the ABM's net lift against any useful cycle: v_r can never reach
+    the reel-out it needs while z >= z_min and the reel-in bound is tiny."""
+    lim = Limits(v_r_min=-0.01, v_r_max=0.01, F_r_max=100.0)
+    with pytest.raises(CycleOptimizationError) as exc:
+        optimize(formulation(4, 3, limits=lim), n_starts=1,
+                 options=SolverOptions(max_iter=300))
+    assert exc.value.status not in STATUS_ACCEPTED
+
+
+def _cli(monkeypatch, capsys, *argv):
+    monkeypatch.setattr(cli, "COMMANDS", ("optimize",))
+    code = cli.main(["optimize", *argv])
+    return code, capsys.readouterr()
+
+
+def test_cli_json(monkeypatch, capsys, tmp_path):
+    code, out = _cli(monkeypatch, capsys, "--formulation", "4", "--case", "3", "--n-starts",
+                     "1", "--json", "--out", str(tmp_path / "c.npz"))
+    assert code == 0
+    data = json.loads(out.out.strip().splitlines()[-1])
+    for k in ("average_power_W", "net_objective_W", "energy_J", "cycle_time_s", "status",
+              "solve_time_s", "iterations", "closure_error", "replayed_average_power_W"):
+        assert k in data
+    assert data["status"] == "Solve_Succeeded"
+    assert math.isclose(data["replayed_average_power_W"], data["average_power_W"], rel_tol=0.01)
+    assert "start 1/1" in out.err  # progress on stderr
+    assert (tmp_path / "c.npz").exists()
+
+
+def test_cli_bad_input_exit_2(monkeypatch, capsys):
+    code, out = _cli(monkeypatch, capsys, "--spin-limit-rpm", "0")
+    assert code == 2 and "spin-limit-rpm" in out.err
+    code, out = _cli(monkeypatch, capsys, "--wind-speed", "-3")
+    assert code == 2 and "wind-speed" in out.err
