@@ -21,14 +21,13 @@ import numpy as np
 from magnus_mpc.cli import EXIT_FAILED, EXIT_OK, CliError
 from magnus_mpc.cycle import Cycle, CycleOptimizationError, formulation, optimize
 from magnus_mpc.cycle.formulations import CASES
+from magnus_mpc.cycle.solve import SPIN_SWEEP_RPM, spin_limit_sweep
 from magnus_mpc.model import Model
 from magnus_mpc.params import check_range
 from magnus_mpc.site import WindProfile
 
-__all__ = ["SPIN_SWEEP_RPM", "add_parser", "replay_cycle", "run"]
+__all__ = ["add_parser", "replay_cycle", "run"]
 
-#: The study's spin-limit sweep, rpm.
-SPIN_SWEEP_RPM: tuple[float, ...] = (25, 50, 75, 100, 125, 150, 175, 200)
 #: Largest relative disagreement between replayed and optimized Pavg accepted.
 REPLAY_TOL = 0.01
 
@@ -191,30 +190,6 @@ def run(args: argparse.Namespace) -> int:
               f"{100 * replay['replay_power_error_rel']:.2f} % (> 1 %)", file=sys.stderr)
         return EXIT_FAILED
     return EXIT_OK
-
-
-def spin_limit_sweep(
-    rpm: tuple[float, ...] = SPIN_SWEEP_RPM, *, wind: WindProfile | None = None,
-    n_starts: int = 3, seed: int = 0, intervals: int | None = None, progress: Any = None,
-) -> list[Cycle]:
-    """Formulation 4-3 for each spin limit (ascending rpm), each warm-started from the last.
-
-    The previous limit's optimum is feasible for the next (looser) limit, so a
-    warm start from it cannot make the net objective fall unless the solver
-    fails; the first limit uses ``n_starts`` generated starts, later ones the
-    warm start plus ``n_starts - 1`` generated starts.
-    """
-    if list(rpm) != sorted(rpm):
-        raise ValueError(f"spin_limit_sweep: rpm = {rpm!r} must be ascending")
-    out: list[Cycle] = []
-    prev: Cycle | None = None
-    for r in rpm:
-        f = formulation(4, 3, wind=wind, spin_limit_rpm=r, intervals_per_phase=intervals)
-        cyc = optimize(f, n_starts=n_starts if prev is None else max(n_starts, 1), seed=seed,
-                       warm_start=prev, progress=progress)
-        out.append(cyc)
-        prev = cyc
-    return out
 
 
 def _run_sweep(args: argparse.Namespace, wind: WindProfile) -> int:

@@ -29,22 +29,27 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
-from magnus_mpc.cycle.formulations import Formulation
+from magnus_mpc.cycle.formulations import Formulation, formulation
 from magnus_mpc.cycle.reference import Cycle
 from magnus_mpc.cycle.transcription import Trajectory, Transcription
 from magnus_mpc.model import Model
 from magnus_mpc.params import SystemParams
+from magnus_mpc.site import WindProfile
 
 __all__ = [
     "CONSTRAINT_TOL",
+    "SPIN_SWEEP_RPM",
     "STATUS_ACCEPTED",
     "CycleOptimizationError",
     "LoopGuess",
     "SolverOptions",
     "check_feasible_inputs",
     "optimize",
+    "spin_limit_sweep",
 ]
 
+#: The study's spin-limit sweep, rpm.
+SPIN_SWEEP_RPM: tuple[float, ...] = (25, 50, 75, 100, 125, 150, 175, 200)
 #: IPOPT return statuses mapped to accepted; every other status is rejected.
 STATUS_ACCEPTED: frozenset[str] = frozenset({"Solve_Succeeded", "Solved_To_Acceptable_Level"})
 #: Largest scaled constraint violation an accepted solution may show.
@@ -204,8 +209,18 @@ def _guess_state(g: LoopGuess, segs: list[tuple[str, float, float]]) -> Callable
     return s_of_t
 
 
-def default_guess(f: Formulation, rng: np.random.Generator | None = None) -> LoopGuess:
-    """The deterministic start (``rng`` None) or a random one drawn from ``rng``."""
+#: Loops per generated start when a free phase fills a fixed horizon (formulation 1).
+LOOP_SCHEDULE: tuple[int, ...] = (3, 6, 2, 8, 4, 1, 5, 7)
+
+
+def default_guess(
+    f: Formulation, rng: np.random.Generator | None = None, start_index: int = 0
+) -> LoopGuess:
+    """The deterministic start (``rng`` None) or a random one drawn from ``rng``.
+
+    Where one free phase fills a fixed horizon, start ``i`` makes
+    ``LOOP_SCHEDULE[i % 8]`` loops, so a multi-start explores many-loop optima.
+    """
     lim = f.limits
     v = f.wind.speed_m_s
     w_max = lim.w_cyl_max if math.isfinite(lim.w_cyl_max) else math.inf
@@ -228,7 +243,7 @@ def default_guess(f: Formulation, rng: np.random.Generator | None = None) -> Loo
     ax, az = f.boundary_position
     n_loops = 1
     if f.phases[0].vz_sign == 0:
-        n_loops = 3 if rng is None else int(rng.integers(1, 7))
+        n_loops = LOOP_SCHEDULE[start_index % len(LOOP_SCHEDULE)]
     if rng is None:
         rise, drift, bulge = 0.25 * L, 0.25 * L, -0.05 * L
         ta, td = (40.0, 25.0) if f.horizon_s is None else (60.0, 40.0)
@@ -371,7 +386,7 @@ def optimize(
         starts.append(("warm start", trajectory_from_cycle(tr, warm_start)))
     n_gen = n_starts if warm_start is None else n_starts - 1
     for i in range(n_gen):
-        g = default_guess(formulation, None if i == 0 else rng)
+        g = default_guess(formulation, None if i == 0 else rng, i)
         starts.append((f"generated loop {i}", guess_trajectory(tr, g)))
 
     results: list[_StartResult] = []
@@ -457,6 +472,37 @@ def build_cycle(tr: Transcription, w: np.ndarray, solver_summary: dict[str, Any]
         interval_tau=tr.tau.copy(), average_power_W=E / T, net_objective_W=(E - R) / T,
         energy_J=E, penalty_J=R, solver=solver_summary, metadata=meta,
     )
+
+
+def spin_limit_sweep(
+    rpm: tuple[float, ...] = SPIN_SWEEP_RPM, *, wind: WindProfile | None = None,
+    n_starts: int = 3, seed: int = 0, intervals: int | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> list[Cycle]:
+    """Formulation 4-3 for each spin limit (ascending rpm), each warm-started from the last.
+
+    The previous limit's optimum is feasible for the next (looser) limit, so a
+    warm start from it cannot make the net objective fall unless the solver
+    fails; the first limit uses ``n_starts`` generated starts, later ones the
+    warm start plus ``n_starts - 1`` generated starts. Should the net
+    objective still fall below the previous limit's (a local optimum), the
+    limit is solved again with twice the starts and another seed, and the
+    better result kept; callers should still check monotonicity.
+    """
+    if list(rpm) != sorted(rpm):
+        raise ValueError(f"spin_limit_sweep: rpm = {rpm!r} must be ascending")
+    out: list[Cycle] = []
+    prev: Cycle | None = None
+    for r in rpm:
+        f = formulation(4, 3, wind=wind, spin_limit_rpm=r, intervals_per_phase=intervals)
+        cyc = optimize(f, n_starts=n_starts, seed=seed, warm_start=prev, progress=progress)
+        if prev is not None and cyc.net_objective_W < prev.net_objective_W:
+            again = optimize(f, n_starts=2 * n_starts, seed=seed + 1, warm_start=prev,
+                             progress=progress)
+            cyc = again if again.net_objective_W > cyc.net_objective_W else cyc
+        out.append(cyc)
+        prev = cyc
+    return out
 
 
 def sweep_formulation(base: Formulation, **changes: Any) -> Formulation:
