@@ -290,6 +290,7 @@ class _StartResult:
     pavg: float
     violation: float
     stages: list[str]
+    timing: dict[str, float]
 
 
 def _solver(tr: Transcription, opts: SolverOptions) -> Any:
@@ -396,6 +397,7 @@ def optimize(
         iters = 0
         status = "not run"
         stages = []
+        timing: dict[str, float] = {}
         for k, fac in enumerate(homotopy):
             say(f"[{formulation.name}] start {i + 1}/{len(starts)} ({label}), homotopy stage "
                 f"{k + 1}/{len(homotopy)} (penalty x{fac:g})")
@@ -404,6 +406,9 @@ def optimize(
             status = str(st["return_status"])
             iters += int(st.get("iter_count", 0))
             stages.append(status)
+            for key, val in st.items():
+                if key.startswith("t_wall_") and isinstance(val, float):
+                    timing[key[7:]] = timing.get(key[7:], 0.0) + val
             w = np.asarray(sol["x"]).ravel()
             if status not in STATUS_ACCEPTED and k < len(homotopy) - 1:
                 continue  # later stages may still recover
@@ -413,7 +418,8 @@ def optimize(
         net, pavg = (_net_and_pavg(tr, w)[:2]) if finite else (-math.inf, -math.inf)
         ok = status in STATUS_ACCEPTED and finite and viol <= CONSTRAINT_TOL \
             and math.isfinite(net)
-        results.append(_StartResult(i, status, ok, iters, elapsed, w, net, pavg, viol, stages))
+        results.append(_StartResult(i, status, ok, iters, elapsed, w, net, pavg, viol, stages,
+                                    timing))
         say(f"[{formulation.name}] start {i + 1}/{len(starts)}: {status}"
             f"{'' if ok else ' (rejected)'}, {iters} iterations, {elapsed:.2f} s, "
             f"Pavg {pavg / 1e3:.2f} kW, net {net / 1e3:.2f} kW")
@@ -436,6 +442,7 @@ def optimize(
         "n_accepted": len(accepted),
         "best_start": best.index,
         "constraint_violation": best.violation,
+        "timing_s": best.timing,
         "homotopy": list(homotopy),
         "linear_solver": opts.linear_solver,
         "starts": [
