@@ -10,9 +10,10 @@ from magnus_mpc.cycle import formulation, optimize
 from magnus_mpc.model import Model
 from magnus_mpc.params import SystemParams
 
-# Pinned values of this optimizer (default mesh, one generated start), W.
+# Pinned values of this optimizer (default mesh: search on 30, refine on 60 intervals per
+# phase; one generated start), W.
 # The study quotes 91.45 / 93.23 / 89.12 kW; an independent re-solve 96.5 / 100.7 / 91.9 kW.
-PINNED_PAVG_W = {1: 96326.0, 2: 100634.0, 3: 91618.0}
+PINNED_PAVG_W = {1: 96329.0, 2: 100991.0, 3: 92195.0}
 STUDY_PAVG_W = {1: 91450.0, 2: 93230.0, 3: 89120.0}
 
 
@@ -86,8 +87,18 @@ def test_replay_through_plant_agrees(solved):
     assert rep["closure_error"] < 5.0
 
 
-def test_other_params_change_the_cycle():
-    """The optimizer uses the caller's params: a heavier ABM produces less."""
-    heavy = optimize(formulation(4, 3), SystemParams(m_abm=300.0), n_starts=1)
-    assert heavy.params.m_abm == 300.0
-    assert heavy.average_power_W < PINNED_PAVG_W[3] * 0.995
+def test_other_params_are_the_ones_optimized():
+    """The cycle obeys the caller's model (a 300 kg ABM), not the default one."""
+    heavy_p = SystemParams(m_abm=300.0)
+    heavy = optimize(formulation(4, 3), heavy_p, n_starts=1)
+    assert heavy.accepted and heavy.params.m_abm == 300.0
+    d = heavy.degree
+    idx = np.array([i for i in range(len(heavy.t) - 1) if i % d != 0])
+    h = 1e-5
+    fd = (heavy.at(heavy.t[idx] + h)[0] - heavy.at(heavy.t[idx] - h)[0]) / (2 * h)
+    x, u = heavy.x[idx], heavy.u[idx]
+    err_heavy = np.abs(fd - Model(heavy_p).xdot(x, u, smooth=True)).max()
+    err_default = np.abs(fd - Model().xdot(x, u, smooth=True)).max()
+    assert err_heavy < 1e-3
+    assert err_default > 1.0
+    assert abs(heavy.average_power_W - PINNED_PAVG_W[3]) > 0.005 * PINNED_PAVG_W[3]

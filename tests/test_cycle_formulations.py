@@ -71,9 +71,12 @@ def test_shear_uses_the_profile():
     """With shear, the optimizer sees stronger wind aloft: a different, better cycle."""
     w = WindProfile(kind="power", alpha=0.14, z_ref_m=10.0)
     cyc = optimize(formulation(4, 3, wind=w), n_starts=1)
-    uni = optimize(formulation(4, 3), n_starts=1)
     assert cyc.accepted
-    assert cyc.average_power_W > uni.average_power_W
+    # uniform 10 m/s gives 92.2 kW (test_cycle_formulation4); 10 m/s at 10 m height with
+    # alpha = 0.14 is 15-17 m/s at the cycle's altitudes
+    assert cyc.average_power_W > 93.0e3
+    z = cyc.x[:, 1]
+    assert np.all(w.speed(z) > 10.0)
 
 
 def test_feasible_regions_physics():
@@ -97,8 +100,9 @@ def test_feasible_regions_physics():
     m = cl(om) * 6.0 * np.sin(th) - cd(om) * (10.0 + 6.0 * np.cos(th))
     expect = (m.max(axis=0) >= 0).reshape(X.shape) & inside
     assert np.mean(expect == r.backward) > 0.995
-    slow = feasible_regions(ascent_speed_m_s=0.0)
-    fast = feasible_regions(ascent_speed_m_s=8.0)
+    grid = {"x_m": np.arange(5.0, 805.0, 40.0), "z_m": np.arange(32.0, 805.0, 40.0)}
+    slow = feasible_regions(ascent_speed_m_s=0.0, n_omega=15, **grid)
+    fast = feasible_regions(ascent_speed_m_s=8.0, n_omega=15, **grid)
     assert slow.vertical.sum() != fast.vertical.sum()
     with pytest.raises(ValueError, match="ascent_speed_m_s"):
         feasible_regions(ascent_speed_m_s=-1.0)

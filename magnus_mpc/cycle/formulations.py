@@ -140,7 +140,10 @@ class Formulation:
     wind : WindProfile
         The site's mean wind.
     intervals_per_phase : int
-        Collocation intervals in each phase (default mesh).
+        Collocation intervals in each phase (the final mesh).
+    search_intervals_per_phase : int or None
+        Coarser mesh on which the starts are searched before the best is refined
+        on ``intervals_per_phase`` (``None``: search on the final mesh).
     degree : int
         Collocation polynomial degree (Radau points).
     """
@@ -157,6 +160,7 @@ class Formulation:
     limits: Limits = field(default_factory=Limits)
     wind: WindProfile = field(default_factory=WindProfile)
     intervals_per_phase: int = 40
+    search_intervals_per_phase: int | None = None
     degree: int = 3
 
     def __post_init__(self) -> None:
@@ -181,6 +185,11 @@ class Formulation:
             raise ValueError(
                 f"Formulation.intervals_per_phase = {self.intervals_per_phase!r} must be an "
                 "integer >= 2"
+            )
+        sn = self.search_intervals_per_phase
+        if sn is not None and (not isinstance(sn, int) or sn < 2):
+            raise ValueError(
+                f"Formulation.search_intervals_per_phase = {sn!r} must be None or an integer >= 2"
             )
         if self.degree not in (1, 2, 3, 4, 5):
             raise ValueError(f"Formulation.degree = {self.degree!r} must be in 1..5")
@@ -226,6 +235,7 @@ class Formulation:
                      "z_ref_m": self.wind.z_ref_m, "z0_m": self.wind.z0_m,
                      "z_floor_m": self.wind.z_floor_m},
             "intervals_per_phase": self.intervals_per_phase,
+            "search_intervals_per_phase": self.search_intervals_per_phase,
             "degree": self.degree,
         }
 
@@ -269,7 +279,9 @@ def formulation(
     penalty_scale, penalty_units
         See ``RatePenalty``.
     intervals_per_phase
-        Collocation intervals per phase (default depends on the formulation).
+        Collocation intervals per phase of the final mesh (default: 150 for
+        formulation 1; 50 / 30 for 2; 30 for 3; 60 for 4,
+        searched on 30; the best start of a search is refined on the final mesh).
     """
     if number not in CASES:
         raise ValueError(f"formulation number = {number!r} is not one of 1, 2, 3, 4")
@@ -312,5 +324,6 @@ def formulation(
         )
     return Formulation(
         f"4-{case}", (asc, dsc), objective="average_power", periodic_controls=(case == 3),
-        penalty=pen, intervals_per_phase=intervals_per_phase or 30, **common,
+        penalty=pen, intervals_per_phase=intervals_per_phase or 60,
+        search_intervals_per_phase=30, **common,
     )

@@ -6,7 +6,12 @@ constant-per-phase controls); start 0 is a deterministic default scaled to the
 formulation's limits and wind, the others are drawn from a seeded
 ``numpy.random.Generator``. Each start is solved through a homotopy on the
 rate-penalty weight (``homotopy`` factors, the last one 1 = the full
-problem), every stage warm-started from the previous one. The best accepted
+problem), every stage warm-started from the previous one. Where the
+formulation sets ``search_intervals_per_phase`` (formulation 4: 30), the
+starts are solved on that coarse mesh and the best accepted one is refined on
+the final mesh from a warm start (small initial barrier parameter), which
+converges in a few dozen iterations where a cold start on the fine mesh can
+creep for hundreds. The best accepted
 start (by net objective) is returned. A saved ``Cycle`` can seed the solve
 instead (``warm_start``), resampled onto the current mesh.
 
@@ -89,6 +94,9 @@ class SolverOptions:
         Wall-time cap per stage, s.
     print_level : int
         IPOPT verbosity (0 = silent).
+    warm_mu_init : float
+        Initial barrier parameter for warm starts (a saved cycle, a mesh
+        refinement, the next point of a sweep); small keeps the start's active set.
     """
 
     max_iter: int = 1500
@@ -96,6 +104,7 @@ class SolverOptions:
     linear_solver: str = "mumps"
     max_wall_time_s: float = 300.0
     print_level: int = 0
+    warm_mu_init: float = 1e-5
 
     def __post_init__(self) -> None:
         if not isinstance(self.max_iter, int) or self.max_iter < 1:
@@ -106,9 +115,15 @@ class SolverOptions:
             raise ValueError(f"SolverOptions.max_wall_time_s = {self.max_wall_time_s!r} "
                              "must be > 0 s")
 
-    def ipopt(self) -> dict[str, Any]:
-        """Options dict for ``casadi.nlpsol``."""
-        return {
+    def ipopt(self, warm: bool = False) -> dict[str, Any]:
+        """Options dict for ``casadi.nlpsol`` (``warm``: settings for a warm start)."""
+        extra: dict[str, Any] = {}
+        if warm:
+            extra = {"ipopt.mu_init": self.warm_mu_init, "ipopt.bound_push": 1e-8,
+                     "ipopt.bound_frac": 1e-8, "ipopt.warm_start_init_point": "yes",
+                     "ipopt.warm_start_bound_push": 1e-8,
+                     "ipopt.warm_start_mult_bound_push": 1e-8}
+        return extra | {
             "ipopt.max_iter": self.max_iter,
             "ipopt.tol": self.tol,
             "ipopt.linear_solver": self.linear_solver,
@@ -293,11 +308,6 @@ class _StartResult:
     timing: dict[str, float]
 
 
-def _solver(tr: Transcription, opts: SolverOptions) -> Any:
-    return ca.nlpsol("cycle", "ipopt", {"x": tr.w, "f": tr.J, "g": tr.g, "p": tr.p},
-                     opts.ipopt())
-
-
 def _violation(tr: Transcription, gfun: Any, w: np.ndarray) -> float:
     gv = np.asarray(gfun(w)).ravel()
     v = np.maximum(tr.lbg - gv, 0.0) + np.maximum(gv - tr.ubg, 0.0)
@@ -332,9 +342,8 @@ def optimize(
     params
         Machine parameters (default: the study's).
     n_starts
-        Number of generated starts (>= 1); ignored when ``warm_start`` is given
-        (then one start from it, plus ``n_starts - 1`` generated ones if > 1 —
-        see ``warm_only``).
+        Number of starts (>= 1). With ``warm_start``, the warm start is the
+        first and ``n_starts - 1`` generated starts follow.
     seed
         Seed or generator of the random starts (start 0 is deterministic).
     warm_start
@@ -376,31 +385,157 @@ def optimize(
     say = progress if progress is not None else (lambda _m: None)
     rng = seed if isinstance(seed, np.random.Generator) else np.random.default_rng(seed)
 
+    # mesh homotopy: search on the coarse mesh, refine the best start on the final one
+    coarse_n = formulation.search_intervals_per_phase
+    coarse = coarse_n is not None and coarse_n < formulation.intervals_per_phase
+    search_f = formulation.with_mesh(coarse_n) if coarse else formulation
     t_build = time.perf_counter()
-    tr = Transcription(formulation, model)
-    solver = _solver(tr, opts)
-    gfun = ca.Function("g", [tr.w, tr.p], [tr.g])
+    prob = _Problem(search_f, model, opts)
     build_s = time.perf_counter() - t_build
 
-    starts: list[tuple[str, Trajectory]] = []
+    fine = prob if not coarse else None
+
+    def fine_problem() -> _Problem:
+        nonlocal fine, build_s
+        if fine is None:
+            t0 = time.perf_counter()
+            fine = _Problem(formulation, model, opts)
+            build_s += time.perf_counter() - t0
+        return fine
+
+    labels: list[str] = []
+    results: list[_StartResult] = []   # every start, on the mesh it was solved on
+    finals: list[_StartResult] = []    # candidates on the final mesh
+    n_total = n_starts
     if warm_start is not None:
-        starts.append(("warm start", trajectory_from_cycle(tr, warm_start)))
+        # a saved cycle is already a good start: solve it on the final mesh directly
+        fp = fine_problem()
+        labels.append("warm start")
+        r = fp.run(0, f"[{formulation.name}] start 1/{n_total} (warm start)",
+                   trajectory_from_cycle(fp.tr, warm_start), True, homotopy, say)
+        results.append(r)
+        finals.append(r)
     n_gen = n_starts if warm_start is None else n_starts - 1
+    mesh_note = f" on {search_f.intervals_per_phase} intervals/phase"
+    gen: list[_StartResult] = []
     for i in range(n_gen):
         g = default_guess(formulation, None if i == 0 else rng, i)
-        starts.append((f"generated loop {i}", guess_trajectory(tr, g)))
+        k = len(results)
+        labels.append(f"generated loop {i}")
+        r = prob.run(k, f"[{formulation.name}] start {k + 1}/{n_total} ({labels[-1]})"
+                     f"{mesh_note}", guess_trajectory(prob.tr, g), False, homotopy, say)
+        results.append(r)
+        gen.append(r)
+    best_gen = _best(gen)
+    refine = None
+    refine_only: dict[str, Any] | None = None
+    if best_gen is not None:
+        if not coarse:
+            finals.append(best_gen)
+        elif best_gen.accepted:
+            fp = fine_problem()
+            seed_cycle = build_cycle(prob.tr, best_gen.w, {})
+            traj = trajectory_from_cycle(fp.tr, seed_cycle)
+            tag = (f"[{formulation.name}] mesh refinement of start {best_gen.index + 1} to "
+                   f"{formulation.intervals_per_phase} intervals/phase")
+            refine = fp.run(best_gen.index, tag, traj, True, (1.0,), say)
+            if not refine.accepted:  # retry with the cold-start barrier settings
+                refine = fp.run(best_gen.index, tag + " (retry)", traj, False, (1.0,), say)
+            refine_only = {"status": refine.status, "accepted": refine.accepted,
+                           "iterations": refine.iterations,
+                           "solve_time_s": refine.solve_time_s,
+                           "average_power_W": refine.pavg if math.isfinite(refine.pavg)
+                           else None,
+                           "net_objective_W": refine.net if math.isfinite(refine.net)
+                           else None}
+            # the refined result's cost includes its coarse search
+            refine.solve_time_s += best_gen.solve_time_s
+            refine.iterations += best_gen.iterations
+            finals.append(refine)
+    final = _best(finals)
+    if final is None or not final.accepted:
+        # nothing accepted on the final mesh: report the best iterate found anywhere
+        final = _best([r for r in (final, best_gen) if r is not None])
+    if final is None:
+        raise CycleOptimizationError(results[0].status, None,
+                                     "cycle optimization failed: no finite iterate")
+    on_search_mesh = coarse and any(final is r for r in gen)
+    final_prob = prob if on_search_mesh else fine_problem()
+    accepted = [r for r in results if r.accepted]
+    del refine
+    summary = {
+        "status": final.status,
+        "accepted": final.accepted,
+        "iterations": final.iterations,
+        "solve_time_s": final.solve_time_s,
+        "total_solve_time_s": float(sum(r.solve_time_s for r in results))
+        + (refine_only["solve_time_s"] if refine_only else 0.0),
+        "build_time_s": build_s,
+        "n_starts": len(results),
+        "n_accepted": len(accepted),
+        "best_start": final.index,
+        "constraint_violation": final.violation,
+        "timing_s": final.timing,
+        "homotopy": list(homotopy),
+        "linear_solver": opts.linear_solver,
+        "search_intervals_per_phase": search_f.intervals_per_phase,
+        "intervals_per_phase": formulation.intervals_per_phase,
+        "refinement": refine_only,
+        "starts": [
+            {"index": r.index, "label": labels[r.index], "status": r.status,
+             "accepted": r.accepted, "iterations": r.iterations,
+             "solve_time_s": r.solve_time_s,
+             "average_power_W": r.pavg if math.isfinite(r.pavg) else None,
+             "net_objective_W": r.net if math.isfinite(r.net) else None,
+             "stages": r.stages}
+            for r in results
+        ],
+    }
+    cycle = build_cycle(final_prob.tr, final.w, summary)
+    if not final.accepted and not best_effort:
+        raise CycleOptimizationError(final.status, cycle)
+    return cycle
 
-    results: list[_StartResult] = []
-    for i, (label, traj) in enumerate(starts):
+
+def _best(rs: list[_StartResult]) -> _StartResult | None:
+    """Best accepted result by net objective; else the best finite iterate; else None."""
+    ok = [r for r in rs if r.accepted]
+    pool = ok if ok else [r for r in rs if np.all(np.isfinite(r.w))]
+    if not pool:
+        return None
+    return max(pool, key=lambda r: (r.net if math.isfinite(r.net) else -math.inf,
+                                    -r.violation))
+
+
+class _Problem:
+    """One transcription with its IPOPT solvers (cold-start and warm-start settings)."""
+
+    def __init__(self, f: Formulation, model: Model, opts: SolverOptions) -> None:
+        self.tr = Transcription(f, model)
+        self.opts = opts
+        self._solvers: dict[bool, Any] = {}
+        self.gfun = ca.Function("g", [self.tr.w, self.tr.p], [self.tr.g])
+
+    def solver(self, warm: bool) -> Any:
+        if warm not in self._solvers:
+            tr = self.tr
+            self._solvers[warm] = ca.nlpsol(
+                "cycle", "ipopt", {"x": tr.w, "f": tr.J, "g": tr.g, "p": tr.p},
+                self.opts.ipopt(warm=warm))
+        return self._solvers[warm]
+
+    def run(self, index: int, label: str, traj: Trajectory, warm: bool,
+            homotopy: tuple[float, ...], say: Callable[[str], None]) -> _StartResult:
+        tr = self.tr
+        solver = self.solver(warm)
         w = tr.pack(traj)
         t0 = time.perf_counter()
         iters = 0
         status = "not run"
-        stages = []
+        stages: list[str] = []
         timing: dict[str, float] = {}
         for k, fac in enumerate(homotopy):
-            say(f"[{formulation.name}] start {i + 1}/{len(starts)} ({label}), homotopy stage "
-                f"{k + 1}/{len(homotopy)} (penalty x{fac:g})")
+            say(f"{label}, homotopy stage {k + 1}/{len(homotopy)} (penalty x{fac:g})")
             sol = solver(x0=w, lbx=tr.lbw, ubx=tr.ubw, lbg=tr.lbg, ubg=tr.ubg, p=fac)
             st = solver.stats()
             status = str(st["return_status"])
@@ -410,55 +545,16 @@ def optimize(
                 if key.startswith("t_wall_") and isinstance(val, float):
                     timing[key[7:]] = timing.get(key[7:], 0.0) + val
             w = np.asarray(sol["x"]).ravel()
-            if status not in STATUS_ACCEPTED and k < len(homotopy) - 1:
-                continue  # later stages may still recover
         elapsed = time.perf_counter() - t0
         finite = bool(np.all(np.isfinite(w)))
-        viol = _violation(tr, lambda v: gfun(v, 1.0), w) if finite else math.inf
+        viol = _violation(tr, lambda v: self.gfun(v, 1.0), w) if finite else math.inf
         net, pavg = (_net_and_pavg(tr, w)[:2]) if finite else (-math.inf, -math.inf)
         ok = status in STATUS_ACCEPTED and finite and viol <= CONSTRAINT_TOL \
             and math.isfinite(net)
-        results.append(_StartResult(i, status, ok, iters, elapsed, w, net, pavg, viol, stages,
-                                    timing))
-        say(f"[{formulation.name}] start {i + 1}/{len(starts)}: {status}"
-            f"{'' if ok else ' (rejected)'}, {iters} iterations, {elapsed:.2f} s, "
-            f"Pavg {pavg / 1e3:.2f} kW, net {net / 1e3:.2f} kW")
-
-    accepted = [r for r in results if r.accepted]
-    pool = accepted if accepted else [r for r in results if np.all(np.isfinite(r.w))]
-    if not pool:
-        raise CycleOptimizationError(results[0].status, None,
-                                     "cycle optimization failed: no finite iterate")
-    best = max(pool, key=lambda r: (r.net if math.isfinite(r.net) else -math.inf,
-                                    -r.violation))
-    summary = {
-        "status": best.status,
-        "accepted": best.accepted,
-        "iterations": best.iterations,
-        "solve_time_s": best.solve_time_s,
-        "total_solve_time_s": float(sum(r.solve_time_s for r in results)),
-        "build_time_s": build_s,
-        "n_starts": len(results),
-        "n_accepted": len(accepted),
-        "best_start": best.index,
-        "constraint_violation": best.violation,
-        "timing_s": best.timing,
-        "homotopy": list(homotopy),
-        "linear_solver": opts.linear_solver,
-        "starts": [
-            {"index": r.index, "label": starts[r.index][0], "status": r.status,
-             "accepted": r.accepted, "iterations": r.iterations,
-             "solve_time_s": r.solve_time_s,
-             "average_power_W": r.pavg if math.isfinite(r.pavg) else None,
-             "net_objective_W": r.net if math.isfinite(r.net) else None,
-             "stages": r.stages}
-            for r in results
-        ],
-    }
-    cycle = build_cycle(tr, best.w, summary)
-    if not best.accepted and not best_effort:
-        raise CycleOptimizationError(best.status, cycle)
-    return cycle
+        say(f"{label}: {status}{'' if ok else ' (rejected)'}, {iters} iterations, "
+            f"{elapsed:.2f} s, Pavg {pavg / 1e3:.2f} kW, net {net / 1e3:.2f} kW")
+        return _StartResult(index, status, ok, iters, elapsed, w, net, pavg, viol, stages,
+                            timing)
 
 
 def build_cycle(tr: Transcription, w: np.ndarray, solver_summary: dict[str, Any]) -> Cycle:

@@ -146,9 +146,12 @@ class Transcription:
         ubg: list[float] = []
         self._layout: list[dict[str, Any]] = []
 
+        count = [0]
+
         def var(name: str, n: int, lo: np.ndarray, hi: np.ndarray, scale: np.ndarray) -> Any:
             v = ca.SX.sym(name, n)
-            start = sum(int(x.numel()) for x in w)
+            start = count[0]
+            count[0] += n
             w.append(v)
             lbw.extend((np.asarray(lo, float) / scale).tolist())
             ubw.extend((np.asarray(hi, float) / scale).tolist())
