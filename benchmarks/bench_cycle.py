@@ -1,8 +1,10 @@
 """Benchmark: formulation 4 case 3, cold start, one generated start (target <= 5 s wall).
 
-Prints where the time goes (NLP function evaluations vs IPOPT's own work, which
-is dominated by the linear solver), the linear solvers that load, and a
-mesh-convergence table (Pavg vs intervals per phase). The last line is one
+Prints where the time goes (problem construction, the coarse search, the
+refinement; NLP function evaluations vs IPOPT's own work, which is dominated
+by the linear solver), the linear solvers that load, and a mesh-convergence
+table (Pavg vs intervals per phase of the final mesh; above 30 the starts are
+searched on 30 and the best refined). The last line is one
 JSON object with every figure.
 
 Run: .venv/bin/python benchmarks/bench_cycle.py [--quick]
@@ -24,16 +26,20 @@ TARGET_S = 5.0
 
 def cold_start(repeats: int) -> dict[str, object]:
     walls, solves, builds, evals, iters, pavg = [], [], [], [], [], 0.0
+    cyc = None
     for _ in range(repeats):
         t0 = time.perf_counter()
         cyc = optimize(formulation(4, 3), n_starts=1)
         walls.append(time.perf_counter() - t0)
         solves.append(cyc.solver["solve_time_s"])
         builds.append(cyc.solver["build_time_s"])
-        evals.append(sum(cyc.solver["timing_s"].values()))
+        first = cyc.solver["starts"][0]
+        evals.append(sum(first["timing_s"].values())
+                     + sum(cyc.solver["refinement"]["timing_s"].values()))
         iters.append(cyc.solver["iterations"])
         pavg = cyc.average_power_W
         timing = cyc.solver["timing_s"]
+        refine = cyc.solver["refinement"]
     solve = statistics.median(solves)
     ev = statistics.median(evals)
     return {
@@ -41,11 +47,14 @@ def cold_start(repeats: int) -> dict[str, object]:
         "wall_s_all": walls,
         "build_s_median": statistics.median(builds),
         "ipopt_solve_s_median": solve,
-        "nlp_function_evals_s": ev,
-        "ipopt_internal_s (linear solver + step computation)": solve - ev,
+        "nlp_function_evals_s (search + refinement)": ev,
+        "ipopt_internal_s (mostly the linear solver)": solve - ev,
         "function_eval_share": ev / solve,
-        "function_eval_breakdown_s": timing,
+        "refinement_function_eval_breakdown_s": timing,
         "iterations": iters[0],
+        "mesh": f"search {cyc.solver['search_intervals_per_phase']} -> final "
+                f"{cyc.solver['intervals_per_phase']} intervals/phase",
+        "refinement": refine,
         "average_power_W": pavg,
         "meets_target": statistics.median(walls) <= TARGET_S,
     }
@@ -110,7 +119,7 @@ def main() -> None:
     res["cold_start"] = cold_start(1 if quick else 3)
     print(json.dumps(res["cold_start"], indent=1), file=sys.stderr)
     res["linear_solvers"] = linear_solvers()
-    res["mesh_convergence"] = mesh_table((15, 20, 30) if quick else (15, 20, 30, 40, 60, 80))
+    res["mesh_convergence"] = mesh_table((15, 20, 30) if quick else (15, 20, 30, 45, 60, 90, 120))
     res["notes"] = ("NLP built in CasADi SX (the expanded graph, what expand=True gives); "
                     "variables and constraints scaled; function evaluations are a small "
                     "share of the solve, so JIT compilation cannot pay its compile time.")

@@ -61,6 +61,12 @@ def add_parser(sub: Any) -> None:
                    help="return the best iterate even if no start converged")
     p.add_argument("--sweep", choices=("spin-limit",), default=None,
                    help="run the study's spin-limit sweep on formulation 4-3")
+    p.add_argument("--sweep-rpm", default=None,
+                   help="comma-separated spin limits of the sweep, rpm (default: the study's "
+                   "25,50,...,200)")
+    p.add_argument("--spin-limit-basis", choices=("radius", "diameter"), default="radius",
+                   help="read the spin limit against Omega built on the radius (the model) "
+                   "or on the diameter (twice the w_cyl for the same rpm)")
     p.add_argument("--out", default=None, help="write the cycle to this .npz (+ .json)")
     p.add_argument("--plot", default=None, help="write the study-style figure here")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
@@ -150,7 +156,8 @@ def run(args: argparse.Namespace) -> int:
     if args.sweep == "spin-limit":
         return _run_sweep(args, wind)
     form = formulation(args.formulation, args.case, wind=wind,
-                       spin_limit_rpm=args.spin_limit_rpm, penalty_scale=args.penalty_scale,
+                       spin_limit_rpm=args.spin_limit_rpm,
+                       spin_limit_basis=args.spin_limit_basis, penalty_scale=args.penalty_scale,
                        penalty_units=args.penalty_units, intervals_per_phase=args.intervals)
     warm = Cycle.load(args.warm_start) if args.warm_start else None
     try:
@@ -192,24 +199,44 @@ def run(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def _parse_rpm(text: str | None) -> tuple[float, ...]:
+    if text is None:
+        return SPIN_SWEEP_RPM
+    try:
+        vals = tuple(float(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        raise ValueError(f"--sweep-rpm = {text!r} must be comma-separated numbers") from None
+    if not vals or any(not v > 0 for v in vals) or list(vals) != sorted(vals):
+        raise ValueError(f"--sweep-rpm = {text!r} must be positive rpm in ascending order")
+    return vals
+
+
 def _run_sweep(args: argparse.Namespace, wind: WindProfile) -> int:
     prog = _progress(args)
+    rpm = _parse_rpm(args.sweep_rpm)
     try:
-        cycles = spin_limit_sweep(wind=wind, n_starts=args.n_starts, seed=args.seed,
-                                  intervals=args.intervals, progress=prog)
+        cycles = spin_limit_sweep(rpm, wind=wind, n_starts=args.n_starts, seed=args.seed,
+                                  intervals=args.intervals, progress=prog,
+                                  spin_limit_basis=args.spin_limit_basis)
+        # the unlimited optimum, warm-started from the loosest limit: where does power saturate?
+        free = optimize(formulation(4, 3, wind=wind, intervals_per_phase=args.intervals),
+                        n_starts=1, warm_start=cycles[-1], progress=prog)
     except CycleOptimizationError as exc:
         raise CliError(str(exc), EXIT_FAILED) from None
     rows = []
-    for r, c in zip(SPIN_SWEEP_RPM, cycles, strict=True):
+    for r, c in zip(rpm, cycles, strict=True):
         rows.append({"spin_limit_rpm": r, "average_power_W": c.average_power_W,
                      "net_objective_W": c.net_objective_W, "cycle_time_s": c.cycle_time_s,
                      "max_spin_rpm": float(np.max(np.abs(c.u[:, 1])) * 30 / math.pi),
                      "status": c.solver["status"]})
     nets = [row["net_objective_W"] for row in rows]
     monotone = all(b >= a - 1e-6 * abs(a) for a, b in itertools.pairwise(nets))
-    best = nets[-1]
+    best = max(free.net_objective_W, nets[-1])
     sat = next((row["spin_limit_rpm"] for row in rows
                 if row["net_objective_W"] >= best - 0.005 * abs(best)), None)
+    free_row = {"average_power_W": free.average_power_W,
+                "net_objective_W": free.net_objective_W,
+                "max_spin_rpm": float(np.max(np.abs(free.u[:, 1])) * 30 / math.pi)}
     if args.plot:
         from magnus_mpc.viz.plots import plot_spin_sweep
 
@@ -217,13 +244,17 @@ def _run_sweep(args: argparse.Namespace, wind: WindProfile) -> int:
                         [r["average_power_W"] for r in rows], nets, args.plot)
     if args.json:
         print(json.dumps({"rows": rows, "net_objective_non_decreasing": monotone,
-                          "saturation_rpm": sat}))
+                          "saturation_rpm": sat, "unlimited": free_row,
+                          "spin_limit_basis": args.spin_limit_basis}))
     else:
         print(f"{'rpm':>6} {'Pavg kW':>9} {'net kW':>9} {'t_f s':>7} {'max rpm':>8}  status")
         for row in rows:
             print(f"{row['spin_limit_rpm']:6.0f} {row['average_power_W'] / 1e3:9.3f} "
                   f"{row['net_objective_W'] / 1e3:9.3f} {row['cycle_time_s']:7.1f} "
                   f"{row['max_spin_rpm']:8.1f}  {row['status']}")
-        print(f"net objective non-decreasing: {monotone}; within 0.5 % of the loosest limit "
-              f"from {sat} rpm")
+        print(f"  inf {free_row['average_power_W'] / 1e3:9.3f} "
+              f"{free_row['net_objective_W'] / 1e3:9.3f} {free.cycle_time_s:7.1f} "
+              f"{free_row['max_spin_rpm']:8.1f}  (no spin limit)")
+        print(f"net objective non-decreasing: {monotone}; within 0.5 % of the unlimited "
+              f"optimum from: {sat if sat is not None else 'none of the limits'} rpm")
     return EXIT_OK if monotone else EXIT_FAILED

@@ -255,6 +255,7 @@ def formulation(
     limits: Limits | None = None,
     wind: WindProfile | None = None,
     spin_limit_rpm: float | None = None,
+    spin_limit_basis: Literal["radius", "diameter"] = "radius",
     penalty_scale: float = 1.0,
     penalty_units: Literal["SI", "kN"] = "SI",
     intervals_per_phase: int | None = None,
@@ -276,6 +277,13 @@ def formulation(
         Site wind (default: the study's uniform 10 m/s).
     spin_limit_rpm
         Optional ``|w_cyl| <= rpm * pi / 30`` (rpm > 0).
+    spin_limit_basis
+        ``radius`` (default, the model's reading): the limit applies to ``w_cyl``
+        as the model defines it (Omega built on the radius). ``diameter``: the
+        limit is read as the study may have, against a speed ratio built on the
+        diameter; the same rpm then allows twice the model's ``w_cyl``
+        (``|w_cyl| <= 2 * rpm * pi / 30``). An explicit, documented option
+        (spec section 6); the model itself is unchanged.
     penalty_scale, penalty_units
         See ``RatePenalty``.
     intervals_per_phase
@@ -295,7 +303,11 @@ def formulation(
         base = replace(base, l_r_max=1600.0)
     if spin_limit_rpm is not None:
         check_range("formulation", "spin_limit_rpm", spin_limit_rpm, 0.0, 1e5, lo_open=True)
-        base = replace(base, w_cyl_max=spin_limit_rpm * math.pi / 30.0)
+        if spin_limit_basis not in ("radius", "diameter"):
+            raise ValueError(f"formulation spin_limit_basis = {spin_limit_basis!r} is not "
+                             "'radius' or 'diameter'")
+        factor = 2.0 if spin_limit_basis == "diameter" else 1.0
+        base = replace(base, w_cyl_max=factor * spin_limit_rpm * math.pi / 30.0)
     site = wind if wind is not None else WindProfile()
     asc = Phase("A", +1)
     dsc = Phase("D", -1)

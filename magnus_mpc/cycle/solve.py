@@ -29,7 +29,7 @@ import math
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, replace
-from typing import Any
+from typing import Any, Literal
 
 import casadi as ca
 import numpy as np
@@ -447,7 +447,7 @@ def optimize(
                            "average_power_W": refine.pavg if math.isfinite(refine.pavg)
                            else None,
                            "net_objective_W": refine.net if math.isfinite(refine.net)
-                           else None}
+                           else None, "timing_s": dict(refine.timing)}
             # the refined result's cost includes its coarse search
             refine.solve_time_s += best_gen.solve_time_s
             refine.iterations += best_gen.iterations
@@ -487,7 +487,7 @@ def optimize(
              "solve_time_s": r.solve_time_s,
              "average_power_W": r.pavg if math.isfinite(r.pavg) else None,
              "net_objective_W": r.net if math.isfinite(r.net) else None,
-             "stages": r.stages}
+             "stages": r.stages, "timing_s": r.timing}
             for r in results
         ],
     }
@@ -581,6 +581,7 @@ def spin_limit_sweep(
     rpm: tuple[float, ...] = SPIN_SWEEP_RPM, *, wind: WindProfile | None = None,
     n_starts: int = 3, seed: int = 0, intervals: int | None = None,
     progress: Callable[[str], None] | None = None,
+    spin_limit_basis: Literal["radius", "diameter"] = "radius",
 ) -> list[Cycle]:
     """Formulation 4-3 for each spin limit (ascending rpm), each warm-started from the last.
 
@@ -597,7 +598,8 @@ def spin_limit_sweep(
     out: list[Cycle] = []
     prev: Cycle | None = None
     for r in rpm:
-        f = formulation(4, 3, wind=wind, spin_limit_rpm=r, intervals_per_phase=intervals)
+        f = formulation(4, 3, wind=wind, spin_limit_rpm=r, intervals_per_phase=intervals,
+                        spin_limit_basis=spin_limit_basis)
         cyc = optimize(f, n_starts=n_starts, seed=seed, warm_start=prev, progress=progress)
         if prev is not None and cyc.net_objective_W < prev.net_objective_W:
             again = optimize(f, n_starts=2 * n_starts, seed=seed + 1, warm_start=prev,
