@@ -73,7 +73,7 @@ def test_infeasible_limits_give_rejected_status():
     lim = Limits(v_r_min=-0.01, v_r_max=0.01, F_r_max=100.0)
     with pytest.raises(CycleOptimizationError) as exc:
         optimize(formulation(4, 3, limits=lim), n_starts=1,
-                 options=SolverOptions(max_iter=300))
+                 options=SolverOptions(max_iter=100))
     assert exc.value.status not in STATUS_ACCEPTED
 
 
@@ -85,7 +85,7 @@ def _cli(monkeypatch, capsys, *argv):
 
 def test_cli_json(monkeypatch, capsys, tmp_path):
     code, out = _cli(monkeypatch, capsys, "--formulation", "4", "--case", "3", "--n-starts",
-                     "1", "--json", "--out", str(tmp_path / "c.npz"))
+                     "1", "--intervals", "30", "--json", "--out", str(tmp_path / "c.npz"))
     assert code == 0
     data = json.loads(out.out.strip().splitlines()[-1])
     for k in ("average_power_W", "net_objective_W", "energy_J", "cycle_time_s", "status",

@@ -90,7 +90,7 @@ def test_replay_through_plant_agrees(solved):
 def test_other_params_are_the_ones_optimized():
     """The cycle obeys the caller's model (a 300 kg ABM), not the default one."""
     heavy_p = SystemParams(m_abm=300.0)
-    heavy = optimize(formulation(4, 3), heavy_p, n_starts=1)
+    heavy = optimize(formulation(4, 3, intervals_per_phase=30), heavy_p, n_starts=1)
     assert heavy.accepted and heavy.params.m_abm == 300.0
     d = heavy.degree
     idx = np.array([i for i in range(len(heavy.t) - 1) if i % d != 0])
@@ -101,4 +101,5 @@ def test_other_params_are_the_ones_optimized():
     err_default = np.abs(fd - Model().xdot(x, u, smooth=True)).max()
     assert err_heavy < 1e-3
     assert err_default > 1.0
-    assert abs(heavy.average_power_W - PINNED_PAVG_W[3]) > 0.005 * PINNED_PAVG_W[3]
+    # 91.62 kW is the default machine's value on this mesh
+    assert abs(heavy.average_power_W - 91618.0) > 0.005 * 91618.0

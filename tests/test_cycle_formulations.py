@@ -43,7 +43,7 @@ def test_formulation2_phases_and_horizon():
     assert np.allclose(cyc.x[0, :2], [40.0, 40.0], atol=1e-6)
     assert np.allclose(cyc.x[-1], cyc.x[0], atol=1e-6)
     assert _loops(cyc) == 1
-    two = optimize(formulation(2, 2), n_starts=1)
+    two = optimize(formulation(2, 2, intervals_per_phase=20), n_starts=1)
     assert two.phase_labels == ("A1", "D1", "A2", "D2")
     assert _loops(two) == 2
 
@@ -61,7 +61,8 @@ def test_formulation3_short_cycle_near_winch_with_scaled_weight():
 
 @pytest.mark.parametrize("slope", [15.0, -15.0])
 def test_sloped_wind_solves(slope):
-    cyc = optimize(formulation(4, 3, wind=WindProfile(slope_deg=slope)), n_starts=1)
+    cyc = optimize(formulation(4, 3, wind=WindProfile(slope_deg=slope), intervals_per_phase=30),
+                   n_starts=1)
     assert cyc.accepted
     assert cyc.metadata["formulation"]["wind"]["slope_deg"] == slope
     assert 80e3 < cyc.average_power_W < 110e3
@@ -70,7 +71,7 @@ def test_sloped_wind_solves(slope):
 def test_shear_uses_the_profile():
     """With shear, the optimizer sees stronger wind aloft: a different, better cycle."""
     w = WindProfile(kind="power", alpha=0.14, z_ref_m=10.0)
-    cyc = optimize(formulation(4, 3, wind=w), n_starts=1)
+    cyc = optimize(formulation(4, 3, wind=w, intervals_per_phase=30), n_starts=1)
     assert cyc.accepted
     # uniform 10 m/s gives 92.2 kW (test_cycle_formulation4); 10 m/s at 10 m height with
     # alpha = 0.14 is 15-17 m/s at the cycle's altitudes

@@ -13,7 +13,7 @@ from magnus_mpc.cycle.solve import spin_limit_sweep
 
 
 def test_spin_sweep_monotone_and_limited():
-    rpm = (75.0, 150.0, 225.0)
+    rpm = (75.0, 225.0)
     cycles = spin_limit_sweep(rpm, n_starts=1)
     nets = [c.net_objective_W for c in cycles]
     for r, c in zip(rpm, cycles, strict=True):

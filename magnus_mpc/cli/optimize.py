@@ -220,7 +220,8 @@ def _run_sweep(args: argparse.Namespace, wind: WindProfile) -> int:
                                   spin_limit_basis=args.spin_limit_basis)
         # the unlimited optimum, warm-started from the loosest limit: where does power saturate?
         free = optimize(formulation(4, 3, wind=wind, intervals_per_phase=args.intervals),
-                        n_starts=1, warm_start=cycles[-1], progress=prog)
+                        n_starts=args.n_starts, seed=args.seed, warm_start=cycles[-1],
+                        progress=prog)
     except CycleOptimizationError as exc:
         raise CliError(str(exc), EXIT_FAILED) from None
     rows = []
