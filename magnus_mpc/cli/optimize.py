@@ -21,6 +21,7 @@ import numpy as np
 from magnus_mpc.cli import EXIT_FAILED, EXIT_OK, CliError
 from magnus_mpc.cycle import Cycle, CycleOptimizationError, formulation, optimize
 from magnus_mpc.cycle.formulations import CASES
+from magnus_mpc.cycle.reference import json_safe
 from magnus_mpc.cycle.solve import SPIN_SWEEP_RPM, spin_limit_sweep
 from magnus_mpc.model import Model
 from magnus_mpc.params import check_range
@@ -92,7 +93,7 @@ def replay_cycle(cycle: Cycle, rate_hz: float = 100.0) -> dict[str, float]:
     from sim.plant import Plant, PlantConfig
 
     model = Model(cycle.params, spin_sign_eps=cycle.metadata.get("spin_sign_eps", 0.1))
-    wind = WindProfile(**cycle.metadata["formulation"]["wind"])
+    wind = cycle.wind
     plant = Plant(model, cycle.limits, PlantConfig(rate_hz=rate_hz,
                                                    terminate_on_overload=False))
     dt = plant.dt
@@ -176,7 +177,7 @@ def run(args: argparse.Namespace) -> int:
         plot_cycle(cycle, args.plot)
         out["plot"] = args.plot
     if args.json:
-        print(json.dumps(out))
+        print(json.dumps(json_safe(out), allow_nan=False))
     else:
         print(f"formulation {out['formulation']}: {out['status']}"
               f"{'' if out['accepted'] else ' (NOT converged: best effort)'}")
@@ -244,9 +245,9 @@ def _run_sweep(args: argparse.Namespace, wind: WindProfile) -> int:
         plot_spin_sweep([r["spin_limit_rpm"] for r in rows],
                         [r["average_power_W"] for r in rows], nets, args.plot)
     if args.json:
-        print(json.dumps({"rows": rows, "net_objective_non_decreasing": monotone,
+        print(json.dumps(json_safe({"rows": rows, "net_objective_non_decreasing": monotone,
                           "saturation_rpm": sat, "unlimited": free_row,
-                          "spin_limit_basis": args.spin_limit_basis}))
+                          "spin_limit_basis": args.spin_limit_basis}), allow_nan=False))
     else:
         print(f"{'rpm':>6} {'Pavg kW':>9} {'net kW':>9} {'t_f s':>7} {'max rpm':>8}  status")
         for row in rows:

@@ -22,8 +22,9 @@ from typing import Any
 import numpy as np
 
 from magnus_mpc.params import Limits, SystemParams
+from magnus_mpc.site import WindProfile
 
-__all__ = ["FORMAT_VERSION", "Cycle", "ParamsMismatchError"]
+__all__ = ["FORMAT_VERSION", "Cycle", "ParamsMismatchError", "json_safe"]
 
 FORMAT_VERSION = 1
 #: Scales used by ``progress_of`` to compare states: m, m, m/s, m/s.
@@ -114,6 +115,16 @@ class Cycle:
     def params(self) -> SystemParams:
         """The ``SystemParams`` the cycle was optimized for."""
         return SystemParams.from_dict(self.metadata["params"])
+
+    @property
+    def wind(self) -> WindProfile:
+        """The ``WindProfile`` the cycle was optimized for."""
+        return WindProfile(**self.metadata["formulation"]["wind"])
+
+    @property
+    def formulation_name(self) -> str:
+        """Name of the formulation that made the cycle (e.g. ``"4-3"``)."""
+        return str(self.metadata["formulation"]["name"])
 
     @property
     def limits(self) -> Limits:
@@ -247,7 +258,7 @@ class Cycle:
         if path.suffix != ".npz":
             path = path.with_suffix(path.suffix + ".npz") if path.suffix else path.with_suffix(
                 ".npz")
-        meta = json.dumps(self._meta_json(), indent=1, default=_json_default)
+        meta = json.dumps(json_safe(self._meta_json()), indent=1, allow_nan=False)
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".npz.tmp")
         os.close(fd)
@@ -316,11 +327,18 @@ def _check_same(what: str, stored: dict[str, float], expected: dict[str, float],
         )
 
 
-def _json_default(o: Any) -> Any:
-    if isinstance(o, np.integer):
-        return int(o)
-    if isinstance(o, np.floating):
-        return float(o)
+def json_safe(o: Any) -> Any:
+    """Plain JSON types: NumPy scalars and arrays converted, non-finite floats to ``None``."""
+    if isinstance(o, dict):
+        return {str(k): json_safe(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [json_safe(v) for v in o]
     if isinstance(o, np.ndarray):
-        return o.tolist()
-    raise TypeError(f"not JSON serializable: {type(o).__name__}")
+        return json_safe(o.tolist())
+    if isinstance(o, (bool, np.bool_)):
+        return bool(o)
+    if isinstance(o, (int, np.integer)):
+        return int(o)
+    if isinstance(o, (float, np.floating)):
+        return float(o) if math.isfinite(o) else None
+    return o

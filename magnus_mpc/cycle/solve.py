@@ -389,18 +389,13 @@ def optimize(
     coarse_n = formulation.search_intervals_per_phase
     coarse = coarse_n is not None and coarse_n < formulation.intervals_per_phase
     search_f = formulation.with_mesh(coarse_n) if coarse else formulation
-    t_build = time.perf_counter()
     prob = _Problem(search_f, model, opts)
-    build_s = time.perf_counter() - t_build
-
     fine = prob if not coarse else None
 
     def fine_problem() -> _Problem:
-        nonlocal fine, build_s
+        nonlocal fine
         if fine is None:
-            t0 = time.perf_counter()
             fine = _Problem(formulation, model, opts)
-            build_s += time.perf_counter() - t0
         return fine
 
     labels: list[str] = []
@@ -470,7 +465,8 @@ def optimize(
         "solve_time_s": final.solve_time_s,
         "total_solve_time_s": float(sum(r.solve_time_s for r in results))
         + (refine_only["solve_time_s"] if refine_only else 0.0),
-        "build_time_s": build_s,
+        "build_time_s": prob.build_s + (fine.build_s if fine is not None and fine is not prob
+                                        else 0.0),
         "n_starts": len(results),
         "n_accepted": len(accepted),
         "best_start": final.index,
@@ -511,17 +507,22 @@ class _Problem:
     """One transcription with its IPOPT solvers (cold-start and warm-start settings)."""
 
     def __init__(self, f: Formulation, model: Model, opts: SolverOptions) -> None:
+        t0 = time.perf_counter()
         self.tr = Transcription(f, model)
         self.opts = opts
         self._solvers: dict[bool, Any] = {}
         self.gfun = ca.Function("g", [self.tr.w, self.tr.p], [self.tr.g])
+        #: Time spent building the transcription and its solvers, s.
+        self.build_s = time.perf_counter() - t0
 
     def solver(self, warm: bool) -> Any:
         if warm not in self._solvers:
+            t0 = time.perf_counter()
             tr = self.tr
             self._solvers[warm] = ca.nlpsol(
                 "cycle", "ipopt", {"x": tr.w, "f": tr.J, "g": tr.g, "p": tr.p},
                 self.opts.ipopt(warm=warm))
+            self.build_s += time.perf_counter() - t0
         return self._solvers[warm]
 
     def run(self, index: int, label: str, traj: Trajectory, warm: bool,
