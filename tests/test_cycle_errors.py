@@ -67,9 +67,17 @@ def test_iteration_cap_raises_with_status_and_iterate():
     assert not cyc.accepted and cyc.solver["status"] == "Maximum_Iterations_Exceeded"
 
 
+def test_penalty_homotopy_stages():
+    cyc = optimize(formulation(4, 3, intervals_per_phase=30), n_starts=1, homotopy=(10.0, 1.0))
+    assert cyc.accepted
+    assert cyc.solver["starts"][0]["stages"] == ["Solve_Succeeded", "Solve_Succeeded"]
+    assert cyc.solver["homotopy"] == [10.0, 1.0]
+    assert cyc.average_power_W > 89.12e3
+
+
 def test_infeasible_limits_give_rejected_status():
-    """A rope too weak to hold the ABM's net lift against any useful cycle: v_r can never reach
-    the reel-out it needs while z >= z_min and the reel-in bound is tiny."""
+    """Limits no cycle can meet that are not checked before the solve: a 100 N rope strength
+    cannot hold the ABM's net buoyancy (about 860 N) on any periodic orbit."""
     lim = Limits(v_r_min=-0.01, v_r_max=0.01, F_r_max=100.0)
     with pytest.raises(CycleOptimizationError) as exc:
         optimize(formulation(4, 3, limits=lim), n_starts=1,

@@ -20,8 +20,9 @@ def _loops(cyc) -> int:
 
 
 def test_formulation1_loops_fall_with_lambda():
-    many = optimize(formulation(1, 1), n_starts=5)
-    few = optimize(formulation(1, 4), n_starts=1)
+    # the search mesh only (the default refines on 300 intervals after the search)
+    many = optimize(formulation(1, 1, intervals_per_phase=150), n_starts=5)
+    few = optimize(formulation(1, 4, intervals_per_phase=150), n_starts=1)
     for cyc in (many, few):
         assert cyc.accepted
         assert cyc.cycle_time_s == pytest.approx(300.0)

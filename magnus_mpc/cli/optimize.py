@@ -57,6 +57,9 @@ def add_parser(sub: Any) -> None:
                    help="multiplier on the rate-penalty weight lambda")
     p.add_argument("--penalty-units", choices=("SI", "kN"), default="SI",
                    help="force-rate unit of the penalty integrand (N/s or kN/s)")
+    p.add_argument("--homotopy", default="1",
+                   help="comma-separated rate-penalty factors of each start's stages, ending "
+                   "with 1 (e.g. 10,1: a smoothed problem first)")
     p.add_argument("--warm-start", default=None, help="start from a saved cycle (.npz)")
     p.add_argument("--best-effort", action="store_true",
                    help="return the best iterate even if no start converged")
@@ -162,7 +165,13 @@ def run(args: argparse.Namespace) -> int:
                        penalty_units=args.penalty_units, intervals_per_phase=args.intervals)
     warm = Cycle.load(args.warm_start) if args.warm_start else None
     try:
+        homotopy = tuple(float(v) for v in args.homotopy.split(","))
+    except ValueError:
+        raise ValueError(f"--homotopy = {args.homotopy!r} must be comma-separated numbers") \
+            from None
+    try:
         cycle = optimize(form, n_starts=args.n_starts, seed=args.seed, warm_start=warm,
+                         homotopy=homotopy,
                          best_effort=args.best_effort, progress=_progress(args))
     except CycleOptimizationError as exc:
         raise CliError(f"{exc} (try --n-starts more, or --best-effort to inspect the iterate)",

@@ -287,8 +287,8 @@ def formulation(
     penalty_scale, penalty_units
         See ``RatePenalty``.
     intervals_per_phase
-        Collocation intervals per phase of the final mesh (default: 150 for
-        formulation 1; 50 / 30 for 2; 30 for 3; 60 for 4,
+        Collocation intervals per phase of the final mesh (default: 300 for
+        formulation 1, searched on 150; 50 / 30 for 2; 30 for 3; 60 for 4,
         searched on 30; the best start of a search is refined on the final mesh).
     """
     if number not in CASES:
@@ -317,7 +317,8 @@ def formulation(
         return Formulation(
             f"1-{case}", (Phase("free", 0, 300.0, 300.0),), objective="energy",
             horizon_s=300.0, boundary_position=_START, boundary_velocity=(0.0, 0.0),
-            penalty=pen, intervals_per_phase=intervals_per_phase or 150, **common,
+            penalty=pen, intervals_per_phase=intervals_per_phase or 300,
+            search_intervals_per_phase=150, **common,
         )
     if number == 2:
         pen = RatePenalty(_F2_LAMBDA[case], penalty_scale, penalty_units)
