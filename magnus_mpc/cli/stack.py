@@ -1,0 +1,111 @@
+"""Compose a controller stack for a scenario: the one place controllers meet the world.
+
+``build_stack("mpc", "ukf", scenario)`` returns the controller, the estimator
+(``None`` = perfect state) and the initial state the run should start from.
+The MPC's reference is the tracking reference for the scenario's *mean*
+wind profile (``magnus_mpc.control.reference_cache``), optimized once and
+cached; the controller never sees the turbulence realization.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from magnus_mpc.control.baseline import BaselineController
+from magnus_mpc.control.mpc import MPCConfig, MPCController
+from magnus_mpc.model import Model
+from magnus_mpc.params import Limits, SystemParams
+from magnus_mpc.site import WindProfile
+
+__all__ = ["CONTROLLERS", "ESTIMATORS", "Stack", "build_stack"]
+
+CONTROLLERS: tuple[str, ...] = ("mpc", "baseline", "baseline-nospin")
+ESTIMATORS: tuple[str, ...] = ("ukf", "truth")
+
+
+@dataclass
+class Stack:
+    """A composed stack.
+
+    Attributes
+    ----------
+    controller
+        The controller (``Controller`` protocol).
+    estimator
+        The estimator, or ``None`` for perfect state.
+    x0 : numpy.ndarray
+        Initial state for the run (m, m, m/s, m/s).
+    reference
+        The MPC's reference ``Cycle`` (``None`` for the heuristics).
+    """
+
+    controller: Any
+    estimator: Any
+    x0: np.ndarray
+    reference: Any = None
+
+
+def _profile_of(scenario: Any) -> WindProfile:
+    if scenario is None:
+        return WindProfile()
+    return scenario.wind.profile
+
+
+def build_stack(
+    controller: str,
+    estimator: str,
+    scenario: Any = None,
+    *,
+    params: SystemParams | None = None,
+    limits: Limits | None = None,
+    cycle: Any = None,
+    mpc_config: MPCConfig | None = None,
+    ukf_config: Any = None,
+    progress: Callable[[str], None] | None = None,
+) -> Stack:
+    """Build ``controller`` (see ``CONTROLLERS``) with ``estimator`` (see ``ESTIMATORS``).
+
+    Parameters
+    ----------
+    scenario
+        A ``sim.scenarios.Scenario`` (its mean wind profile shapes the reference), or
+        ``None`` for the study's 10 m/s uniform wind.
+    cycle
+        A reference ``Cycle`` to track instead of the cached tracking reference.
+    mpc_config, ukf_config
+        Settings (defaults when ``None``).
+    """
+    if controller not in CONTROLLERS:
+        raise ValueError(f"controller {controller!r} is not one of {', '.join(CONTROLLERS)}")
+    if estimator not in ESTIMATORS:
+        raise ValueError(f"estimator {estimator!r} is not one of {', '.join(ESTIMATORS)}")
+    model = Model(params)
+    limits = limits if limits is not None else Limits()
+    profile = _profile_of(scenario)
+    x0 = np.asarray(scenario.x0 if scenario is not None else (40.0, 40.0, 0.0, 0.0), float)
+    reference = None
+    if controller == "mpc":
+        if cycle is None:
+            from magnus_mpc.control.reference_cache import tracking_reference
+
+            cycle = tracking_reference(model.params, limits, profile, progress=progress)
+        reference = cycle
+        ctrl: Any = MPCController(cycle, model, limits, mpc_config, wind_profile=profile)
+        x0 = np.asarray(cycle.at(0.0)[0], float).ravel()  # start on the reference
+    elif controller == "baseline":
+        ctrl = BaselineController(model, limits)
+    else:  # the study's rule without spin while descending: a better-tuned heuristic
+        from magnus_mpc.control.baseline import BaselineConfig
+
+        ctrl = BaselineController(model, limits, BaselineConfig(K_cyl=0.0))
+    est = None
+    if estimator == "ukf":
+        from magnus_mpc.estimation.ukf import UKFConfig, UnscentedKalmanEstimator
+
+        est = UnscentedKalmanEstimator(model, ukf_config if ukf_config is not None
+                                       else UKFConfig())
+    return Stack(ctrl, est, x0, reference)

@@ -1,0 +1,978 @@
+"""Linear time-varying MPC around an optimal periodic cycle, solved with OSQP.
+
+What it solves, at every ``dt_fine`` seconds (default 0.1 s)
+------------------------------------------------------------
+Over a horizon of ``horizon_s`` (default 10 s) split into ``n_fine`` short
+stages of ``dt_fine`` and coarse stages of ``dt_coarse`` (move blocking: fine
+where the input is applied, coarse further out), a QP in scaled variables:
+
+- dynamics ``x[k+1] = A_k x[k] + B_k u[k] + c_k``: the RK4 discretization of the
+  model (smooth spin sign, ``magnus_mpc.model``) over the stage with the input
+  held, and its Jacobians by CasADi's AD -- no second copy of the equations.
+  The linearization point is either the reference (``linearize_along =
+  "reference"``) or the previous plan shifted by one solve (``"prediction"``);
+  the current estimate is always the first point.
+- cost: tracking of the reference (state and input, weighted per second of
+  stage), input-rate penalty, an economic term ``-w_econ * P`` with ``P =
+  F_rw v_r`` linearized, soft-constraint slacks (quadratic + linear), and a
+  terminal cost ``x' P_N x`` from the periodic discrete Riccati recursion along
+  the reference (seeded by ``control.dare`` at the cycle start).
+- constraints: spec section 5 linearized -- altitude, rope speed (both sides),
+  ABM-side rope force, speed ratio, rope length -- each tightened by a back-off
+  and softened by one bounded slack per constraint type (an L-infinity
+  penalty); hard input bounds (``F_rw >= 0``, spin limit) and input-rate limits.
+
+The QP's sparsity pattern is fixed at construction (every block entry is
+stored, zero or not) and updated in place with ``OSQP.update``, warm-started
+from the shifted previous solution.
+
+Between solves (every ``dt_guard``, default 0.02 s)
+---------------------------------------------------
+The planned input is held, and an inter-sample guard built on the same model
+(``magnus_mpc.control.winch``) raises or lowers the winch force just enough
+to keep ``v_r`` inside its limits, caps it at the rope strength, and caps the
+spin at the speed-ratio limit. The reference sits on several limits at once
+(full rope force, full reel-out speed, maximum rope length); the back-offs keep
+the plan off them and the guard catches what happens between samples.
+
+Failures
+--------
+Every OSQP status maps to an action: ``solved`` is accepted;
+``solved inaccurate`` / ``maximum iterations reached`` / ``run time limit
+reached`` are *degraded* and accepted only if the answer is finite and inside
+the input bounds; anything else, or a non-finite or out-of-bound answer, is
+rejected. A rejected solve falls back to the previous plan shifted in time
+for at most ``max_shifted_solves`` solves, then to the baseline law until a
+solve is accepted again; ``MPCController.counts`` keeps the tally.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import asdict, dataclass, field, fields
+from typing import Any, Self
+
+import casadi as ca
+import control
+import numpy as np
+import osqp
+import scipy.sparse as sp
+
+from magnus_mpc.control.base import Command
+from magnus_mpc.control.baseline import BaselineController
+from magnus_mpc.control.tracking import ReferenceTable
+from magnus_mpc.control.winch import RopeForceSolver
+from magnus_mpc.estimation.base import Estimate
+from magnus_mpc.integrators import rk4_function
+from magnus_mpc.model import Model, model_terms
+from magnus_mpc.packed import PackedFunction
+from magnus_mpc.params import Limits, SystemParams, check_range, load_toml_section
+from magnus_mpc.site import WindProfile
+
+__all__ = [
+    "ACCEPTED",
+    "DEGRADED",
+    "OSQP_STATUS_ACTION",
+    "MPCConfig",
+    "MPCController",
+    "MpcSolution",
+]
+
+ACCEPTED, DEGRADED, REJECTED = "accepted", "degraded", "rejected"
+#: OSQP status value -> action.
+OSQP_STATUS_ACTION: dict[int, str] = {
+    int(osqp.SolverStatus.OSQP_SOLVED): ACCEPTED,
+    int(osqp.SolverStatus.OSQP_SOLVED_INACCURATE): DEGRADED,
+    int(osqp.SolverStatus.OSQP_MAX_ITER_REACHED): DEGRADED,
+    int(osqp.SolverStatus.OSQP_TIME_LIMIT_REACHED): DEGRADED,
+    int(osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE): REJECTED,
+    int(osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE_INACCURATE): REJECTED,
+    int(osqp.SolverStatus.OSQP_DUAL_INFEASIBLE): REJECTED,
+    int(osqp.SolverStatus.OSQP_DUAL_INFEASIBLE_INACCURATE): REJECTED,
+    int(osqp.SolverStatus.OSQP_NON_CVX): REJECTED,
+    int(osqp.SolverStatus.OSQP_SIGINT): REJECTED,
+    int(osqp.SolverStatus.OSQP_UNSOLVED): REJECTED,
+}
+
+# scales of the QP variables: x [m, m, m/s, m/s], u [N, rad/s]
+_SX = np.array([10.0, 10.0, 1.0, 1.0])
+_SU = np.array([1.0e4, 5.0])
+# soft constraint types, their row scales (SI units) and sense (+1 upper, -1 lower)
+_SOFT = ("z_min", "v_r_max", "v_r_min", "F_r_max", "omega_max", "l_r_max")
+_SOFT_SCALE = np.array([10.0, 1.0, 1.0, 1.0e4, 1.0, 10.0])
+_SOFT_SENSE = np.array([-1, 1, -1, 1, 1, 1])
+# which linearized output each soft type uses: g = [z, v_r, F_r_abm, Omega, l_r]
+_SOFT_G = np.array([0, 1, 1, 2, 3, 4])
+_SOFT_USES_U = np.array([False, False, False, True, True, False])
+
+
+@dataclass(frozen=True)
+class MPCConfig:
+    """Settings of the MPC. Weights act on scaled deviations (state scales 10 m, 10 m,
+    1 m/s, 1 m/s; input scales 10 kN, 5 rad/s) per second of stage.
+
+    Attributes
+    ----------
+    horizon_s : float
+        Prediction horizon, s.
+    dt_fine : float
+        Length of the first stages and the QP solve period, s.
+    n_fine : int
+        Number of fine stages.
+    dt_coarse : float
+        Length of the remaining stages, s.
+    dt_guard : float
+        Controller period (inter-sample guard rate), s; divides ``dt_fine``.
+    q_position, q_velocity : float
+        Tracking weights on position and velocity, dimensionless.
+    r_force, r_spin : float
+        Tracking weights on winch force and spin, dimensionless.
+    rd_force, rd_spin : float
+        Input-rate weights, dimensionless (on scaled change squared per second).
+    w_econ : float
+        Weight of the economic term, per 100 kW of power.
+    terminal_weight : float
+        Multiplier of the Riccati terminal cost (0 disables it).
+    slack_quadratic, slack_linear : float
+        Slack penalties on the scaled violation (squared, and linear).
+    slack_max : float
+        Upper bound of each scaled slack.
+    backoff_z, backoff_v_r, backoff_F_r, backoff_omega, backoff_l_r : float
+        Constraint tightening: m, m/s, N, dimensionless, m.
+    F_rate_max : float
+        Winch force rate limit, N/s.
+    spin_rate_max : float
+        Spin acceleration limit, rad/s^2.
+    spin_bound : float
+        Hard spin magnitude bound where the limits set none, rad/s.
+    guard_gain : float
+        Rope-speed guard gain, 1/s.
+    guard_margin : float
+        The guard holds ``v_r`` this far inside its limits, m/s.
+    speed_tracking : bool
+        Between solves, set the winch force so that the rope speed follows the plan's
+        (model inversion along the rope) instead of holding the planned force.
+    speed_gain : float
+        Gain of that rope-speed tracking, 1/s.
+    linearize_along : str
+        ``"reference"`` or ``"prediction"`` (see module doc).
+    max_iter : int
+        OSQP iteration cap: bounds the solve time; a capped solve is used only if its
+        primal residual is below ``degraded_residual_max``, else the shifted plan takes over.
+    degraded_residual_max : float
+        Largest primal residual (scaled problem) of an accepted unconverged solve.
+    eps_abs, eps_rel : float
+        OSQP tolerances (scaled problem).
+    time_limit_s : float
+        OSQP time limit per solve, s (0 = none).
+    max_shifted_solves : int
+        Consecutive rejected solves bridged with the shifted plan before the baseline law.
+    sync_behind_s, sync_ahead_s : float
+        Reference synchronization window (see ``magnus_mpc.control.tracking``), s.
+    first_state_stage : int
+        First stage whose state-only constraints (altitude, rope speed, rope length) enter
+        the QP. Within the first ``dt_fine`` seconds the fast aerodynamic mode makes the
+        linear prediction of ``v_r`` least accurate, and constraining it there fights the
+        model error (the inter-sample guard holds ``v_r`` instead).
+    """
+
+    horizon_s: float = 10.0
+    dt_fine: float = 0.1
+    n_fine: int = 10
+    dt_coarse: float = 0.5
+    dt_guard: float = 0.02
+    q_position: float = 1.0
+    q_velocity: float = 1.0
+    r_force: float = 0.1
+    r_spin: float = 0.1
+    rd_force: float = 0.05
+    rd_spin: float = 0.05
+    w_econ: float = 0.0
+    terminal_weight: float = 1.0
+    slack_quadratic: float = 1.0e4
+    slack_linear: float = 1.0e3
+    slack_max: float = 10.0
+    backoff_z: float = 2.0
+    backoff_v_r: float = 0.03
+    backoff_F_r: float = 150.0
+    backoff_omega: float = 0.1
+    backoff_l_r: float = 2.0
+    F_rate_max: float = 100_000.0
+    spin_rate_max: float = 30.0
+    spin_bound: float = 60.0
+    guard_gain: float = 5.0
+    guard_margin: float = 0.02
+    speed_tracking: bool = True
+    speed_gain: float = 10.0
+    linearize_along: str = "reference"
+    max_iter: int = 400
+    degraded_residual_max: float = 1e-3
+    eps_abs: float = 1e-4
+    eps_rel: float = 1e-4
+    time_limit_s: float = 0.0
+    max_shifted_solves: int = 5
+    sync_behind_s: float = 0.15
+    sync_ahead_s: float = 3.0
+    first_state_stage: int = 1
+
+    def __post_init__(self) -> None:
+        o = "MPCConfig"
+        check_range(o, "horizon_s", self.horizon_s, 0.0, 600.0, lo_open=True)
+        check_range(o, "dt_fine", self.dt_fine, 0.0, 5.0, lo_open=True)
+        check_range(o, "n_fine", self.n_fine, 1, 1000)
+        check_range(o, "dt_coarse", self.dt_coarse, self.dt_fine, 10.0)
+        check_range(o, "dt_guard", self.dt_guard, 0.0, self.dt_fine, lo_open=True)
+        ratio = self.dt_fine / self.dt_guard
+        if abs(ratio - round(ratio)) > 1e-9:
+            raise ValueError(f"MPCConfig.dt_guard = {self.dt_guard} must divide "
+                             f"dt_fine = {self.dt_fine}")
+        if self.n_fine * self.dt_fine > self.horizon_s + 1e-9:
+            raise ValueError(f"MPCConfig: n_fine * dt_fine = {self.n_fine * self.dt_fine} s "
+                             f"exceeds horizon_s = {self.horizon_s} s")
+        for name in ("q_position", "q_velocity", "r_force", "r_spin", "rd_force", "rd_spin",
+                     "w_econ", "terminal_weight", "slack_quadratic", "slack_linear",
+                     "backoff_z", "backoff_v_r", "backoff_F_r", "backoff_omega", "backoff_l_r",
+                     "guard_margin", "time_limit_s", "sync_behind_s"):
+            check_range(o, name, getattr(self, name), 0.0, 1e12)
+        check_range(o, "r_force", self.r_force, 0.0, 1e12, lo_open=True)
+        check_range(o, "r_spin", self.r_spin, 0.0, 1e12, lo_open=True)
+        check_range(o, "slack_max", self.slack_max, 0.0, 1e6, lo_open=True)
+        check_range(o, "F_rate_max", self.F_rate_max, 0.0, 1e9, lo_open=True)
+        check_range(o, "spin_rate_max", self.spin_rate_max, 0.0, 1e6, lo_open=True)
+        check_range(o, "spin_bound", self.spin_bound, 0.0, 1e4, lo_open=True)
+        check_range(o, "guard_gain", self.guard_gain, 0.0, 1e3, lo_open=True)
+        check_range(o, "speed_gain", self.speed_gain, 0.0, 1e3)
+        check_range(o, "max_iter", self.max_iter, 1, 1_000_000)
+        check_range(o, "eps_abs", self.eps_abs, 0.0, 1.0, lo_open=True)
+        check_range(o, "eps_rel", self.eps_rel, 0.0, 1.0)
+        check_range(o, "degraded_residual_max", self.degraded_residual_max, 0.0, 1e6,
+                    lo_open=True)
+        check_range(o, "max_shifted_solves", self.max_shifted_solves, 0, 1000)
+        check_range(o, "sync_ahead_s", self.sync_ahead_s, 0.0, 1e4, lo_open=True)
+        check_range(o, "first_state_stage", self.first_state_stage, 1, self.n_fine)
+        if self.linearize_along not in ("reference", "prediction"):
+            raise ValueError(f"MPCConfig.linearize_along = {self.linearize_along!r} must be "
+                             "'reference' or 'prediction'")
+
+    @property
+    def stage_dts(self) -> np.ndarray:
+        """Length of each stage, s."""
+        rest = self.horizon_s - self.n_fine * self.dt_fine
+        n_coarse = max(math.ceil(rest / self.dt_coarse - 1e-9), 0)
+        return np.array([self.dt_fine] * self.n_fine + [self.dt_coarse] * n_coarse)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain mapping of the fields."""
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> Self:
+        """Build from a mapping; an unknown key is an error naming it."""
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(f"MPCConfig: unknown key(s) {', '.join(unknown)}; allowed keys: "
+                             f"{', '.join(sorted(known))}")
+        return cls(**data)
+
+    @classmethod
+    def from_toml(cls, source: Any, section: str | None = "mpc") -> Self:
+        """Load from a TOML file or text (the table ``[mpc]`` by default)."""
+        return cls.from_dict(load_toml_section(source, section))
+
+
+@dataclass(frozen=True)
+class MpcSolution:
+    """Result of one MPC solve.
+
+    Attributes
+    ----------
+    u : numpy.ndarray
+        First input of the plan ``[F_rw, w_cyl]`` (N, rad/s), before the guard.
+    status : str
+        OSQP's status text, or the fallback taken (``shifted``, ``baseline``).
+    action : str
+        ``accepted``, ``degraded`` or ``rejected``.
+    iterations : int
+        OSQP iterations.
+    solve_time_s : float
+        Wall time of the whole solve (linearization, QP update and solve), s.
+    slack_max : float
+        Largest scaled slack (0 when every tightened constraint holds).
+    predicted : numpy.ndarray
+        Predicted states over the horizon, (N + 1, 4), SI units.
+    tau : float
+        Synchronized cycle time of the reference at the solve, s.
+    """
+
+    u: np.ndarray
+    status: str
+    action: str
+    iterations: int
+    solve_time_s: float
+    slack_max: float
+    predicted: np.ndarray
+    tau: float
+    plan_u: np.ndarray = field(repr=False, default_factory=lambda: np.zeros((0, 2)))
+
+
+def _stage_function(model: Model, dt: float, substeps: int, n: int) -> PackedFunction:
+    """Compiled map over ``n`` points: (x, u, wind, p) -> x_next, A, B, g, Gx, Gu.
+
+    The stage's Jacobians chain those of its RK4 substeps (``A = A_n ... A_1``,
+    ``B = sum A_n ... A_(i+1) B_i``), so the generated code calls one small
+    substep function instead of differentiating one long expression (which
+    would take the C compiler minutes).
+    """
+    f = model.dynamics(smooth=True)
+    one = rk4_function(f, "mpc_rk4", 1)
+    x = ca.SX.sym("x", 4)
+    u = ca.SX.sym("u", 2)
+    w = ca.SX.sym("w", 2)
+    p = ca.SX.sym("p", 6)
+    h = dt / substeps
+    xn = one(x, u, w, p, h)
+    sub = ca.Function("mpc_sub", [x, u, w, p],
+                      [xn, ca.jacobian(xn, x), ca.jacobian(xn, u)])
+    t = model_terms(x, u, w, p, smooth=True, eps=model.spin_sign_eps)
+    g = ca.vertcat(x[1], t["v_r"], t["F_r_abm"], t["Omega"], t["l_r"])
+    cons = ca.Function("mpc_cons", [x, u, w, p], [g, ca.jacobian(g, x), ca.jacobian(g, u)])
+    X = ca.MX.sym("x", 4)
+    U = ca.MX.sym("u", 2)
+    W = ca.MX.sym("w", 2)
+    Pp = ca.MX.sym("p", 6)
+    xi, A, B = X, ca.MX.eye(4), ca.MX.zeros(4, 2)
+    for _ in range(substeps):
+        xi, Ai, Bi = sub(xi, U, W, Pp)
+        A = ca.mtimes(Ai, A)
+        B = ca.mtimes(Ai, B) + Bi
+    G, GX, GU = cons(X, U, W, Pp)
+    fun = ca.Function("mpc_stage", [X, U, W, Pp], [xi, A, B, G, GX, GU])
+    return PackedFunction(fun.map(n))
+
+
+class MPCController:
+    """LTV-MPC tracking a periodic reference cycle.
+
+    Parameters
+    ----------
+    cycle
+        The reference: ``magnus_mpc.cycle.Cycle`` (or anything with
+        ``cycle_time_s``, ``at(t)`` and ``params``).
+    model
+        The controller's model; its parameters must equal the cycle's.
+    limits
+        The true operating limits the MPC enforces (default: spec section 5). Not the
+        cycle's own: a tracking reference is optimized under tightened limits
+        (``magnus_mpc.control.reference_cache``).
+    config
+        MPC settings.
+    wind_profile
+        Shape of the mean wind with altitude used to extrapolate the estimated
+        wind along the predicted path (default: uniform).
+    """
+
+    def __init__(
+        self,
+        cycle: Any,
+        model: Model | None = None,
+        limits: Limits | None = None,
+        config: MPCConfig | None = None,
+        wind_profile: WindProfile | None = None,
+    ) -> None:
+        self.model = model if model is not None else Model(getattr(cycle, "params", None))
+        cyc_params = getattr(cycle, "params", None)
+        if isinstance(cyc_params, SystemParams) and cyc_params != self.model.params:
+            diff = [k for k, v in cyc_params.to_dict().items()
+                    if self.model.params.to_dict()[k] != v]
+            raise ValueError(f"MPCController: the reference cycle was made for other params "
+                             f"({', '.join(diff)} differ)")
+        self.limits = limits if limits is not None else Limits()
+        self.config = c = config if config is not None else MPCConfig()
+        if c.horizon_s > cycle.cycle_time_s:
+            raise ValueError(f"MPCConfig.horizon_s = {c.horizon_s} s is longer than the "
+                             f"reference cycle ({cycle.cycle_time_s:.2f} s)")
+        self.wind_profile = wind_profile
+        self.dt = c.dt_guard
+        self._solve_every = round(c.dt_fine / c.dt_guard)
+        self.table = ReferenceTable(cycle)
+        self.cycle = cycle
+        self._p = self.model.params.vector()
+        self.dts = c.stage_dts
+        self._edges = np.concatenate([[0.0], np.cumsum(self.dts)])
+        self.N = len(self.dts)
+        self._nf = c.n_fine
+        self._nc = self.N - c.n_fine
+        sub_f = max(1, math.ceil(c.dt_fine / 0.05 - 1e-9))
+        sub_c = max(1, math.ceil(c.dt_coarse / 0.05 - 1e-9))
+        self._fine = _stage_function(self.model, c.dt_fine, sub_f, self._nf)
+        self._coarse = _stage_function(self.model, c.dt_coarse, sub_c, self._nc + 1)
+        self._pn_f = np.tile(self._p[:, None], (1, self._nf))
+        self._pn_c = np.tile(self._p[:, None], (1, self._nc + 1))
+        self._winch = RopeForceSolver(self.model)
+        self._fallback = BaselineController(self.model, self.limits)
+        self._build_qp()
+        self._terminal = self._periodic_riccati() if c.terminal_weight > 0 else None
+        self.counts = {"solves": 0, "accepted": 0, "degraded": 0, "rejected": 0,
+                       "shifted": 0, "baseline": 0}
+        self.status_counts: dict[str, int] = {}
+        self.reset()
+
+    # ----- construction --------------------------------------------------------------------
+    def _linearize(self, xs: np.ndarray, us: np.ndarray, ws: np.ndarray) -> tuple[np.ndarray,
+                                                                             ...]:
+        """Stage data at N+1 points (the last only for its constraints)."""
+        nf, nc = self._nf, self._nc
+        outs = []
+        for fn, sl, pn in ((self._fine, slice(0, nf), self._pn_f),
+                           (self._coarse, slice(nf, nf + nc + 1), self._pn_c)):
+            k = sl.stop - sl.start
+            flat = fn(xs[sl].T, us[sl].T, ws[sl].T, pn)
+            xn, A, B, g, Gx, Gu = fn.split(flat)
+            # mapped outputs are blocks side by side: M[i, n * k + j] -> [k, i, j]
+            outs.append((xn.T, A.reshape(4, k, 4).transpose(1, 0, 2),
+                         B.reshape(4, k, 2).transpose(1, 0, 2), g.T,
+                         Gx.reshape(5, k, 4).transpose(1, 0, 2),
+                         Gu.reshape(5, k, 2).transpose(1, 0, 2)))
+        return tuple(np.concatenate([a, b]) for a, b in zip(*outs, strict=True))
+
+    def _build_qp(self) -> None:
+        """Fixed sparsity pattern: every block entry stored, updated in place each solve."""
+        N = self.N
+        nx, nu, ns = 4 * N, 2 * N, len(_SOFT)
+        self._n = n = nx + nu + ns
+        ix = lambda k: 4 * (k - 1)  # noqa: E731  (x_k, k = 1..N)
+        iu = lambda k: nx + 2 * k  # noqa: E731  (u_k, k = 0..N-1)
+        isl = lambda j: nx + nu + j  # noqa: E731
+        rows, cols, tags = [], [], []  # tags: ('const', value) or ('A'|'B'|'G', index)
+        const_vals: list[float] = []
+        r = 0
+        # dynamics: x_{k+1} - A_k x_k - B_k u_k = c_k
+        self._dyn_rows = np.arange(4 * N)
+        self._idxA, self._idxB = [], []
+        for k in range(N):
+            for i in range(4):
+                rows.append(r + i)
+                cols.append(ix(k + 1) + i)
+                tags.append(("c", len(const_vals)))
+                const_vals.append(1.0)
+            if k >= 1:
+                for i in range(4):
+                    for j in range(4):
+                        rows.append(r + i)
+                        cols.append(ix(k) + j)
+                        tags.append(("A", (k, i, j)))
+            for i in range(4):
+                for j in range(2):
+                    rows.append(r + i)
+                    cols.append(iu(k) + j)
+                    tags.append(("B", (k, i, j)))
+            r += 4
+        # input bounds
+        self._row_ubox = r
+        for k in range(N):
+            for j in range(2):
+                rows.append(r)
+                cols.append(iu(k) + j)
+                tags.append(("c", len(const_vals)))
+                const_vals.append(1.0)
+                r += 1
+        # input rates: u_k - u_{k-1}
+        self._row_rate = r
+        for k in range(N):
+            for j in range(2):
+                rows.append(r)
+                cols.append(iu(k) + j)
+                tags.append(("c", len(const_vals)))
+                const_vals.append(1.0)
+                if k >= 1:
+                    rows.append(r)
+                    cols.append(iu(k - 1) + j)
+                    tags.append(("c", len(const_vals)))
+                    const_vals.append(-1.0)
+                r += 1
+        # soft constraints: u-dependent ones from stage 0, state-only ones from stage
+        # ``first_state_stage`` (the guard covers the first fraction of a second), stage N
+        # x-only
+        c = self.config
+        self._soft_rows: list[tuple[int, int, int]] = []  # (row, stage, type)
+        for k in range(N + 1):
+            for j in range(len(_SOFT)):
+                if k < c.first_state_stage and not _SOFT_USES_U[j]:
+                    continue
+                if k == N and _SOFT_USES_U[j]:
+                    continue
+                if k >= 1:
+                    for m in range(4):
+                        rows.append(r)
+                        cols.append(ix(k) + m)
+                        tags.append(("Gx", (len(self._soft_rows), m)))
+                if _SOFT_USES_U[j]:
+                    for m in range(2):
+                        rows.append(r)
+                        cols.append(iu(k) + m)
+                        tags.append(("Gu", (len(self._soft_rows), m)))
+                rows.append(r)
+                cols.append(isl(j))
+                tags.append(("c", len(const_vals)))
+                const_vals.append(-float(_SOFT_SENSE[j]))
+                self._soft_rows.append((r, k, j))
+                r += 1
+        # slack bounds
+        self._row_slack = r
+        for j in range(ns):
+            rows.append(r)
+            cols.append(isl(j))
+            tags.append(("c", len(const_vals)))
+            const_vals.append(1.0)
+            r += 1
+        self._m = r
+        nnz = len(rows)
+        ids = np.arange(1, nnz + 1, dtype=float)
+        A = sp.csc_matrix((ids, (np.array(rows), np.array(cols))), shape=(r, n))
+        if A.nnz != nnz:
+            raise RuntimeError("MPC QP pattern has duplicate entries")
+        self._perm = (A.data - 1).astype(int)  # csc position -> coo entry
+        self._A_pattern = A
+        # coo-ordered value vector, with index arrays for each block kind
+        self._coo_vals = np.zeros(nnz)
+        kinds = {"c": [], "A": [], "B": [], "Gx": [], "Gu": []}
+        for e, (kind, key) in enumerate(tags):
+            kinds[kind].append((e, key))
+        for e, key in kinds["c"]:
+            self._coo_vals[e] = const_vals[key]
+        self._eA = np.array([e for e, _ in kinds["A"]], dtype=int)
+        self._kA = np.array([key for _, key in kinds["A"]], dtype=int).reshape(-1, 3)
+        self._eB = np.array([e for e, _ in kinds["B"]], dtype=int)
+        self._kB = np.array([key for _, key in kinds["B"]], dtype=int).reshape(-1, 3)
+        self._eGx = np.array([e for e, _ in kinds["Gx"]], dtype=int)
+        self._kGx = np.array([key for _, key in kinds["Gx"]], dtype=int).reshape(-1, 2)
+        self._eGu = np.array([e for e, _ in kinds["Gu"]], dtype=int)
+        self._kGu = np.array([key for _, key in kinds["Gu"]], dtype=int).reshape(-1, 2)
+        soft = np.array(self._soft_rows, dtype=int).reshape(-1, 3)
+        self._soft_row_idx, self._soft_stage, self._soft_type = soft[:, 0], soft[:, 1], soft[:, 2]
+        # Hessian pattern (upper triangle): x blocks dense 4x4 (terminal changes), u tridiagonal
+        c = self.config
+        dts = self.dts
+        qd = np.array([c.q_position, c.q_position, c.q_velocity, c.q_velocity])
+        rdg = np.array([c.r_force, c.r_spin])
+        rdd = np.array([c.rd_force, c.rd_spin])
+        Pr, Pc, Pv = [], [], []
+        self._P_term_entries = []
+        for k in range(1, N + 1):
+            for i in range(4):
+                for j in range(i, 4):
+                    Pr.append(ix(k) + i)
+                    Pc.append(ix(k) + j)
+                    val = 2 * qd[i] * dts[k] if (i == j and k < N) else 0.0
+                    if k == N:
+                        self._P_term_entries.append((len(Pv), i, j))
+                    Pv.append(val)
+        for k in range(N):
+            for j in range(2):
+                d = 2 * rdg[j] * dts[k] + 2 * rdd[j] / dts[k]
+                if k + 1 < N:
+                    d += 2 * rdd[j] / dts[k + 1]
+                Pr.append(iu(k) + j)
+                Pc.append(iu(k) + j)
+                Pv.append(d)
+                if k + 1 < N:
+                    Pr.append(iu(k) + j)
+                    Pc.append(iu(k + 1) + j)
+                    Pv.append(-2 * rdd[j] / dts[k + 1])
+        for j in range(ns):
+            Pr.append(isl(j))
+            Pc.append(isl(j))
+            Pv.append(2 * c.slack_quadratic)
+        ids = np.arange(1, len(Pv) + 1, dtype=float)
+        P = sp.csc_matrix((ids, (np.array(Pr), np.array(Pc))), shape=(n, n))
+        self._Pperm = (P.data - 1).astype(int)
+        self._P_coo = np.array(Pv)
+        self._P_pattern = P
+        self._qd, self._rdg, self._rdd = qd, rdg, rdd
+        # bounds that never change
+        self._l = np.zeros(self._m)
+        self._u = np.zeros(self._m)
+        lim = self.limits
+        w_max = min(lim.w_cyl_max, c.spin_bound)
+        F_hi = lim.F_rw_max if math.isfinite(lim.F_rw_max) else 2.0 * lim.F_r_max
+        lo_u = np.array([lim.F_rw_min, -w_max]) / _SU
+        hi_u = np.array([F_hi, w_max]) / _SU
+        self._u_lo, self._u_hi = lo_u * _SU, hi_u * _SU
+        rb = slice(self._row_ubox, self._row_ubox + 2 * N)
+        self._l[rb] = np.tile(lo_u, N)
+        self._u[rb] = np.tile(hi_u, N)
+        rate = np.array([c.F_rate_max, c.spin_rate_max]) / _SU
+        self._rate_step = np.outer(dts, rate).ravel()
+        rr = slice(self._row_rate + 2, self._row_rate + 2 * N)
+        self._l[rr] = -self._rate_step[2:]
+        self._u[rr] = self._rate_step[2:]
+        self._l[self._row_slack:] = 0.0
+        self._u[self._row_slack:] = c.slack_max
+        # soft-constraint limits (tightened), SI units, per type
+        self._soft_lim = np.array([lim.z_min + c.backoff_z, lim.v_r_max - c.backoff_v_r,
+                                   lim.v_r_min + c.backoff_v_r, lim.F_r_max - c.backoff_F_r,
+                                   lim.omega_max - c.backoff_omega, lim.l_r_max - c.backoff_l_r])
+        self._solver = osqp.OSQP()
+        A0 = self._A_pattern.copy()
+        A0.data = self._coo_vals[self._perm]
+        P0 = self._P_pattern.copy()
+        P0.data = self._P_coo[self._Pperm]
+        self._solver.setup(P0, np.zeros(n), A0, self._l.copy(), self._u.copy(), verbose=False,
+                           warm_starting=True, polishing=False, adaptive_rho=True,
+                           max_iter=c.max_iter, eps_abs=c.eps_abs, eps_rel=c.eps_rel,
+                           check_termination=5,
+                           **({"time_limit": c.time_limit_s} if c.time_limit_s > 0 else {}))
+
+    def _periodic_riccati(self) -> tuple[np.ndarray, np.ndarray]:
+        """Terminal cost matrices along the cycle (scaled state), periodic Riccati recursion."""
+        c = self.config
+        dt = c.dt_coarse
+        T = self.table.T
+        M = max(round(T / dt), 4)
+        taus = np.arange(M) * (T / M)
+        xs, us = self.table.at(taus)
+        w0 = self._nominal_wind(xs)
+        fn = _stage_function(self.model, T / M, max(1, math.ceil(T / M / 0.05)), M)
+        flat = fn(xs.T, us.T, w0.T, np.tile(self._p[:, None], (1, M)))
+        _, A, B, _, _, _ = fn.split(flat)
+        A = A.reshape(4, M, 4).transpose(1, 0, 2)
+        B = B.reshape(4, M, 2).transpose(1, 0, 2)
+        Sx, Su = np.diag(_SX), np.diag(_SU)
+        As = np.linalg.inv(Sx) @ A @ Sx
+        Bs = np.linalg.inv(Sx) @ B @ Su
+        Q = np.diag(self._qd) * dt
+        R = np.diag(self._rdg) * dt
+        try:
+            P = np.asarray(control.dare(As[0], Bs[0], Q, R)[0])
+        except Exception:  # a frozen point of a periodic orbit need not be stabilizable
+            P = Q.copy()
+        Ps = np.zeros((M, 4, 4))
+        for _sweep in range(20):
+            P_old = P.copy()
+            for j in range(M - 1, -1, -1):
+                a, b = As[j], Bs[j]
+                S = R + b.T @ P @ b
+                K = np.linalg.solve(S, b.T @ P @ a)
+                P = Q + a.T @ P @ (a - b @ K)
+                P = 0.5 * (P + P.T)
+                Ps[j] = P
+            if np.linalg.norm(P - P_old) <= 1e-6 * np.linalg.norm(P):
+                break
+        return taus, Ps
+
+    def _nominal_wind(self, xs: np.ndarray) -> np.ndarray:
+        prof = self.wind_profile if self.wind_profile is not None else WindProfile()
+        return prof.velocity(xs[:, 1])
+
+    # ----- run time ------------------------------------------------------------------------
+    def reset(self) -> None:
+        """Forget the plan, the synchronization and the counters."""
+        self._tau: float | None = None
+        self._t_last: float | None = None
+        self._plan_u: np.ndarray | None = None
+        self._plan_x: np.ndarray | None = None
+        self._plan_t = 0.0
+        self._z_prev: np.ndarray | None = None
+        self._u_prev: np.ndarray | None = None
+        self._k = 0
+        self._shifted_in_row = 0
+        self._u_hold = np.zeros(2)
+        self._last: MpcSolution | None = None
+        self._fallback.reset()
+        for key in self.counts:
+            self.counts[key] = 0
+        self.status_counts.clear()
+
+    @property
+    def last_solution(self) -> MpcSolution | None:
+        """The most recent ``MpcSolution`` (None before the first solve)."""
+        return self._last
+
+    def _wind_along(self, wind: np.ndarray, z_now: float, zs: np.ndarray) -> np.ndarray:
+        if self.wind_profile is None or self.wind_profile.kind == "uniform":
+            return np.tile(wind, (len(zs), 1))
+        ratio = self.wind_profile.speed(zs) / self.wind_profile.speed(z_now)
+        return wind[None, :] * np.asarray(ratio)[:, None]
+
+    def solve(self, t: float, x0: np.ndarray, wind: np.ndarray) -> MpcSolution:
+        """Solve the QP at time ``t`` (s) from state ``x0`` with estimated wind ``wind``."""
+        tic = time.perf_counter()
+        c, N = self.config, self.N
+        self.counts["solves"] += 1
+        hint = None if self._tau is None else self._tau + (t - self._t_last)
+        tau = self.table.sync(x0, hint, c.sync_behind_s, c.sync_ahead_s)
+        taus = tau + np.concatenate([[0.0], np.cumsum(self.dts)])
+        xr, ur = self.table.at(taus)
+        ur = ur.copy()
+        # linearization point
+        if c.linearize_along == "prediction" and self._plan_x is not None:
+            xl, ul = self._shifted_plan(t)
+        else:
+            xl, ul = xr.copy(), ur.copy()
+        # the first stage is linearized at the estimate and the input last applied: the
+        # fast aerodynamic mode (~0.3 s period) makes the first-stage prediction sensitive
+        # to the input's linearization point
+        xl[0] = x0
+        u_prev = self._u_prev if self._u_prev is not None else ur[0]
+        ul[0] = u_prev
+        ul_full = np.vstack([ul[:N], ul[N - 1:N]])
+        ws = self._wind_along(np.asarray(wind, float), float(x0[1]), xl[:, 1])
+        xn, A, B, g, Gx, Gu = self._linearize(xl, ul_full, ws)
+        # affine term: x_{k+1} = A x_k + B u_k + c_k  at the linearization point
+        cvec = xn[:N] - np.einsum("kij,kj->ki", A[:N], xl[:N]) - np.einsum(
+            "kij,kj->ki", B[:N], ul[:N])
+        Sx_inv = 1.0 / _SX
+        As = A[:N] * Sx_inv[None, :, None] * _SX[None, None, :]
+        Bs = B[:N] * Sx_inv[None, :, None] * _SU[None, None, :]
+        cs = cvec * Sx_inv[None, :]
+        vals = self._coo_vals
+        kA, kB = self._kA, self._kB
+        vals[self._eA] = -As[kA[:, 0], kA[:, 1], kA[:, 2]]
+        vals[self._eB] = -Bs[kB[:, 0], kB[:, 1], kB[:, 2]]
+        # soft rows: G_type . (x, u) in scaled units / row scale
+        st, ty = self._soft_stage, self._soft_type
+        grow = _SOFT_G[ty]
+        rs = _SOFT_SCALE[ty]
+        kx = self._kGx
+        vals[self._eGx] = (Gx[st[kx[:, 0]], grow[kx[:, 0]], kx[:, 1]] * _SX[kx[:, 1]]
+                           / rs[kx[:, 0]])
+        ku = self._kGu
+        vals[self._eGu] = (Gu[st[ku[:, 0]], grow[ku[:, 0]], ku[:, 1]] * _SU[ku[:, 1]]
+                           / rs[ku[:, 0]])
+        # bounds
+        lo, hi = self._l, self._u
+        dyn = cs.copy()
+        dyn[0] += As[0] @ (x0 / _SX)
+        lo[:4 * N] = dyn.ravel()
+        hi[:4 * N] = dyn.ravel()
+        up = np.clip(u_prev, self._u_lo, self._u_hi) / _SU  # keeps the rate rows feasible
+        lo[self._row_rate:self._row_rate + 2] = up - self._rate_step[:2]
+        hi[self._row_rate:self._row_rate + 2] = up + self._rate_step[:2]
+        # soft constraint constants: g(xl, ul) - Gx xl - Gu ul ; stage 0 has x0 fixed
+        gsel = g[st, grow]
+        const = gsel - np.einsum("ij,ij->i", Gx[st, grow], xl[st]) - np.where(
+            _SOFT_USES_U[ty], np.einsum("ij,ij->i", Gu[st, grow], ul_full[st]), 0.0)
+        stage0 = st == 0
+        const[stage0] += np.einsum("ij,j->i", Gx[0, grow[stage0]], x0)
+        lim = self._soft_lim[ty]
+        sense = _SOFT_SENSE[ty]
+        bound = (lim - const) / rs
+        rows = self._soft_row_idx
+        lo[rows] = np.where(sense < 0, bound, -np.inf)
+        hi[rows] = np.where(sense > 0, bound, np.inf)
+        # cost
+        q = np.zeros(self._n)
+        dts = self.dts
+        xrs = xr[1:] / _SX
+        urs = ur[:N] / _SU
+        wx = np.concatenate([dts[1:], [0.0]])  # x_k is weighted by stage k; x_N by P_N
+        q[:4 * N] = (-2 * self._qd[None, :] * wx[:, None] * xrs).ravel()
+        q[4 * N:4 * N + 2 * N] = (-2 * self._rdg[None, :] * dts[:, None] * urs).ravel()
+        q[4 * N:4 * N + 2] += -2 * self._rdd / dts[0] * up
+        q[4 * N + 2 * N:] = c.slack_linear
+        Pv = self._P_coo
+        if self._terminal is not None:
+            taus_t, Ps = self._terminal
+            j = int(np.round(np.mod(taus[-1], self.table.T) / (taus_t[1] - taus_t[0]))) % len(
+                taus_t)
+            PN = Ps[j] * c.terminal_weight
+        else:
+            PN = np.zeros((4, 4))
+        for e, i, jj in self._P_term_entries:
+            Pv[e] = 2 * PN[i, jj]
+        q[4 * N - 4:4 * N] = -2 * PN @ xrs[-1]
+        if c.w_econ > 0:
+            # -w_econ * dt * (F v_r) / 1e5, linearized at the linearization point
+            vr_l = g[:N, 1]
+            F_l = ul[:N, 0]
+            coef_x = -c.w_econ * dts[1:N, None] * F_l[1:N, None] * Gx[1:N, 1, :] * _SX / 1e5
+            q[:4 * (N - 1)] += coef_x.ravel()
+            q[4 * N:4 * N + 2 * N:2] += -c.w_econ * dts * vr_l * _SU[0] / 1e5
+        A_data = vals[self._perm]
+        P_data = Pv[self._Pperm]
+        if not self._update_qp(q, lo, hi, A_data, P_data):
+            return self._reject(t, tau, "qp data invalid", tic)
+        if self._z_prev is not None:
+            self._solver.warm_start(x=self._z_prev)
+        res = self._solver.solve(raise_error=False)
+        info = res.info
+        status_val = int(info.status_val)
+        action = OSQP_STATUS_ACTION.get(status_val, REJECTED)
+        if action == DEGRADED and not (math.isfinite(info.prim_res)
+                                       and info.prim_res <= c.degraded_residual_max):
+            action = REJECTED  # an unconverged iterate far from feasible is no answer
+        z = np.asarray(res.x, dtype=float) if res.x is not None else np.full(self._n, np.nan)
+        U = z[4 * N:6 * N].reshape(N, 2) * _SU
+        X = z[:4 * N].reshape(N, 4) * _SX
+        slack = z[6 * N:]
+        tol = 1e-3 * np.abs(self._u_hi - self._u_lo) + 1.0
+        ok = (np.all(np.isfinite(z)) and np.all(U >= self._u_lo - tol)
+              and np.all(U <= self._u_hi + tol))
+        if action != REJECTED and not ok:
+            action = REJECTED
+        self.status_counts[info.status] = self.status_counts.get(info.status, 0) + 1
+        self.counts[action] += 1
+        self._tau, self._t_last = tau, t
+        predicted = np.vstack([x0[None, :], X]) if ok else np.full((N + 1, 4), np.nan)
+        if action != REJECTED:
+            self._z_prev = self._shift_z(z)
+            self._plan_u, self._plan_x, self._plan_t = U.copy(), predicted, t
+            self._shifted_in_row = 0
+        sol = MpcSolution(U[0].copy() if ok else np.full(2, np.nan), info.status, action,
+                          int(info.iter), time.perf_counter() - tic,
+                          float(np.max(slack)) if ok else math.nan, predicted, tau,
+                          U if ok else np.zeros((0, 2)))
+        self._last = sol
+        return sol
+
+    def _update_qp(self, q: np.ndarray, lo: np.ndarray, hi: np.ndarray, A_data: np.ndarray,
+                   P_data: np.ndarray) -> bool:
+        """Load the step's data into OSQP; False (nothing solved) if any of it is unusable."""
+        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(A_data))
+                and np.all(np.isfinite(P_data)) and not np.any(np.isnan(lo))
+                and not np.any(np.isnan(hi)) and np.all(lo <= hi)):
+            return False
+        inf = 1e30
+        core = self._solver._solver  # the binding returns OSQP's exit codes
+        if core.update_data_vec(q=q, l=np.maximum(lo, -inf), u=np.minimum(hi, inf)) != 0:
+            return False
+        return core.update_data_mat(P_x=P_data, P_i=None, A_x=A_data, A_i=None) == 0
+
+    def _reject(self, t: float, tau: float, status: str, tic: float) -> MpcSolution:
+        """Record a solve that produced no usable answer."""
+        self.status_counts[status] = self.status_counts.get(status, 0) + 1
+        self.counts[REJECTED] += 1
+        self._tau, self._t_last = tau, t
+        sol = MpcSolution(np.full(2, np.nan), status, REJECTED, 0, time.perf_counter() - tic,
+                          math.nan, np.full((self.N + 1, 4), np.nan), tau)
+        self._last = sol
+        return sol
+
+    def _shift_z(self, z: np.ndarray) -> np.ndarray:
+        """Warm start for the next solve: the plan advanced by one fine stage."""
+        N = self.N
+        X = z[:4 * N].reshape(N, 4)
+        U = z[4 * N:6 * N].reshape(N, 2)
+        Xs = np.vstack([X[1:], X[-1:]])
+        Us = np.vstack([U[1:], U[-1:]])
+        return np.concatenate([Xs.ravel(), Us.ravel(), z[6 * N:]])
+
+    def _plan_at(self, t: float) -> np.ndarray | None:
+        """The accepted plan's input at time ``t`` (s), or None once it has run out."""
+        if self._plan_u is None:
+            return None
+        edges = self._plan_t + np.concatenate([[0.0], np.cumsum(self.dts)])
+        k = int(np.searchsorted(edges, t + 1e-9, side="right") - 1)
+        if k >= self.N:
+            return None
+        return self._plan_u[max(k, 0)]
+
+    def _shifted_plan(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """Previous plan resampled on the new stage grid (linearization along prediction)."""
+        N = self.N
+        edges_old = self._plan_t + np.concatenate([[0.0], np.cumsum(self.dts)])
+        edges_new = t + np.concatenate([[0.0], np.cumsum(self.dts)])
+        xs = np.column_stack([np.interp(edges_new, edges_old, self._plan_x[:, i])
+                              for i in range(4)])
+        mids = edges_new[:N]
+        k = np.clip(np.searchsorted(edges_old, mids + 1e-9, side="right") - 1, 0, N - 1)
+        us = self._plan_u[k]
+        return xs, np.vstack([us, us[-1:]])
+
+    def _planned_rope_speed(self, t: float) -> tuple[float, float] | None:
+        """Rope speed (m/s) and its rate (m/s^2) of the accepted plan at time ``t`` (s)."""
+        if self._plan_x is None:
+            return None
+        edges = self._plan_t + self._edges
+        k = int(np.searchsorted(edges, t + 1e-9, side="right") - 1)
+        if not 0 <= k < self.N:
+            return None
+        xa, xb = self._plan_x[k], self._plan_x[k + 1]
+        va = (xa[0] * xa[2] + xa[1] * xa[3]) / math.hypot(xa[0], xa[1])
+        vb = (xb[0] * xb[2] + xb[1] * xb[3]) / math.hypot(xb[0], xb[1])
+        h = edges[k + 1] - edges[k]
+        f = (t - edges[k]) / h
+        return va + f * (vb - va), (vb - va) / h
+
+    def _inner_loop(self, t: float, x: np.ndarray, u: np.ndarray, wind: np.ndarray,
+                    track: bool) -> tuple[float, float, bool]:
+        """The winch loop between solves (see module doc); returns ``(F_rw, w_cyl, acted)``."""
+        c, lim = self.config, self.limits
+        F, w = float(u[0]), float(u[1])
+        vrel = math.hypot(wind[0] - x[2], wind[1] - x[3])
+        w_om = lim.omega_max * vrel / self.model.params.r_cyl
+        w = float(np.clip(w, -min(w_om, lim.w_cyl_max), min(w_om, lim.w_cyl_max)))
+        l_r = math.hypot(x[0], x[1])
+        v_r = (x[0] * x[2] + x[1] * x[3]) / l_r
+        F0 = self._winch.force(x, w, wind, 0.0)
+        m = self._winch.m
+        if track:
+            plan = self._planned_rope_speed(t)
+            if plan is not None:  # follow the plan's rope speed: F = F0 - m a
+                v_p, a_p = plan
+                F = F0 - m * (a_p + c.speed_gain * (v_p - v_r))
+        a_up = c.guard_gain * (lim.v_r_max - c.guard_margin - v_r)
+        a_dn = c.guard_gain * (lim.v_r_min + c.guard_margin - v_r)
+        F_lo, F_hi = F0 - m * a_up, F0 - m * a_dn
+        F_g = min(max(F, F_lo), F_hi)
+        cap = self._winch.force_cap(x, lim.F_r_max, lim.F_rw_max, self.dt)
+        acted = F_g != F
+        if F_g > cap:
+            F_g = cap
+            acted = True
+            if F_lo > cap and w > 0:  # holding the speed needs more than the rope may take
+                w, _ = self._winch.spin_cut(x, w, wind, a_up, cap)
+        return max(F_g, lim.F_rw_min), w, acted
+
+    def step(self, t: float, estimate: Estimate) -> Command:
+        """Inputs for the next ``dt_guard`` seconds (N, rad/s).
+
+        Modes: ``mpc`` (an accepted plan), ``shifted`` (the last accepted plan, after a
+        rejected solve or a non-finite estimate), ``baseline`` (the heuristic law, once
+        the shifted plan is exhausted or too old), ``hold`` (a non-finite estimate and no
+        plan: the previous command is held).
+        """
+        x = np.asarray(estimate.x, dtype=float)
+        wind = np.asarray(estimate.wind, dtype=float)
+        info: dict[str, float] = {}
+        finite = bool(np.all(np.isfinite(x)) and np.all(np.isfinite(wind)))
+        sol = None
+        if finite and (self._k % self._solve_every == 0 or self._plan_u is None):
+            sol = self.solve(t, x, wind)
+            info.update({"solve_ms": sol.solve_time_s * 1e3, "qp_iterations": sol.iterations,
+                         "slack_max": sol.slack_max, "tau_s": sol.tau,
+                         "qp_accepted": float(sol.action != REJECTED)})
+            if sol.action == REJECTED:
+                self._shifted_in_row += 1
+        elif not finite:
+            info["estimate_rejected"] = 1.0
+        self._k += 1
+        u_plan = self._plan_at(t)
+        stale = self._shifted_in_row > self.config.max_shifted_solves
+        if u_plan is not None and not stale and (self._shifted_in_row == 0 and finite):
+            mode, u = "mpc", np.array(u_plan, dtype=float)
+        elif u_plan is not None and not stale:
+            mode, u = "shifted", np.array(u_plan, dtype=float)
+            info["fallback_shifted"] = 1.0
+            if sol is not None:
+                self.counts["shifted"] += 1
+        elif finite:
+            mode, u = "baseline", self._fallback.step(t, Estimate(t, x, wind)).u
+            info["fallback_baseline"] = 1.0
+            if sol is not None:
+                self.counts["baseline"] += 1
+        else:
+            mode = "hold"
+            u = self._u_prev if self._u_prev is not None else self.table.at(0.0)[1]
+            info["fallback_hold"] = 1.0
+        if finite:
+            F, w, acted = self._inner_loop(t, x, u, wind,
+                                           track=(mode == "mpc" and self.config.speed_tracking))
+        else:
+            F, w, acted = float(u[0]), float(u[1]), False
+        info["guard_active"] = float(acted)
+        info["F_plan"] = float(u[0])
+        self._u_prev = np.array([F, w])
+        return Command(F, w, mode, info)

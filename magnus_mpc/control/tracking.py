@@ -1,0 +1,89 @@
+"""The reference a tracking controller follows, indexed by cycle time and synchronized to the ABM.
+
+``ReferenceTable`` samples a periodic cycle (anything with ``cycle_time_s``
+and ``at(t) -> (x, u)``, e.g. ``magnus_mpc.cycle.Cycle``) on a fine grid once,
+so that lookups inside the control loop are vectorized array operations.
+
+Synchronization rule
+--------------------
+The reference is indexed by *cycle time* ``tau`` in ``[0, T)``, not by the
+wall clock. At each solve the controller looks for the reference point nearest
+to the estimated state in the scaled metric ``|dx / (10 m, 10 m, 5 m/s, 5 m/s)|``,
+searching only a window from ``behind_s`` before to ``ahead_s`` after the
+previous ``tau`` advanced by the elapsed time. A gust that pushes the ABM
+ahead or holds it back therefore moves ``tau`` with it instead of leaving the
+controller to chase a clock; the window keeps the index monotone where the
+orbit passes near itself. With no previous ``tau`` the whole cycle is searched.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+__all__ = ["SYNC_SCALE", "ReferenceTable"]
+
+#: State scale of the synchronization metric: m, m, m/s, m/s.
+SYNC_SCALE = np.array([10.0, 10.0, 5.0, 5.0])
+
+
+class ReferenceTable:
+    """A periodic cycle sampled every ``dt`` seconds.
+
+    Parameters
+    ----------
+    cycle
+        Periodic reference with ``cycle_time_s`` (s) and ``at(t) -> (x, u)``.
+    dt
+        Table spacing, s.
+    """
+
+    def __init__(self, cycle: Any, dt: float = 0.02) -> None:
+        T = float(cycle.cycle_time_s)
+        if not np.isfinite(T) or T <= 0:
+            raise ValueError(f"ReferenceTable: cycle_time_s = {T!r} must be > 0")
+        n = max(round(T / dt), 8)
+        self.T = T
+        self.dt = T / n
+        self.tau = np.arange(n) * self.dt
+        x, u = cycle.at(self.tau)
+        self.x = np.asarray(x, float)
+        self.u = np.asarray(u, float)
+        self._xs = self.x / SYNC_SCALE
+        self.n = n
+
+    def at(self, tau: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
+        """Reference ``(x, u)`` at cycle times ``tau`` (s, periodic); linear between samples."""
+        q = np.mod(np.asarray(tau, float), self.T) / self.dt
+        i0 = np.floor(q).astype(int) % self.n
+        i1 = (i0 + 1) % self.n
+        f = (q - np.floor(q))[..., None]
+        x = self.x[i0] * (1 - f) + self.x[i1] * f
+        u = self.u[i0] * (1 - f) + self.u[i1] * f
+        return x, u
+
+    def sync(self, x: np.ndarray, hint: float | None = None, behind_s: float = 1.0,
+             ahead_s: float = 3.0) -> float:
+        """Cycle time ``tau`` (s) of the reference point nearest to state ``x`` (see module doc).
+
+        ``hint`` is the expected ``tau`` (previous value plus the elapsed time).
+        """
+        xs = np.asarray(x, float) / SYNC_SCALE
+        if hint is None:
+            d = np.sum((self._xs - xs) ** 2, axis=1)
+            k = int(np.argmin(d))
+            return float(self.tau[k])
+        k0 = int(np.floor((hint - behind_s) / self.dt))
+        k1 = int(np.ceil((hint + ahead_s) / self.dt))
+        idx = np.arange(k0, k1 + 1) % self.n
+        d = np.sum((self._xs[idx] - xs) ** 2, axis=1)
+        j = int(np.argmin(d))
+        # refine with a parabola through the neighbours
+        if 0 < j < len(idx) - 1:
+            dm, d0, dp = d[j - 1], d[j], d[j + 1]
+            den = dm - 2 * d0 + dp
+            off = 0.5 * (dm - dp) / den if den > 0 else 0.0
+        else:
+            off = 0.0
+        return float(np.mod((k0 + j + off) * self.dt, self.T))

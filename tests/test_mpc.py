@@ -1,0 +1,174 @@
+"""The LTV-MPC: tracking on the model, synchronization, failure handling, bad input."""
+
+import math
+
+import numpy as np
+import osqp
+import pytest
+
+from magnus_mpc.control.mpc import OSQP_STATUS_ACTION, MPCConfig, MPCController
+from magnus_mpc.control.reference_cache import ReferenceBackoff, tracking_reference
+from magnus_mpc.estimation.base import Estimate
+from magnus_mpc.integrators import rk4_function
+from magnus_mpc.model import Model
+from magnus_mpc.params import Limits, SystemParams
+from sim.closed_loop import run
+
+
+@pytest.fixture(scope="module")
+def reference():
+    return tracking_reference()
+
+
+@pytest.fixture(scope="module")
+def calm_run(reference):
+    mpc = MPCController(reference)
+    x0 = reference.at(0.0)[0]
+    return mpc, run(mpc, duration_s=3 * reference.cycle_time_s + 5.0, x0=x0)
+
+
+def test_reference_is_backed_off_and_close_to_the_optimum(reference):
+    lim = ReferenceBackoff().apply(Limits())
+    y = Model().outputs(reference.x, reference.u, reference.wind.velocity(reference.x[:, 1]))
+    assert y["v_r"].max() <= lim.v_r_max + 1e-3
+    assert y["F_r_abm"].max() <= lim.F_r_max + 1.0
+    # the back-off costs a few per cent of the study's 89.12 kW-class optimum, not more
+    assert reference.average_power_W > 0.95 * 89120.0
+
+
+def test_calm_tracking_holds_power_and_every_limit(reference, calm_run):
+    mpc, r = calm_run
+    m = r.metrics
+    assert m.cycles >= 2
+    assert m.average_power_W >= 0.99 * reference.average_power_W
+    lo, hi = m.rope_speed_range_m_s
+    assert lo >= -6.0 - 0.1 and hi <= 4.0 + 0.1
+    assert m.max_rope_length_m <= 802.0
+    assert m.max_rope_force_N <= 50_500.0
+    assert m.min_altitude_m >= 32.0
+    assert mpc.counts["rejected"] <= 0.01 * mpc.counts["solves"]
+    assert mpc.counts["baseline"] == 0
+
+
+def test_solution_record(calm_run):
+    mpc, r = calm_run
+    sol = mpc.last_solution
+    assert sol.predicted.shape == (mpc.N + 1, 4)
+    assert sol.action in ("accepted", "degraded")
+    assert math.isfinite(sol.slack_max) and sol.iterations >= 1
+    assert np.all(np.isfinite(r.control["solve_ms"][::5]))
+
+
+def test_delayed_start_does_not_cost_a_cycle(reference):
+    """Start 30 s into the cycle: the MPC locks onto the ABM, not onto a clock."""
+    tau0 = 30.0
+    mpc = MPCController(reference)
+    x0 = reference.at(tau0)[0]
+    est = Estimate(0.0, x0, reference.wind.velocity(float(x0[1])))
+    assert abs(mpc.solve(0.0, x0, est.wind).tau - tau0) < 0.5
+    mpc.reset()
+    dur = 3 * reference.cycle_time_s - tau0 + 5.0
+    r = run(mpc, duration_s=dur, x0=x0)
+    m = r.metrics
+    # two whole cycles fit, as from the cycle's start, at the same power
+    assert m.cycles >= 2
+    assert m.average_power_W >= 0.99 * reference.average_power_W
+    period = reference.cycle_time_s
+    assert abs(np.mean(m.cycle_durations_s) - period) < 0.02 * period
+
+
+def test_every_osqp_status_has_an_action():
+    statuses = {int(getattr(osqp.SolverStatus, n)) for n in dir(osqp.SolverStatus)
+                if n.startswith("OSQP_")}
+    assert statuses <= set(OSQP_STATUS_ACTION)
+    assert OSQP_STATUS_ACTION[int(osqp.SolverStatus.OSQP_SOLVED)] == "accepted"
+    assert OSQP_STATUS_ACTION[int(osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE)] == "rejected"
+
+
+def test_failed_solves_fall_back_to_shifted_plan_then_baseline(reference):
+    """An iteration cap of 1 with no tolerance for residuals rejects every solve after
+    the first good one: the shifted plan bridges, then the baseline law flies."""
+    mpc = MPCController(reference)
+    x0 = reference.at(0.0)[0]
+    w = reference.wind.velocity(float(x0[1]))
+    first = mpc.step(0.0, Estimate(0.0, x0, w))
+    assert first.mode == "mpc"
+    bad = MPCController(reference, config=MPCConfig(max_iter=1, degraded_residual_max=1e-12,
+                                                     max_shifted_solves=3))
+    bad._plan_u, bad._plan_x, bad._plan_t = (mpc._plan_u, mpc._plan_x, 0.0)
+    modes = []
+    for k in range(40):
+        t = 0.02 * k
+        modes.append(bad.step(t, Estimate(t, x0, w)).mode)
+    assert "shifted" in modes and modes[-1] == "baseline"
+    assert bad.counts["shifted"] == 3
+    assert bad.counts["baseline"] >= 1
+    assert bad.counts["rejected"] == bad.counts["solves"]
+
+
+def test_non_finite_estimate_is_bridged_without_a_crash(reference):
+    mpc = MPCController(reference)
+    x0 = reference.at(0.0)[0]
+    w = np.array([10.0, 0.0])
+    nan_x = np.array([np.nan, 1.0, 0.0, 0.0])
+    cmd = mpc.step(0.0, Estimate(0.0, nan_x, w))
+    assert cmd.mode == "hold" and math.isfinite(cmd.F_rw) and math.isfinite(cmd.w_cyl)
+    assert mpc.step(0.02, Estimate(0.02, x0, w)).mode == "mpc"
+    cmd = mpc.step(0.04, Estimate(0.04, nan_x, w))  # a plan exists: it is shifted
+    assert cmd.mode == "shifted" and cmd.info["estimate_rejected"] == 1.0
+
+
+def test_stage_jacobians_match_finite_differences_of_rk4(reference):
+    mpc = MPCController(reference)
+    x, u = reference.at(20.0)
+    w = np.array([10.0, 0.0])
+    xs = np.tile(x, (mpc.N + 1, 1))
+    us = np.tile(u, (mpc.N + 1, 1))
+    ws = np.tile(w, (mpc.N + 1, 1))
+    xn, A, B, *_ = mpc._linearize(xs, us, ws)
+    step = rk4_function(Model().dynamics(smooth=True), "ref", 2)
+    p = SystemParams().vector()
+
+    def f(xx, uu):
+        return np.asarray(step(xx, uu, w, p, mpc.config.dt_fine)).ravel()
+
+    np.testing.assert_allclose(xn[0], f(x, u), rtol=1e-10)
+    for j in range(4):
+        h = 1e-5 * max(1.0, abs(x[j]))
+        e = np.zeros(4)
+        e[j] = h
+        np.testing.assert_allclose(A[0][:, j], (f(x + e, u) - f(x - e, u)) / (2 * h),
+                                   rtol=1e-4, atol=1e-7)
+    for j in range(2):
+        h = 1e-4 * max(1.0, abs(u[j]))
+        e = np.zeros(2)
+        e[j] = h
+        np.testing.assert_allclose(B[0][:, j], (f(x, u + e) - f(x, u - e)) / (2 * h),
+                                   rtol=1e-4, atol=1e-9)
+
+
+@pytest.mark.parametrize(("kw", "needle"), [({"q_position": -1.0}, "q_position"),
+                                            ({"r_force": 0.0}, "r_force"),
+                                            ({"dt_guard": 0.03}, "dt_guard"),
+                                            ({"linearize_along": "both"}, "linearize_along"),
+                                            ({"n_fine": 200}, "n_fine")])
+def test_bad_config(kw, needle):
+    with pytest.raises(ValueError, match=needle):
+        MPCConfig(**kw)
+
+
+def test_bad_construction(reference):
+    with pytest.raises(ValueError, match="horizon_s"):
+        MPCController(reference, config=MPCConfig(horizon_s=500.0, dt_coarse=5.0))
+    with pytest.raises(ValueError, match="m_abm"):
+        MPCController(reference, Model(SystemParams(m_abm=160.0)))
+
+
+def test_config_toml_round_trip_and_unknown_key():
+    cfg = MPCConfig(q_position=2.5, horizon_s=8.0)
+    text = "[mpc]\n" + "\n".join(f"{k} = {v!r}".replace("'", '"').replace("True", "true")
+                                 .replace("False", "false")
+                                 for k, v in cfg.to_dict().items())
+    assert MPCConfig.from_toml(text) == cfg
+    with pytest.raises(ValueError, match="q_postion"):
+        MPCConfig.from_toml("[mpc]\nq_postion = 1.0\n")
