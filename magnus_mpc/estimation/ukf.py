@@ -1,0 +1,701 @@
+"""Unscented Kalman filter for the ABM's state and the wind at the ABM.
+
+State ``X = [x, z, vx, vz, v_wx, v_wz]`` (m, m, m/s, m/s, m/s, m/s).
+
+Process model
+    Position and velocity: the controller's model (``magnus_mpc.model``, smooth
+    spin sign) discretized with ``magnus_mpc.integrators.rk4_function``, wind
+    held over each RK4 step. Wind: a first-order Gauss--Markov process around a
+    mean wind ``w_mean``, ``w_{k+1} = w_mean + exp(-dt/T) (w_k - w_mean)``; the
+    mean itself drifts slowly (an exponential average of the estimated wind with
+    time constant ``mean_wind_tau_s``). All ``2n+1`` sigma points go through one
+    compiled call (``PackedFunction`` of the map of the transition), instead of
+    filterpy's per-point Python loop.
+
+Inputs
+    ``u = [F_rw, w_cyl]``. With ``input_source = "measured"`` the filter uses the
+    load cell (winch rope tension) and the tachometer (spin) when a sample no
+    older than ``input_max_age_s`` exists, the commanded value otherwise. The
+    actuators lag the command in the full plant (winch drive bandwidth, drum
+    inertia, spin drive), so the measured values are closer to what acted on
+    the ABM; their noise enters the process noise.
+
+Measurements (multirate, any subset per step, none is normal)
+    ``gnss_pos`` [x, z], ``gnss_vel`` [vx, vz], ``winch_length`` (straight-line
+    rope length, m), ``winch_speed`` (m/s), ``anemometer`` (wind at 10 m; the
+    ABM's wind scaled by the mean profile's ratio ``speed(10 m) / speed(z)``).
+    All samples that arrived in a step form one joint update.
+
+Latency
+    A sample stamped ``t_m`` arriving at ``t > t_m`` is compared with the state
+    propagated *backwards* over ``tau = t - t_m`` through the same RK4 (under the
+    current input, wind held): ``h(X) = h_0(rk4(X, u, w, p, -tau))``. This is
+    evaluated on all sigma points, so the cross-covariance is consistent. The
+    approximation: the process noise over ``tau`` and the input's change over
+    ``tau`` are neglected (``tau`` is 50 ms for the default GNSS).
+
+Robustness
+    Each sample is gated on its own Mahalanobis distance (chi-square quantile
+    ``gate_probability`` with the channel's dimension); rejections and
+    non-finite samples are counted per channel. After ``reset_after_rejections``
+    consecutive rejections of one channel, the covariance is re-initialized and
+    that sample is applied ungated (counted as a reset). The covariance is
+    symmetrized and its eigenvalues clipped to ``[cov_floor, cov_ceiling]``
+    after every predict and update.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, fields
+from pathlib import Path
+from typing import Any, Literal, Self
+
+import casadi as ca
+import numpy as np
+from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
+from filterpy.kalman import unscented_transform as _unscented_transform
+from scipy.stats import chi2
+
+from magnus_mpc.estimation.base import Estimate
+from magnus_mpc.integrators import rk4_function
+from magnus_mpc.measurements import (
+    ANEMOMETER,
+    GNSS_POS,
+    GNSS_VEL,
+    LOAD_CELL,
+    TACHOMETER,
+    WINCH_LENGTH,
+    WINCH_SPEED,
+)
+from magnus_mpc.model import Model
+from magnus_mpc.packed import PackedFunction
+from magnus_mpc.params import check_range, load_toml_section
+from magnus_mpc.site import WindProfile
+
+__all__ = [
+    "UPDATE_CHANNELS",
+    "SigmaPointFilter",
+    "UKFConfig",
+    "UnscentedKalmanEstimator",
+    "UpdateRecord",
+]
+
+#: Channels used as measurement updates (load cell and tachometer are inputs).
+UPDATE_CHANNELS: tuple[str, ...] = (GNSS_POS, GNSS_VEL, WINCH_LENGTH, WINCH_SPEED, ANEMOMETER)
+_INPUT_CHANNELS = (LOAD_CELL, TACHOMETER)
+_DIM_X = 6
+_EPS_T = 1e-9
+
+
+@dataclass(frozen=True)
+class UKFConfig:
+    """Tuning of the unscented Kalman filter (SI units; loadable from TOML).
+
+    Attributes
+    ----------
+    accel_psd_m2_s3 : float
+        Spectral density of the white acceleration noise on each axis, m^2/s^3
+        (model error: unmodelled forces, added mass, rope effects).
+    wind_tau_s : float
+        Time constant of the Gauss--Markov wind around its mean, s (> 0).
+    wind_std_m_s : float
+        Stationary standard deviation of the wind around its mean, m/s.
+    mean_wind_tau_s : float
+        Time constant of the slow drift of the mean wind (exponential average of
+        the estimated wind), s (> 0).
+    gnss_pos_std_x_m, gnss_pos_std_z_m : float
+        GNSS position noise, m.
+    gnss_vel_std_x_m_s, gnss_vel_std_z_m_s : float
+        GNSS velocity noise, m/s.
+    winch_length_std_m : float
+        Rope-length noise including the rope's stretch and sag (the model's rope
+        is straight and rigid), m.
+    winch_speed_std_m_s : float
+        Rope-speed noise including elastic effects, m/s.
+    anemometer_std_m_s : float
+        Ground-anemometer noise *as a measurement of the ABM's wind* (includes the
+        decorrelation between 10 m and the ABM's altitude), m/s per component.
+    load_cell_std_N : float
+        Load-cell noise when used as the force input, N.
+    tachometer_std_rad_s : float
+        Tachometer noise when used as the spin input, rad/s.
+    use_winch_length, use_winch_speed, use_anemometer : bool
+        Whether these channels update the filter.
+    gate_probability : float
+        Chi-square probability of the innovation gate, in (0.5, 1); 1 - p of good
+        samples are rejected.
+    reset_after_rejections : int
+        Consecutive rejections of one channel that trigger a covariance reset (>= 1).
+    cov_floor : float
+        Smallest eigenvalue kept in the covariance, SI units squared (> 0).
+    cov_ceiling : float
+        Largest eigenvalue kept in the covariance, SI units squared.
+    sigma_alpha, sigma_beta, sigma_kappa : float
+        Van der Merwe's scaled sigma-point parameters (dimensionless).
+    max_step_s : float
+        Longest RK4 step of the process model, s; longer intervals are split.
+    max_latency_s : float
+        Older samples are rejected as stale (counted), s.
+    latency_compensation : bool
+        Compare a late sample with the back-propagated state (see module doc);
+        ``False`` treats every sample as taken now.
+    input_source : {"measured", "commanded"}
+        Where the ABM-side inputs come from (see module doc).
+    input_max_age_s : float
+        Oldest load-cell / tachometer sample used as input, s.
+    init_pos_std_m, init_vel_std_m_s, init_wind_std_m_s : float
+        Initial (and reset) standard deviations, m, m/s, m/s.
+    """
+
+    accel_psd_m2_s3: float = 0.5
+    wind_tau_s: float = 5.0
+    wind_std_m_s: float = 1.5
+    mean_wind_tau_s: float = 120.0
+    gnss_pos_std_x_m: float = 0.02
+    gnss_pos_std_z_m: float = 0.04
+    gnss_vel_std_x_m_s: float = 0.03
+    gnss_vel_std_z_m_s: float = 0.05
+    winch_length_std_m: float = 0.2
+    winch_speed_std_m_s: float = 0.1
+    anemometer_std_m_s: float = 1.5
+    load_cell_std_N: float = 50.0
+    tachometer_std_rad_s: float = 0.05
+    use_winch_length: bool = True
+    use_winch_speed: bool = True
+    use_anemometer: bool = True
+    gate_probability: float = 0.9995
+    reset_after_rejections: int = 5
+    cov_floor: float = 1e-10
+    cov_ceiling: float = 1e8
+    sigma_alpha: float = 1.0
+    sigma_beta: float = 2.0
+    sigma_kappa: float = 0.0
+    max_step_s: float = 0.02
+    max_latency_s: float = 1.0
+    latency_compensation: bool = True
+    input_source: Literal["measured", "commanded"] = "measured"
+    input_max_age_s: float = 0.1
+    init_pos_std_m: float = 1.0
+    init_vel_std_m_s: float = 1.0
+    init_wind_std_m_s: float = 2.0
+
+    def __post_init__(self) -> None:
+        o = "UKFConfig"
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if f.name.startswith("use_") or f.name == "latency_compensation":
+                if not isinstance(v, bool):
+                    raise ValueError(f"{o}.{f.name} must be true or false, got {v!r}")
+        for name in ("accel_psd_m2_s3", "wind_std_m_s", "gnss_pos_std_x_m", "gnss_pos_std_z_m",
+                     "gnss_vel_std_x_m_s", "gnss_vel_std_z_m_s", "winch_length_std_m",
+                     "winch_speed_std_m_s", "anemometer_std_m_s", "load_cell_std_N",
+                     "tachometer_std_rad_s"):
+            check_range(o, name, getattr(self, name), 0.0, 1e6)
+        for name in ("init_pos_std_m", "init_vel_std_m_s", "init_wind_std_m_s"):
+            check_range(o, name, getattr(self, name), 0.0, 1e4, lo_open=True)
+        check_range(o, "wind_tau_s", self.wind_tau_s, 0.0, 1e6, lo_open=True)
+        check_range(o, "mean_wind_tau_s", self.mean_wind_tau_s, 0.0, 1e7, lo_open=True)
+        check_range(o, "gate_probability", self.gate_probability, 0.5, 1.0, lo_open=True,
+                    hi_open=True)
+        if isinstance(self.reset_after_rejections, bool) or not isinstance(
+                self.reset_after_rejections, int) or self.reset_after_rejections < 1:
+            raise ValueError(f"{o}.reset_after_rejections must be an integer >= 1, got "
+                             f"{self.reset_after_rejections!r}")
+        check_range(o, "cov_floor", self.cov_floor, 0.0, 1.0, lo_open=True)
+        check_range(o, "cov_ceiling", self.cov_ceiling, self.cov_floor, 1e12, lo_open=True)
+        check_range(o, "sigma_alpha", self.sigma_alpha, 0.0, 10.0, lo_open=True)
+        check_range(o, "sigma_beta", self.sigma_beta, 0.0, 10.0)
+        check_range(o, "sigma_kappa", self.sigma_kappa, -_DIM_X + 1e-6, 100.0)
+        check_range(o, "max_step_s", self.max_step_s, 0.0, 1.0, lo_open=True)
+        check_range(o, "max_latency_s", self.max_latency_s, 0.0, 60.0)
+        if self.input_source not in ("measured", "commanded"):
+            raise ValueError(f"{o}.input_source = {self.input_source!r} is not one of "
+                             "measured, commanded")
+        check_range(o, "input_max_age_s", self.input_max_age_s, 0.0, 60.0)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain ``{field: value}`` mapping."""
+        return asdict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> Self:
+        """Build from a mapping; an unknown key is an error naming it."""
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise ValueError(f"{cls.__name__}: unknown key(s) {', '.join(unknown)}; "
+                             f"allowed keys: {', '.join(sorted(known))}")
+        return cls(**data)
+
+    @classmethod
+    def from_toml(cls, source: str | Path, section: str | None = None) -> Self:
+        """Load from a TOML file path or TOML text (optionally the table ``[section]``)."""
+        return cls.from_dict(load_toml_section(source, section))
+
+    def to_toml(self, path: str | Path | None = None, section: str | None = None) -> str:
+        """Serialize to TOML text (under ``[section]`` if given) and optionally write ``path``."""
+        import tomli_w
+
+        body = self.to_dict()
+        text = tomli_w.dumps({section: body} if section else body)
+        if path is not None:
+            Path(path).write_text(text)
+        return text
+
+    # ----- derived matrices ----------------------------------------------------------------
+    def channel_R(self, channel: str) -> np.ndarray:
+        """Measurement-noise covariance of one update channel (its units squared)."""
+        s = {
+            GNSS_POS: (self.gnss_pos_std_x_m, self.gnss_pos_std_z_m),
+            GNSS_VEL: (self.gnss_vel_std_x_m_s, self.gnss_vel_std_z_m_s),
+            WINCH_LENGTH: (self.winch_length_std_m,),
+            WINCH_SPEED: (self.winch_speed_std_m_s,),
+            ANEMOMETER: (self.anemometer_std_m_s, self.anemometer_std_m_s),
+        }[channel]
+        # a zero std would make S singular when the state is also certain: floor it
+        return np.diag(np.maximum(np.square(s), 1e-12))
+
+    def initial_P(self) -> np.ndarray:
+        """Initial (and reset) covariance of ``X``."""
+        return np.diag([self.init_pos_std_m**2] * 2 + [self.init_vel_std_m_s**2] * 2
+                       + [self.init_wind_std_m_s**2] * 2)
+
+
+@dataclass(frozen=True)
+class UpdateRecord:
+    """One sample's fate (kept in ``UnscentedKalmanEstimator.history``).
+
+    Attributes
+    ----------
+    t : float
+        Time of the filter step that processed it, s.
+    t_sample : float
+        Sampling instant of the measurement, s.
+    channel : str
+        Channel name.
+    nis : float
+        Its normalized innovation squared (NaN for a non-finite sample).
+    dof : int
+        Its dimension (the chi-square degrees of freedom).
+    status : str
+        ``accepted``, ``rejected`` (gate), ``nonfinite``, ``stale``, ``future`` or ``reset``.
+    """
+
+    t: float
+    t_sample: float
+    channel: str
+    nis: float
+    dof: int
+    status: str
+
+
+def condition_covariance(P: np.ndarray, floor: float, ceiling: float) -> np.ndarray:
+    """Symmetrize ``P`` and clip its eigenvalues to ``[floor, ceiling]``."""
+    Ps = 0.5 * (P + P.T)
+    w, V = np.linalg.eigh(Ps)
+    if w[0] >= floor and w[-1] <= ceiling:
+        return Ps
+    w = np.clip(w, floor, ceiling)
+    return (V * w) @ V.T
+
+
+class SigmaPointFilter(UnscentedKalmanFilter):
+    """filterpy's ``UnscentedKalmanFilter`` with batched sigma-point maps.
+
+    ``fx_batch(sigmas, dt, **fx_args)`` maps all sigma points (rows) at once;
+    ``update_batch`` takes the measurement sigma points computed by the caller
+    (one vectorized evaluation) instead of calling ``hx`` point by point.
+    Everything else (sigma points, weights, unscented transform, prior/posterior
+    bookkeeping) is filterpy's.
+
+    Parameters
+    ----------
+    dim_x
+        State dimension.
+    fx_batch
+        ``(sigmas (N, dim_x), dt, **kw) -> (N, dim_x)``.
+    points
+        A filterpy sigma-point object (e.g. ``MerweScaledSigmaPoints``).
+    cov_floor, cov_ceiling
+        Eigenvalue clip applied after predict and update (see ``condition_covariance``).
+    """
+
+    def __init__(self, dim_x: int, fx_batch: Callable[..., np.ndarray],
+                 points: MerweScaledSigmaPoints, cov_floor: float = 1e-12,
+                 cov_ceiling: float = 1e12) -> None:
+        super().__init__(dim_x=dim_x, dim_z=1, dt=1.0, hx=None, fx=None, points=points)
+        self.fx_batch = fx_batch
+        self.cov_floor = cov_floor
+        self.cov_ceiling = cov_ceiling
+
+    def compute_process_sigmas(self, dt: float, fx: Any = None, **fx_args: Any) -> None:
+        """Propagate all sigma points in one call of ``fx_batch``."""
+        sigmas = self.points_fn.sigma_points(self.x, self.P)
+        self.sigmas_f = np.asarray(self.fx_batch(sigmas, dt, **fx_args), dtype=float)
+
+    def predict(self, dt: float | None = None, UT: Any = None, fx: Any = None,
+                **fx_args: Any) -> None:
+        """filterpy's predict, then the covariance is conditioned and the points redrawn."""
+        self.P = condition_covariance(self.P, self.cov_floor, self.cov_ceiling)
+        super().predict(dt=dt, UT=UT, fx=fx, **fx_args)
+        self.P = condition_covariance(self.P, self.cov_floor, self.cov_ceiling)
+        self.sigmas_f = self.points_fn.sigma_points(self.x, self.P)
+        self.P_prior = self.P.copy()
+
+    def innovation(self, z: np.ndarray, R: np.ndarray, sigmas_h: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(y, S, Pxz)`` of measurement ``z`` with sigma points ``sigmas_h`` (N, dim_z)."""
+        zp, S = _unscented_transform(sigmas_h, self.Wm, self.Wc, R)
+        dx = self.sigmas_f - self.x
+        dz = sigmas_h - zp
+        Pxz = (dx * self.Wc[:, None]).T @ dz
+        return z - zp, S, Pxz
+
+    def update_batch(self, z: np.ndarray, R: np.ndarray, sigmas_h: np.ndarray) -> float:
+        """Kalman update with precomputed measurement sigmas; returns the NIS."""
+        y, S, Pxz = self.innovation(z, R, sigmas_h)
+        SI = np.linalg.inv(S)
+        K = Pxz @ SI
+        self.x = self.x + K @ y
+        self.P = condition_covariance(self.P - K @ S @ K.T, self.cov_floor, self.cov_ceiling)
+        self.y, self.S, self.SI, self.K, self.z = y, S, SI, K, np.array(z)
+        self.sigmas_h = sigmas_h
+        self.x_post, self.P_post = self.x.copy(), self.P.copy()
+        self._log_likelihood = self._likelihood = self._mahalanobis = None
+        # later updates in the same step see the posterior
+        self.sigmas_f = self.points_fn.sigma_points(self.x, self.P)
+        return float(y @ SI @ y)
+
+
+def _transition_function(model: Model, n: int) -> ca.Function:
+    """``(X (6 x n), u, w_mean, p, dt, tau_w) -> X_next (6 x n)``: RK4 plus Gauss--Markov wind."""
+    rk4 = rk4_function(model.dynamics(smooth=True), "ukf_rk4")
+    X = ca.SX.sym("X", _DIM_X, n)
+    u = ca.SX.sym("u", 2)
+    wm = ca.SX.sym("w_mean", 2)
+    p = ca.SX.sym("p", 6)
+    dt = ca.SX.sym("dt")
+    tau = ca.SX.sym("tau_w")
+    a = ca.exp(-dt / tau)
+    cols = []
+    for j in range(n):
+        xj = X[0:4, j]
+        wj = X[4:6, j]
+        cols.append(ca.vertcat(rk4(xj, u, wj, p, dt), wm + a * (wj - wm)))
+    return ca.Function(f"ukf_f{n}", [X, u, wm, p, dt, tau], [ca.horzcat(*cols)])
+
+
+def _backprop_function(model: Model, n: int) -> ca.Function:
+    """``(X (6 x n), u, p, tau) -> x(t - tau) (4 x n)``: one RK4 step backwards, wind held."""
+    rk4 = rk4_function(model.dynamics(smooth=True), "ukf_rk4b")
+    X = ca.SX.sym("X", _DIM_X, n)
+    u = ca.SX.sym("u", 2)
+    p = ca.SX.sym("p", 6)
+    tau = ca.SX.sym("tau")
+    cols = [rk4(X[0:4, j], u, X[4:6, j], p, -tau) for j in range(n)]
+    return ca.Function(f"ukf_b{n}", [X, u, p, tau], [ca.horzcat(*cols)])
+
+
+class UnscentedKalmanEstimator:
+    """State and wind estimator (implements ``magnus_mpc.estimation.base.Estimator``).
+
+    Parameters
+    ----------
+    model
+        The controller's model (its parameters and smooth dynamics are used).
+    config
+        Tuning (default ``UKFConfig()``).
+    profile
+        Mean wind profile, used to relate the 10 m anemometer to the ABM's altitude
+        (default: uniform, ratio 1).
+    compiled
+        Compile the batched process model to C (see ``magnus_mpc.packed``).
+    anemometer_height_m
+        Height of the ground anemometer, m.
+
+    Notes
+    -----
+    Call ``reset(x0, wind0, t0)`` first, then ``step(t, u, measurements)`` at each
+    control sample with the input applied since the previous call.
+    """
+
+    def __init__(self, model: Model | None = None, config: UKFConfig | None = None, *,
+                 profile: WindProfile | None = None, compiled: bool = True,
+                 anemometer_height_m: float = 10.0) -> None:
+        self.model = model if model is not None else Model()
+        self.config = config if config is not None else UKFConfig()
+        if not isinstance(self.config, UKFConfig):
+            raise ValueError(f"UnscentedKalmanEstimator.config must be a UKFConfig, got "
+                             f"{type(config).__name__}")
+        check_range("UnscentedKalmanEstimator", "anemometer_height_m", anemometer_height_m,
+                    0.0, 1e3, lo_open=True)
+        self.profile = profile if profile is not None else WindProfile(kind="uniform")
+        self.anemometer_height_m = float(anemometer_height_m)
+        c = self.config
+        self._p = self.model.params.vector()
+        self._mass = float(self.model.params.m_abm)
+        self.points = MerweScaledSigmaPoints(_DIM_X, alpha=c.sigma_alpha, beta=c.sigma_beta,
+                                             kappa=c.sigma_kappa)
+        self.n_sigma = int(self.points.num_sigmas())
+        self._f = PackedFunction(_transition_function(self.model, self.n_sigma), compiled)
+        self._b = PackedFunction(_backprop_function(self.model, self.n_sigma), compiled)
+        self.ukf = SigmaPointFilter(_DIM_X, self._fx_batch, self.points, c.cov_floor,
+                                    c.cov_ceiling)
+        self._gate = {k: float(chi2.ppf(c.gate_probability, d))
+                      for k, d in ((GNSS_POS, 2), (GNSS_VEL, 2), (WINCH_LENGTH, 1),
+                                   (WINCH_SPEED, 1), (ANEMOMETER, 2))}
+        self._R = {k: c.channel_R(k) for k in UPDATE_CHANNELS}
+        self._use = {GNSS_POS: True, GNSS_VEL: True, WINCH_LENGTH: c.use_winch_length,
+                     WINCH_SPEED: c.use_winch_speed, ANEMOMETER: c.use_anemometer}
+        self._u_cur = np.zeros(2)
+        self.reset(np.array([40.0, 40.0, 0.0, 0.0]), np.array([10.0, 0.0]))
+
+    # ----- protocol --------------------------------------------------------------------
+    def reset(self, x0: np.ndarray, wind0: np.ndarray, t0: float = 0.0) -> None:
+        """Initialize at state ``x0`` (m, m/s), wind ``wind0`` (m/s) and time ``t0`` (s)."""
+        x0 = np.asarray(x0, dtype=float).reshape(-1)
+        w0 = np.asarray(wind0, dtype=float).reshape(-1)
+        if x0.shape != (4,) or not np.all(np.isfinite(x0)):
+            raise ValueError(f"UnscentedKalmanEstimator.reset: x0 must be 4 finite numbers "
+                             f"[x, z, vx, vz], got {x0!r}")
+        if w0.shape != (2,) or not np.all(np.isfinite(w0)):
+            raise ValueError(f"UnscentedKalmanEstimator.reset: wind0 must be 2 finite numbers "
+                             f"[v_wx, v_wz], got {w0!r}")
+        check_range("UnscentedKalmanEstimator.reset", "t0", t0, -1e9, 1e9)
+        self.ukf.x = np.concatenate([x0, w0])
+        self.ukf.P = self.config.initial_P()
+        self.ukf.sigmas_f = self.points.sigma_points(self.ukf.x, self.ukf.P)
+        self.t = float(t0)
+        self.w_mean = w0.copy()
+        self.history: list[UpdateRecord] = []
+        self.counts: dict[str, dict[str, int]] = {
+            k: {"accepted": 0, "rejected": 0, "nonfinite": 0, "stale": 0, "future": 0,
+                "reset": 0} for k in (*UPDATE_CHANNELS, *_INPUT_CHANNELS)}
+        self._consecutive = dict.fromkeys(UPDATE_CHANNELS, 0)
+        self._last_input: dict[str, tuple[float, float]] = {}
+        self.last_nis: float | None = None
+        self.last_nis_dof = 0
+        self.step_times_s: list[float] = []
+        #: ``(t, NIS, dof)`` of every joint update, s, 1, 1.
+        self.joint_nis: list[tuple[float, float, int]] = []
+
+    def step(self, t: float, u: np.ndarray, measurements: Sequence[Any]) -> Estimate:
+        """Advance to ``t`` (s) under ``u = [F_rw (N), w_cyl (rad/s)]`` applied since the
+        last call, then update with the measurements that arrived (possibly none)."""
+        tic = time.perf_counter()
+        t = float(t)
+        if not math.isfinite(t) or t < self.t - _EPS_T:
+            raise ValueError(f"UnscentedKalmanEstimator.step: t = {t!r} s must be finite and "
+                             f">= the previous step's {self.t!r} s")
+        u_cmd = np.asarray(u, dtype=float).reshape(-1)
+        if u_cmd.shape != (2,) or not np.all(np.isfinite(u_cmd)):
+            raise ValueError(f"UnscentedKalmanEstimator.step: u must be 2 finite numbers "
+                             f"[F_rw N, w_cyl rad/s], got {u_cmd!r}")
+        inputs, updates = self._sort(t, measurements)
+        u_use, extra_q = self._input(t, u_cmd, inputs)
+        self._predict(t - self.t, u_use, extra_q)
+        self.t = t
+        self._u_cur = u_use
+        if updates:
+            self._update(t, u_use, updates)
+        est = self.estimate()
+        self.step_times_s.append(time.perf_counter() - tic)
+        return est
+
+    # ----- results -----------------------------------------------------------------------
+    def estimate(self) -> Estimate:
+        """The current belief as an ``Estimate`` (``extra`` holds counters)."""
+        x = self.ukf.x
+        rej = sum(c["rejected"] for c in self.counts.values())
+        extra = {
+            "nis_dof": float(self.last_nis_dof),
+            "nonfinite": float(sum(c["nonfinite"] for c in self.counts.values())),
+            "resets": float(sum(c["reset"] for c in self.counts.values())),
+            "stale": float(sum(c["stale"] for c in self.counts.values())),
+            "w_mean_x": float(self.w_mean[0]),
+            "w_mean_z": float(self.w_mean[1]),
+        }
+        return Estimate(self.t, x[:4].copy(), x[4:].copy(), self.ukf.P.copy(), self.last_nis,
+                        rej, extra)
+
+    def nees(self, x_true: np.ndarray, wind_true: np.ndarray) -> float:
+        """Normalized estimation error squared of the current estimate against the truth
+        (state m, m/s; wind m/s); chi-square with 6 degrees of freedom when consistent."""
+        e = np.concatenate([np.asarray(x_true, float).reshape(-1),
+                            np.asarray(wind_true, float).reshape(-1)]) - self.ukf.x
+        return float(e @ np.linalg.solve(self.ukf.P, e))
+
+    # ----- internals ---------------------------------------------------------------------
+    def _fx_batch(self, sigmas: np.ndarray, dt: float, u: np.ndarray) -> np.ndarray:
+        c = self.config
+        flat = self._f(sigmas.T, u, self.w_mean, self._p, dt, c.wind_tau_s)
+        return flat.reshape((_DIM_X, self.n_sigma), order="F").T
+
+    def _Q(self, dt: float, extra_accel_psd: float) -> np.ndarray:
+        c = self.config
+        q = c.accel_psd_m2_s3 + extra_accel_psd
+        Q = np.zeros((_DIM_X, _DIM_X))
+        for i in range(2):  # white-acceleration (continuous) noise, per axis
+            Q[i, i] = q * dt**3 / 3.0
+            Q[i, i + 2] = Q[i + 2, i] = q * dt**2 / 2.0
+            Q[i + 2, i + 2] = q * dt
+        qw = c.wind_std_m_s**2 * (1.0 - math.exp(-2.0 * dt / c.wind_tau_s))
+        Q[4, 4] = Q[5, 5] = qw
+        return Q
+
+    def _predict(self, dt: float, u: np.ndarray, extra_q: float) -> None:
+        if dt <= _EPS_T:
+            return
+        c = self.config
+        n = max(1, math.ceil(dt / c.max_step_s - 1e-9))
+        h = dt / n
+        self.ukf.Q = self._Q(h, extra_q)
+        for _ in range(n):
+            self.ukf.predict(dt=h, u=u)
+        a = h * n / c.mean_wind_tau_s
+        self.w_mean = self.w_mean + min(a, 1.0) * (self.ukf.x[4:] - self.w_mean)
+
+    def _record(self, t: float, tm: float, ch: str, nis: float, dof: int, status: str) -> None:
+        self.history.append(UpdateRecord(t, tm, ch, nis, dof, status))
+        self.counts[ch][status] += 1
+
+    def _sort(self, t: float, measurements: Sequence[Any]
+              ) -> tuple[list[Any], list[Any]]:
+        inputs, updates = [], []
+        c = self.config
+        for m in measurements:
+            ch = m.sensor
+            if ch not in self.counts:
+                continue
+            if ch in UPDATE_CHANNELS and not self._use[ch]:
+                continue
+            v = np.asarray(m.value, dtype=float)
+            tm = float(m.t)
+            dof = int(v.size)
+            if not (np.all(np.isfinite(v)) and math.isfinite(tm)):
+                self._record(t, tm, ch, math.nan, dof, "nonfinite")
+                continue
+            if tm > t + _EPS_T:
+                self._record(t, tm, ch, math.nan, dof, "future")
+                continue
+            if t - tm > c.max_latency_s + _EPS_T:
+                self._record(t, tm, ch, math.nan, dof, "stale")
+                continue
+            (inputs if ch in _INPUT_CHANNELS else updates).append(m)
+        return inputs, updates
+
+    def _input(self, t: float, u_cmd: np.ndarray, inputs: list[Any]
+               ) -> tuple[np.ndarray, float]:
+        """Input over the interval and the extra acceleration PSD its noise adds."""
+        c = self.config
+        prev = dict(self._last_input)
+        for m in inputs:
+            old = self._last_input.get(m.sensor)
+            if old is None or m.t >= old[0]:
+                self._last_input[m.sensor] = (float(m.t), float(m.value[0]))
+            self.counts[m.sensor]["accepted"] += 1
+        if c.input_source == "commanded":
+            return u_cmd, 0.0
+        u = u_cmd.copy()
+        extra = 0.0
+        dt = max(t - self.t, 1e-3)
+        for i, ch in enumerate((LOAD_CELL, TACHOMETER)):
+            new = self._last_input.get(ch)
+            if new is None or t - new[0] > c.input_max_age_s + _EPS_T:
+                continue
+            old = prev.get(ch)
+            if old is not None and old[0] < new[0] and t - old[0] <= c.input_max_age_s + dt:
+                u[i] = 0.5 * (old[1] + new[1])  # trapezoid over the interval
+            else:
+                u[i] = new[1]
+            if i == 0:
+                u[0] = max(u[0], 0.0)
+                extra = c.load_cell_std_N**2 * dt / self._mass**2
+        return u, extra
+
+    def _h(self, ch: str, xs: np.ndarray, winds: np.ndarray) -> np.ndarray:
+        """Measurement sigmas of one channel from position/velocity rows ``xs`` (N, 4)."""
+        if ch == GNSS_POS:
+            return xs[:, 0:2]
+        if ch == GNSS_VEL:
+            return xs[:, 2:4]
+        lr = np.hypot(xs[:, 0], xs[:, 1])
+        if ch == WINCH_LENGTH:
+            return lr[:, None]
+        if ch == WINCH_SPEED:
+            return ((xs[:, 0] * xs[:, 2] + xs[:, 1] * xs[:, 3]) / lr)[:, None]
+        # anemometer: ABM wind scaled by the mean profile's ratio
+        ratio = (np.asarray(self.profile.speed(self.anemometer_height_m), float)
+                 / np.asarray(self.profile.speed(xs[:, 1]), float))
+        return winds * ratio[:, None]
+
+    def _update(self, t: float, u: np.ndarray, updates: list[Any],
+                force: Any = None) -> None:
+        c = self.config
+        ukf = self.ukf
+        sig = ukf.sigmas_f
+        back: dict[float, np.ndarray] = {}
+        blocks = []
+        for m in updates:
+            tau = t - float(m.t) if c.latency_compensation else 0.0
+            if tau > 1e-6:
+                key = round(tau, 9)
+                if key not in back:
+                    flat = self._b(sig.T, u, self._p, tau)
+                    back[key] = flat.reshape((4, self.n_sigma), order="F").T
+                xs = back[key]
+            else:
+                xs = sig[:, :4]
+            blocks.append((m, self._h(m.sensor, xs, sig[:, 4:])))
+        # gate each sample on its own innovation
+        accepted, reset_now = [], None
+        for m, sh in blocks:
+            ch = m.sensor
+            z = np.asarray(m.value, float)
+            y, S, _ = ukf.innovation(z, self._R[ch], sh)
+            nis = float(y @ np.linalg.solve(S, y))
+            if nis <= self._gate[ch] or m is force:
+                self._consecutive[ch] = 0
+                accepted.append((m, sh, nis))
+                continue
+            self._consecutive[ch] += 1
+            if self._consecutive[ch] >= c.reset_after_rejections:
+                self._consecutive[ch] = 0
+                reset_now = (m, nis)
+            else:
+                self._record(t, float(m.t), ch, nis, z.size, "rejected")
+        if reset_now is not None:
+            # the filter disagrees with a channel for too long: trust it again
+            m, nis = reset_now
+            self._record(t, float(m.t), m.sensor, nis, m.value.size, "reset")
+            ukf.P = c.initial_P() + np.diag(np.diag(ukf.P))
+            ukf.sigmas_f = self.points.sigma_points(ukf.x, ukf.P)
+            self._update(t, u, [m, *(a[0] for a in accepted)], force=m)
+            return
+        if not accepted:
+            return
+        z = np.concatenate([np.asarray(m.value, float) for m, _, _ in accepted])
+        sh = np.hstack([b for _, b, _ in accepted])
+        dims = [m.value.size for m, _, _ in accepted]
+        R = np.zeros((z.size, z.size))
+        k = 0
+        for (m, _, _), d in zip(accepted, dims, strict=True):
+            R[k:k + d, k:k + d] = self._R[m.sensor]
+            k += d
+        x_before, P_before = ukf.x.copy(), ukf.P.copy()
+        nis_joint = ukf.update_batch(z, R, sh)
+        if not (np.all(np.isfinite(ukf.x)) and np.all(np.isfinite(ukf.P))):
+            ukf.x, ukf.P = x_before, P_before  # never let a bad update through
+            ukf.sigmas_f = self.points.sigma_points(ukf.x, ukf.P)
+            for m, _, nis in accepted:
+                self._record(t, float(m.t), m.sensor, nis, m.value.size, "nonfinite")
+            return
+        for m, _, nis in accepted:
+            if m is not force:
+                self._record(t, float(m.t), m.sensor, nis, m.value.size, "accepted")
+        self.last_nis = nis_joint
+        self.last_nis_dof = int(z.size)
+        self.joint_nis.append((t, nis_joint, int(z.size)))
