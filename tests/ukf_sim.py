@@ -56,21 +56,26 @@ def run_ukf(duration_s: float = 60.0, seed: int = 0, wind=(10.0, 0.0),
             config: UKFConfig | None = None, dropout: tuple[float, float] | None = None,
             corrupt: dict | None = None, x0=(40.0, 40.0, 0.0, 0.0), init_error=(2.0, -2.0),
             wind0_error=(1.5, 0.5), latency_scale: float = 1.0,
-            channels: tuple[str, ...] = tuple(SPECS)) -> Trace:
+            channels: tuple[str, ...] = tuple(SPECS),
+            wind_gm: tuple[float, float] | None = None) -> Trace:
     """Fly the baseline (fed the true state) and run the UKF on generated samples.
 
-    ``dropout = (t0, t1)``: no sample at all in that window. ``corrupt``: ``{index:
-    (channel, value)}`` replaces the channel's value of its ``index``-th sample.
+    ``dropout = (t0, t1)``: no sample at all in that window. ``corrupt``:
+    ``{(channel, index): value or f(value)}`` replaces the ``index``-th sample's value.
+    ``wind_gm = (tau_s, std_m_s)``: the wind is a Gauss--Markov process around ``wind``
+    (both components), exactly the UKF's wind model; otherwise it is constant.
     """
     rng = np.random.default_rng(seed)
     plant = Plant()
     ctrl = BaselineController()
     ctrl.reset()
     plant.reset(np.array(x0, float))
-    wind = np.asarray(wind, float)
+    wind_mean = np.asarray(wind, float)
+    wind = wind_mean.copy()
+    rng_w = np.random.default_rng([seed, 1])
     est = UnscentedKalmanEstimator(config=config)
     x0e = np.array(x0, float) + np.r_[init_error, 0.0, 0.0]
-    est.reset(x0e, wind + np.asarray(wind0_error), 0.0)
+    est.reset(x0e, wind_mean + np.asarray(wind0_error), 0.0)
     n_sub = round(ctrl.dt / plant.dt)
     n = round(duration_s / ctrl.dt)
     next_t = dict.fromkeys(channels, 0.0)
@@ -78,13 +83,16 @@ def run_ukf(duration_s: float = 60.0, seed: int = 0, wind=(10.0, 0.0),
     pending: list[tuple[float, Measurement]] = []
     corrupt = corrupt or {}
     T, XT, WT, XE, WE, PP, NE = [], [], [], [], [], [], []
-    u = np.zeros(2)
     for _ in range(n):
         t = plant.t
         cmd = ctrl.step(t, Estimate(t, plant.x.copy(), wind.copy()))
         u_new = np.array([max(cmd.F_rw, 0.0), cmd.w_cyl])
         for _ in range(n_sub):
             plant.step(u_new, wind)
+            if wind_gm is not None:
+                a = np.exp(-plant.dt / wind_gm[0])
+                wind = wind_mean + a * (wind - wind_mean) + \
+                    wind_gm[1] * np.sqrt(1 - a * a) * rng_w.standard_normal(2)
         t = plant.t
         arrived = []
         for ch in channels:
@@ -97,7 +105,8 @@ def run_ukf(duration_s: float = 60.0, seed: int = 0, wind=(10.0, 0.0),
                 key = (ch, count[ch])
                 count[ch] += 1
                 if key in corrupt:
-                    v = np.asarray(corrupt[key], float)
+                    c = corrupt[key]
+                    v = np.asarray(c(v) if callable(c) else c, float)
                 m = Measurement(ch, t, v)
                 pending.append((t + lat * latency_scale, m))
         still = []
@@ -112,7 +121,5 @@ def run_ukf(duration_s: float = 60.0, seed: int = 0, wind=(10.0, 0.0),
         WE.append(e.wind)
         PP.append(e.P)
         NE.append(est.nees(plant.x, wind))
-        u = u_new
-    del u
     return Trace(np.array(T), np.array(XT), np.array(WT), np.array(XE), np.array(WE),
                  np.array(PP), np.array(NE), est, np.array(est.step_times_s))

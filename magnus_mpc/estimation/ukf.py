@@ -50,8 +50,7 @@ import math
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, fields
-from pathlib import Path
-from typing import Any, Literal, Self
+from typing import Any, Literal
 
 import casadi as ca
 import numpy as np
@@ -72,7 +71,7 @@ from magnus_mpc.measurements import (
 )
 from magnus_mpc.model import Model
 from magnus_mpc.packed import PackedFunction
-from magnus_mpc.params import check_range, load_toml_section
+from magnus_mpc.params import _TomlMixin, check_range
 from magnus_mpc.site import WindProfile
 
 __all__ = [
@@ -91,7 +90,7 @@ _EPS_T = 1e-9
 
 
 @dataclass(frozen=True)
-class UKFConfig:
+class UKFConfig(_TomlMixin):
     """Tuning of the unscented Kalman filter (SI units; loadable from TOML).
 
     Attributes
@@ -105,7 +104,8 @@ class UKFConfig:
         Stationary standard deviation of the wind around its mean, m/s.
     mean_wind_tau_s : float
         Time constant of the slow drift of the mean wind (exponential average of
-        the estimated wind), s (> 0).
+        the estimated wind; a plain running average until that much time has
+        passed since the reset), s (> 0).
     gnss_pos_std_x_m, gnss_pos_std_z_m : float
         GNSS position noise, m.
     gnss_vel_std_x_m_s, gnss_vel_std_z_m_s : float
@@ -217,33 +217,8 @@ class UKFConfig:
         check_range(o, "input_max_age_s", self.input_max_age_s, 0.0, 60.0)
 
     def to_dict(self) -> dict[str, Any]:
-        """Plain ``{field: value}`` mapping."""
+        """Plain ``{field: value}`` mapping (booleans and strings kept as they are)."""
         return asdict(self)
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> Self:
-        """Build from a mapping; an unknown key is an error naming it."""
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ValueError(f"{cls.__name__}: unknown key(s) {', '.join(unknown)}; "
-                             f"allowed keys: {', '.join(sorted(known))}")
-        return cls(**data)
-
-    @classmethod
-    def from_toml(cls, source: str | Path, section: str | None = None) -> Self:
-        """Load from a TOML file path or TOML text (optionally the table ``[section]``)."""
-        return cls.from_dict(load_toml_section(source, section))
-
-    def to_toml(self, path: str | Path | None = None, section: str | None = None) -> str:
-        """Serialize to TOML text (under ``[section]`` if given) and optionally write ``path``."""
-        import tomli_w
-
-        body = self.to_dict()
-        text = tomli_w.dumps({section: body} if section else body)
-        if path is not None:
-            Path(path).write_text(text)
-        return text
 
     # ----- derived matrices ----------------------------------------------------------------
     def channel_R(self, channel: str) -> np.ndarray:
@@ -470,6 +445,7 @@ class UnscentedKalmanEstimator:
         self.ukf.sigmas_f = self.points.sigma_points(self.ukf.x, self.ukf.P)
         self.t = float(t0)
         self.w_mean = w0.copy()
+        self._elapsed = 0.0
         self.history: list[UpdateRecord] = []
         self.counts: dict[str, dict[str, int]] = {
             k: {"accepted": 0, "rejected": 0, "nonfinite": 0, "stale": 0, "future": 0,
@@ -555,7 +531,11 @@ class UnscentedKalmanEstimator:
         self.ukf.Q = self._Q(h, extra_q)
         for _ in range(n):
             self.ukf.predict(dt=h, u=u)
-        a = h * n / c.mean_wind_tau_s
+        # the mean wind: a running average of the estimate over the time since the reset,
+        # then an exponential average with time constant mean_wind_tau_s (so a wrong
+        # initial wind does not bias the Gauss--Markov prior for minutes)
+        self._elapsed += dt
+        a = dt / min(self._elapsed, c.mean_wind_tau_s)
         self.w_mean = self.w_mean + min(a, 1.0) * (self.ukf.x[4:] - self.w_mean)
 
     def _record(self, t: float, tm: float, ch: str, nis: float, dof: int, status: str) -> None:

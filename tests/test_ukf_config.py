@@ -1,0 +1,62 @@
+"""UKFConfig validation and TOML round trip; estimator input checks."""
+
+import numpy as np
+import pytest
+
+from magnus_mpc.estimation.ukf import UKFConfig, UnscentedKalmanEstimator
+from magnus_mpc.measurements import Measurement
+
+
+def test_toml_round_trip_is_exact(tmp_path):
+    c = UKFConfig(accel_psd_m2_s3=0.123456789, use_anemometer=False,
+                  input_source="commanded", reset_after_rejections=7)
+    path = tmp_path / "ukf.toml"
+    c.to_toml(path, section="ukf")
+    assert UKFConfig.from_toml(path, section="ukf") == c
+    assert UKFConfig.from_toml(c.to_toml()) == c
+
+
+@pytest.mark.parametrize("field,value", [
+    ("gnss_pos_std_x_m", -0.1), ("accel_psd_m2_s3", -1.0), ("wind_std_m_s", float("nan")),
+    ("load_cell_std_N", -5.0), ("wind_tau_s", 0.0), ("gate_probability", 1.0),
+    ("gate_probability", 0.3), ("cov_floor", 0.0), ("sigma_alpha", 0.0),
+    ("init_pos_std_m", 0.0), ("max_step_s", 0.0),
+])
+def test_bad_values_name_the_field(field, value):
+    with pytest.raises(ValueError, match=field):
+        UKFConfig(**{field: value})
+
+
+@pytest.mark.parametrize("field,value", [
+    ("reset_after_rejections", 0), ("reset_after_rejections", 2.5),
+    ("use_anemometer", 1), ("latency_compensation", "yes"), ("input_source", "guess"),
+])
+def test_bad_types_name_the_field(field, value):
+    with pytest.raises(ValueError, match=field):
+        UKFConfig(**{field: value})
+
+
+def test_unknown_key_is_named():
+    with pytest.raises(ValueError, match="gnss_noise"):
+        UKFConfig.from_dict({"gnss_noise": 1.0})
+
+
+def test_estimator_rejects_bad_calls_with_clear_errors():
+    est = UnscentedKalmanEstimator()
+    with pytest.raises(ValueError, match="x0"):
+        est.reset(np.array([1.0, np.nan, 0.0, 0.0]), np.array([10.0, 0.0]))
+    with pytest.raises(ValueError, match="wind0"):
+        est.reset(np.array([40.0, 40.0, 0.0, 0.0]), np.array([10.0]))
+    est.reset(np.array([40.0, 40.0, 0.0, 0.0]), np.array([10.0, 0.0]))
+    with pytest.raises(ValueError, match="u must be"):
+        est.step(0.02, np.array([np.inf, 0.0]), [])
+    est.step(0.02, np.array([1000.0, 0.0]), [])
+    with pytest.raises(ValueError, match="previous step"):
+        est.step(0.01, np.array([1000.0, 0.0]), [])
+    # a sample from the future or older than max_latency_s is counted, not used
+    e = est.step(0.04, np.array([1000.0, 0.0]),
+                 [Measurement("gnss_pos", 0.5, np.array([40.0, 40.0])),
+                  Measurement("gnss_pos", -5.0, np.array([40.0, 40.0]))])
+    assert est.counts["gnss_pos"]["future"] == 1
+    assert est.counts["gnss_pos"]["stale"] == 1
+    assert e.nis is None and e.extra["stale"] == 1.0

@@ -1,0 +1,89 @@
+"""The UKF's numerical path against a hand-written linear Kalman filter.
+
+On a linear-Gaussian problem the unscented transform is exact, so the
+filterpy-based ``SigmaPointFilter`` (batched propagation, batched measurement
+sigmas, joint multirate updates, covariance conditioning) must reproduce the
+Kalman filter's means and covariances to rounding.
+"""
+
+import numpy as np
+import pytest
+from filterpy.kalman import MerweScaledSigmaPoints
+
+from magnus_mpc.estimation.ukf import SigmaPointFilter, condition_covariance
+
+
+def _problem(seed: int):
+    rng = np.random.default_rng(seed)
+    n = 6
+    dt = 0.02
+    A = np.eye(n) + dt * rng.normal(scale=0.5, size=(n, n))
+    B = rng.normal(size=(n, 2)) * dt
+    Q = np.diag(rng.uniform(1e-4, 1e-2, n))
+    H = {"a": rng.normal(size=(2, n)), "b": rng.normal(size=(1, n)), "c": np.eye(n)[4:6]}
+    R = {"a": np.diag([0.05, 0.02]), "b": np.array([[0.1]]), "c": np.diag([0.3, 0.3])}
+    return rng, A, B, Q, H, R
+
+
+@pytest.mark.parametrize("alpha,kappa", [(1.0, 0.0), (0.5, 3.0 - 6.0)])
+def test_ukf_equals_kalman_filter_on_a_linear_problem(alpha, kappa):
+    rng, A, B, Q, H, R = _problem(3)
+    n = A.shape[0]
+    pts = MerweScaledSigmaPoints(n, alpha=alpha, beta=2.0, kappa=kappa)
+
+    def fx_batch(sig, dt, u):
+        return sig @ A.T + B @ u
+
+    f = SigmaPointFilter(n, fx_batch, pts, cov_floor=1e-14, cov_ceiling=1e12)
+    x0 = rng.normal(size=n)
+    P0 = np.diag(rng.uniform(0.5, 2.0, n))
+    f.x, f.P = x0.copy(), P0.copy()
+    f.Q = Q
+    xk, Pk = x0.copy(), P0.copy()
+    x_true = x0 + rng.normal(size=n)
+    n_upd = 0
+    for k in range(200):
+        u = rng.normal(size=2) * 100.0
+        x_true = A @ x_true + B @ u + rng.multivariate_normal(np.zeros(n), Q)
+        f.predict(dt=0.02, u=u)
+        xk = A @ xk + B @ u
+        Pk = A @ Pk @ A.T + Q
+        # multirate: a random subset of channels (often none), one joint update
+        chans = [c for c, period in (("a", 1), ("b", 3), ("c", 7)) if k % period == 0
+                 and rng.random() < 0.8]
+        if chans:
+            Hs = np.vstack([H[c] for c in chans])
+            Rs = np.zeros((Hs.shape[0],) * 2)
+            i = 0
+            for c in chans:
+                d = H[c].shape[0]
+                Rs[i:i + d, i:i + d] = R[c]
+                i += d
+            z = Hs @ x_true + rng.multivariate_normal(np.zeros(len(Rs)), Rs)
+            nis = f.update_batch(z, Rs, f.sigmas_f @ Hs.T)
+            S = Hs @ Pk @ Hs.T + Rs
+            K = Pk @ Hs.T @ np.linalg.inv(S)
+            y = z - Hs @ xk
+            xk = xk + K @ y
+            Pk = Pk - K @ S @ K.T
+            assert nis == pytest.approx(float(y @ np.linalg.solve(S, y)), rel=1e-8)
+            n_upd += 1
+        np.testing.assert_allclose(f.x, xk, rtol=1e-8, atol=1e-9)
+        np.testing.assert_allclose(f.P, Pk, rtol=1e-7, atol=1e-11)
+    assert n_upd > 100
+
+
+def test_condition_covariance_symmetrizes_and_floors():
+    rng = np.random.default_rng(0)
+    M = rng.normal(size=(6, 6))
+    P = M @ M.T
+    P[0, 1] += 1e-3  # asymmetric
+    Pc = condition_covariance(P, 1e-9, 1e9)
+    np.testing.assert_array_equal(Pc, Pc.T)
+    np.testing.assert_allclose(Pc, 0.5 * (P + P.T))
+    # an indefinite matrix: eigenvalues are clipped to [floor, ceiling], the rest kept
+    w = np.array([-1.0, 1e-20, 0.5, 1.0, 2.0, 50.0])
+    V, _ = np.linalg.qr(rng.normal(size=(6, 6)))
+    Pc = condition_covariance((V * w) @ V.T, 1e-6, 10.0)
+    np.testing.assert_allclose(np.linalg.eigvalsh(Pc), [1e-6, 1e-6, 0.5, 1.0, 2.0, 10.0],
+                               rtol=1e-6, atol=1e-12)

@@ -1,0 +1,136 @@
+"""The UKF on the model plant (constant wind, baseline controller, generated samples)."""
+
+import numpy as np
+import pytest
+from scipy.stats import chi2
+from ukf_sim import run_ukf
+
+from magnus_mpc.estimation.ukf import UKFConfig
+
+#: The model plant has no process noise and the samples' noise is known: a matched tuning.
+MATCHED = dict(accel_psd_m2_s3=1e-3, wind_std_m_s=0.05, wind_tau_s=20.0,
+               winch_length_std_m=0.002, winch_speed_std_m_s=0.02, anemometer_std_m_s=0.1)
+
+
+def _in_band(values, dofs, p=0.95):
+    lo = chi2.ppf((1 - p) / 2, dofs)
+    hi = chi2.ppf((1 + p) / 2, dofs)
+    return np.mean((values > lo) & (values < hi))
+
+
+@pytest.fixture(scope="module")
+def nominal():
+    return run_ukf(60.0, seed=1, config=UKFConfig(**MATCHED))
+
+
+def test_converges_from_a_wrong_start(nominal):
+    tr = nominal
+    # start 2.8 m and 1.6 m/s (wind) off
+    assert np.linalg.norm(tr.x_est[0, :2] - tr.x_true[0, :2]) > 1.0
+    k = tr.t > 10.0
+    e = tr.x_est[k] - tr.x_true[k]
+    assert np.sqrt(np.mean(e[:, :2] ** 2)) < 0.02      # GNSS noise is 0.02-0.04 m
+    assert np.sqrt(np.mean(e[:, 2:] ** 2)) < 0.03      # GNSS velocity noise 0.03-0.05 m/s
+    ew = tr.w_est[k] - tr.w_true[k]
+    assert np.sqrt(np.mean(ew**2)) < 0.05              # wind, m/s (started 1.6 m/s off)
+    assert np.max(np.abs(ew)) < 0.25
+
+
+def test_nis_in_band_and_nees_not_overconfident_in_constant_wind(nominal):
+    tr = nominal
+    k = tr.t > 10.0
+    J = np.array(tr.est.joint_nis)
+    kk = J[:, 0] > 10.0
+    assert kk.sum() > 2000                              # a multirate stream of updates
+    assert _in_band(J[kk, 1], J[kk, 2]) >= 0.90
+    # the average NIS per degree of freedom is near one (consistent, not just in band)
+    assert np.mean(J[kk, 1] / J[kk, 2]) == pytest.approx(1.0, abs=0.15)
+    # the plant has no process noise, so the filter's (nonzero) process noise makes it
+    # conservative: NEES sits below its 97.5 % quantile, rarely above it
+    assert np.mean(tr.nees[k] < chi2.ppf(0.975, 6)) >= 0.95
+    assert 1.0 < np.mean(tr.nees[k]) < 6.0
+
+
+def test_nees_and_nis_inside_chi_square_bands_when_the_wind_matches_the_model():
+    # the wind is the filter's own Gauss--Markov process: now NEES must be chi-square(6)
+    cfg = UKFConfig(**{**MATCHED, "accel_psd_m2_s3": 1e-4, "wind_tau_s": 10.0,
+                       "wind_std_m_s": 0.3, "mean_wind_tau_s": 1e6})
+    tr = run_ukf(60.0, seed=1, config=cfg, wind_gm=(10.0, 0.3))
+    k = tr.t > 10.0
+    assert _in_band(tr.nees[k], 6) >= 0.90
+    assert np.mean(tr.nees[k]) == pytest.approx(6.0, rel=0.2)
+    J = np.array(tr.est.joint_nis)
+    kk = J[:, 0] > 10.0
+    assert _in_band(J[kk, 1], J[kk, 2]) >= 0.90
+    ew = tr.w_est[k] - tr.w_true[k]
+    assert np.sqrt(np.mean(ew**2)) < 0.1                # the wind varies by 0.3 m/s
+
+
+def test_dropout_grows_the_covariance_then_recovers():
+    tr = run_ukf(40.0, seed=4, config=UKFConfig(**MATCHED), dropout=(20.0, 25.0))
+    tr_pos = tr.P[:, 0, 0] + tr.P[:, 1, 1]
+    before = tr_pos[np.searchsorted(tr.t, 19.98)]
+    during = tr_pos[np.searchsorted(tr.t, 24.98)]
+    after = tr_pos[np.searchsorted(tr.t, 30.0)]
+    assert during > 20.0 * before
+    assert after < 2.0 * before
+    k = tr.t > 30.0
+    assert np.sqrt(np.mean((tr.x_est[k, :2] - tr.x_true[k, :2]) ** 2)) < 0.03
+    # no update during the dropout, none rejected after it
+    hist = tr.est.history
+    assert not [h for h in hist if 20.0 + 0.1 <= h.t < 25.0 - 1e-9]
+    assert all(h.status == "accepted" for h in hist if 25.0 <= h.t < 27.0)
+
+
+def test_nan_is_counted_and_an_outlier_is_gated():
+    corrupt = {("gnss_pos", 100): [np.nan, 50.0],
+               ("gnss_pos", 200): lambda v: v + np.array([30.0, 0.0]),
+               ("winch_speed", 700): [np.inf]}
+    tr = run_ukf(30.0, seed=5, config=UKFConfig(**MATCHED), corrupt=corrupt)
+    c = tr.est.counts
+    assert c["gnss_pos"]["nonfinite"] == 1
+    assert c["winch_speed"]["nonfinite"] == 1
+    bad = [h for h in tr.est.history if h.channel == "gnss_pos" and abs(h.t_sample - 20.0) < 0.01]
+    assert [h.status for h in bad] == ["rejected"]
+    assert bad[0].nis > 1e4
+    assert np.all(np.isfinite(tr.x_est)) and np.all(np.isfinite(tr.P))
+    k = tr.t > 10.0
+    assert np.max(np.abs(tr.x_est[k, :2] - tr.x_true[k, :2])) < 0.1
+    e = tr.est.estimate()
+    assert e.rejected >= 1 and e.extra["nonfinite"] == 2.0
+
+
+@pytest.mark.parametrize("reset_after", [5, 100000])
+def test_repeated_rejections_reset_the_filter(reset_after):
+    # a start 40 m off with a confident covariance: every GNSS sample is rejected
+    cfg = UKFConfig(**MATCHED, init_pos_std_m=0.5, reset_after_rejections=reset_after)
+    tr = run_ukf(15.0, seed=6, config=cfg, init_error=(40.0, -20.0))
+    err_end = np.linalg.norm(tr.x_est[-1, :2] - tr.x_true[-1, :2])
+    resets = tr.est.estimate().extra["resets"]
+    if reset_after == 5:
+        assert resets >= 1
+        assert err_end < 0.1
+    else:  # without the reset rule the filter never recovers
+        assert resets == 0
+        assert err_end > 5.0
+
+
+def test_latency_compensation_removes_the_lag_error():
+    rmse = {}
+    for comp in (True, False):
+        cfg = UKFConfig(**MATCHED, latency_compensation=comp)
+        tr = run_ukf(30.0, seed=2, config=cfg, latency_scale=4.0,  # 0.2 s GNSS latency
+                     channels=("gnss_pos", "gnss_vel", "anemometer"))
+        k = tr.t > 10.0
+        rmse[comp] = np.sqrt(np.mean((tr.x_est[k, :2] - tr.x_true[k, :2]) ** 2))
+    assert rmse[True] < 0.05
+    assert rmse[True] < 0.2 * rmse[False]
+
+
+def test_same_seed_same_result():
+    a = run_ukf(8.0, seed=11)
+    b = run_ukf(8.0, seed=11)
+    c = run_ukf(8.0, seed=12)
+    np.testing.assert_array_equal(a.x_est, b.x_est)
+    np.testing.assert_array_equal(a.P, b.P)
+    assert not np.array_equal(a.x_est, c.x_est)
