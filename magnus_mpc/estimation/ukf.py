@@ -267,6 +267,11 @@ class UpdateRecord:
     status: str
 
 
+def _chol_upper(A: np.ndarray) -> np.ndarray:
+    """Upper Cholesky factor (filterpy takes the rows of ``U`` with ``U^T U = A``)."""
+    return np.linalg.cholesky(A).T
+
+
 def condition_covariance(P: np.ndarray, floor: float, ceiling: float) -> np.ndarray:
     """Symmetrize ``P`` and clip its eigenvalues to ``[floor, ceiling]``."""
     Ps = 0.5 * (P + P.T)
@@ -282,7 +287,8 @@ class SigmaPointFilter(UnscentedKalmanFilter):
 
     ``fx_batch(sigmas, dt, **fx_args)`` maps all sigma points (rows) at once;
     ``update_batch`` takes the measurement sigma points computed by the caller
-    (one vectorized evaluation) instead of calling ``hx`` point by point.
+    (one vectorized evaluation) instead of calling ``hx`` point by point; call
+    ``redraw`` before a second update without a prediction in between.
     Everything else (sigma points, weights, unscented transform, prior/posterior
     bookkeeping) is filterpy's.
 
@@ -313,12 +319,14 @@ class SigmaPointFilter(UnscentedKalmanFilter):
 
     def predict(self, dt: float | None = None, UT: Any = None, fx: Any = None,
                 **fx_args: Any) -> None:
-        """filterpy's predict, then the covariance is conditioned and the points redrawn."""
-        self.P = condition_covariance(self.P, self.cov_floor, self.cov_ceiling)
-        super().predict(dt=dt, UT=UT, fx=fx, **fx_args)
-        self.P = condition_covariance(self.P, self.cov_floor, self.cov_ceiling)
-        self.sigmas_f = self.points_fn.sigma_points(self.x, self.P)
-        self.P_prior = self.P.copy()
+        """filterpy's predict, with the prior covariance conditioned before the points are
+        redrawn from it."""
+        def ut(sigmas: np.ndarray, Wm: np.ndarray, Wc: np.ndarray, Q: np.ndarray,
+               mean_fn: Any = None, residual_fn: Any = None) -> tuple[np.ndarray, np.ndarray]:
+            x, P = (UT or _unscented_transform)(sigmas, Wm, Wc, Q, mean_fn, residual_fn)
+            return x, condition_covariance(P, self.cov_floor, self.cov_ceiling)
+
+        super().predict(dt=dt, UT=ut, fx=fx, **fx_args)
 
     def innovation(self, z: np.ndarray, R: np.ndarray, sigmas_h: np.ndarray
                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -340,9 +348,12 @@ class SigmaPointFilter(UnscentedKalmanFilter):
         self.sigmas_h = sigmas_h
         self.x_post, self.P_post = self.x.copy(), self.P.copy()
         self._log_likelihood = self._likelihood = self._mahalanobis = None
-        # later updates in the same step see the posterior
-        self.sigmas_f = self.points_fn.sigma_points(self.x, self.P)
         return float(y @ SI @ y)
+
+    def redraw(self) -> None:
+        """Redraw the sigma points from the current ``x``, ``P`` (before a second update
+        between two predictions)."""
+        self.sigmas_f = self.points_fn.sigma_points(self.x, self.P)
 
 
 def _transition_function(model: Model, n: int) -> ca.Function:
@@ -413,7 +424,7 @@ class UnscentedKalmanEstimator:
         self._p = self.model.params.vector()
         self._mass = float(self.model.params.m_abm)
         self.points = MerweScaledSigmaPoints(_DIM_X, alpha=c.sigma_alpha, beta=c.sigma_beta,
-                                             kappa=c.sigma_kappa)
+                                             kappa=c.sigma_kappa, sqrt_method=_chol_upper)
         self.n_sigma = int(self.points.num_sigmas())
         self._f = PackedFunction(_transition_function(self.model, self.n_sigma), compiled)
         self._b = PackedFunction(_backprop_function(self.model, self.n_sigma), compiled)
@@ -524,6 +535,7 @@ class UnscentedKalmanEstimator:
 
     def _predict(self, dt: float, u: np.ndarray, extra_q: float) -> None:
         if dt <= _EPS_T:
+            self.ukf.redraw()  # an update may have moved x, P since the points were drawn
             return
         c = self.config
         n = max(1, math.ceil(dt / c.max_step_s - 1e-9))
@@ -652,7 +664,7 @@ class UnscentedKalmanEstimator:
             m, nis = reset_now
             self._record(t, float(m.t), m.sensor, nis, m.value.size, "reset")
             ukf.P = c.initial_P() + np.diag(np.diag(ukf.P))
-            ukf.sigmas_f = self.points.sigma_points(ukf.x, ukf.P)
+            ukf.redraw()
             self._update(t, u, [m, *(a[0] for a in accepted)], force=m)
             return
         if not accepted:
@@ -669,7 +681,6 @@ class UnscentedKalmanEstimator:
         nis_joint = ukf.update_batch(z, R, sh)
         if not (np.all(np.isfinite(ukf.x)) and np.all(np.isfinite(ukf.P))):
             ukf.x, ukf.P = x_before, P_before  # never let a bad update through
-            ukf.sigmas_f = self.points.sigma_points(ukf.x, ukf.P)
             for m, _, nis in accepted:
                 self._record(t, float(m.t), m.sensor, nis, m.value.size, "nonfinite")
             return
