@@ -9,7 +9,9 @@ from magnus_mpc.estimation.ukf import UKFConfig
 
 #: The model plant has no process noise and the samples' noise is known: a matched tuning.
 MATCHED = dict(accel_psd_m2_s3=1e-3, wind_std_m_s=0.05, wind_tau_s=20.0,
-               winch_length_std_m=0.002, winch_speed_std_m_s=0.02, anemometer_std_m_s=0.1)
+               gnss_pos_std_x_m=0.02, gnss_pos_std_z_m=0.04, use_winch_length=True,
+               winch_length_std_m=0.002, winch_speed_std_m_s=0.02, anemometer_std_m_s=0.1,
+               latency_model="rk4", rejection_inflation=1.0)
 
 
 def _in_band(values, dofs, p=0.95):
@@ -100,35 +102,41 @@ def test_nan_is_counted_and_an_outlier_is_gated():
     assert e.rejected >= 1 and e.extra["nonfinite"] == 2.0
 
 
-@pytest.mark.parametrize("reset_after", [5, 100000])
-def test_repeated_rejections_reset_the_filter(reset_after):
+@pytest.mark.parametrize("reset_after,inflation", [(5, 1.0), (100000, 1.0), (100000, 2.0)])
+def test_repeated_rejections_reset_the_filter(reset_after, inflation):
     # a start 40 m off with a confident covariance: every GNSS sample is rejected
-    cfg = UKFConfig(**MATCHED, init_pos_std_m=0.5, reset_after_rejections=reset_after)
+    cfg = UKFConfig(**{**MATCHED, "rejection_inflation": inflation}, init_pos_std_m=0.5,
+                    reset_after_rejections=reset_after)
     tr = run_ukf(15.0, seed=6, config=cfg, init_error=(40.0, -20.0))
     err_end = np.linalg.norm(tr.x_est[-1, :2] - tr.x_true[-1, :2])
     resets = tr.est.estimate().extra["resets"]
     if reset_after == 5:
         assert resets >= 1
         assert err_end < 0.1
-    else:  # without the reset rule the filter never recovers
+    elif inflation == 1.0:  # without the reset rule the filter never recovers
         assert resets == 0
         assert err_end > 5.0
+    else:  # inflating the covariance at each rejection opens the gate by itself
+        assert resets == 0
+        assert err_end < 0.1
 
 
 def test_latency_compensation_removes_the_lag_error():
     rmse = {}
-    for comp in (True, False):
-        cfg = UKFConfig(**MATCHED, latency_compensation=comp)
+    for comp in ("rk4", "kinematic", "none"):
+        cfg = UKFConfig(**{**MATCHED, "latency_model": comp})
         tr = run_ukf(30.0, seed=2, config=cfg, latency_scale=4.0,  # 0.2 s GNSS latency
                      channels=("gnss_pos", "gnss_vel", "anemometer"))
         k = tr.t > 10.0
         rmse[comp] = np.sqrt(np.mean((tr.x_est[k, :2] - tr.x_true[k, :2]) ** 2))
-    assert rmse[True] < 0.05
-    assert rmse[True] < 0.2 * rmse[False]
+    assert rmse["rk4"] < 0.05
+    assert rmse["rk4"] < 0.2 * rmse["none"]
+    # moving the position back along the velocity gets most of the way
+    assert rmse["kinematic"] < 0.3 * rmse["none"]
 
 
 def test_same_seed_same_result():
-    a = run_ukf(8.0, seed=11)
+    a = run_ukf(8.0, seed=11)  # default tuning
     b = run_ukf(8.0, seed=11)
     c = run_ukf(8.0, seed=12)
     np.testing.assert_array_equal(a.x_est, b.x_est)

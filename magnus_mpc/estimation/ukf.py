@@ -28,11 +28,12 @@ Measurements (multirate, any subset per step, none is normal)
 
 Latency
     A sample stamped ``t_m`` arriving at ``t > t_m`` is compared with the state
-    propagated *backwards* over ``tau = t - t_m`` through the same RK4 (under the
-    current input, wind held): ``h(X) = h_0(rk4(X, u, w, p, -tau))``. This is
-    evaluated on all sigma points, so the cross-covariance is consistent. The
-    approximation: the process noise over ``tau`` and the input's change over
-    ``tau`` are neglected (``tau`` is 50 ms for the default GNSS).
+    propagated *backwards* over ``tau = t - t_m`` (``latency_model = "rk4"``:
+    through the same RK4 under the current input, wind held,
+    ``h(X) = h_0(rk4(X, u, w, p, -tau))``; ``"kinematic"``: ``p - tau v``, velocity
+    kept). This is evaluated on all sigma points, so the cross-covariance is
+    consistent. The approximation: the process noise over ``tau`` and the input's
+    change over ``tau`` are neglected (``tau`` is 50-60 ms for the default GNSS).
 
 Robustness
     Each sample is gated on its own Mahalanobis distance (chi-square quantile
@@ -93,6 +94,9 @@ _EPS_T = 1e-9
 class UKFConfig(_TomlMixin):
     """Tuning of the unscented Kalman filter (SI units; loadable from TOML).
 
+    The defaults are tuned on the full plant (``turbulent-10``: added mass, elastic
+    rope, actuator lags) with the world's default sensors.
+
     Attributes
     ----------
     accel_psd_m2_s3 : float
@@ -107,7 +111,8 @@ class UKFConfig(_TomlMixin):
         the estimated wind; a plain running average until that much time has
         passed since the reset), s (> 0).
     gnss_pos_std_x_m, gnss_pos_std_z_m : float
-        GNSS position noise, m.
+        GNSS position noise, m (the default adds 1 cm to the receiver's 2 / 4 cm for
+        the latency approximation and the model's error between samples).
     gnss_vel_std_x_m_s, gnss_vel_std_z_m_s : float
         GNSS velocity noise, m/s.
     winch_length_std_m : float
@@ -123,12 +128,19 @@ class UKFConfig(_TomlMixin):
     tachometer_std_rad_s : float
         Tachometer noise when used as the spin input, rad/s.
     use_winch_length, use_winch_speed, use_anemometer : bool
-        Whether these channels update the filter.
+        Whether these channels update the filter. The winch length is off by default:
+        with an elastic rope it is the unstretched length, metres away from the
+        straight-line distance at full load (the model's rope is rigid), and GNSS
+        gives the position to centimetres anyway.
     gate_probability : float
         Chi-square probability of the innovation gate, in (0.5, 1); 1 - p of good
         samples are rejected.
     reset_after_rejections : int
         Consecutive rejections of one channel that trigger a covariance reset (>= 1).
+    rejection_inflation : float
+        Factor (>= 1) on the covariance after a step in which a sample was rejected:
+        a lone outlier costs little, while a model error that keeps the samples out
+        of the gate opens it geometrically before the reset is needed.
     cov_floor : float
         Smallest eigenvalue kept in the covariance, SI units squared (> 0).
     cov_ceiling : float
@@ -139,9 +151,12 @@ class UKFConfig(_TomlMixin):
         Longest RK4 step of the process model, s; longer intervals are split.
     max_latency_s : float
         Older samples are rejected as stale (counted), s.
-    latency_compensation : bool
-        Compare a late sample with the back-propagated state (see module doc);
-        ``False`` treats every sample as taken now.
+    latency_model : {"rk4", "kinematic", "none"}
+        How a late sample is compared with the state (see module doc): ``rk4``
+        back-propagates through the model; ``kinematic`` moves the position back
+        along the velocity (``p - tau v``) and keeps the velocity (no model forces:
+        robust when the model's accelerations are wrong); ``none`` treats every
+        sample as taken now.
     input_source : {"measured", "commanded"}
         Where the ABM-side inputs come from (see module doc).
     input_max_age_s : float
@@ -150,24 +165,25 @@ class UKFConfig(_TomlMixin):
         Initial (and reset) standard deviations, m, m/s, m/s.
     """
 
-    accel_psd_m2_s3: float = 0.5
+    accel_psd_m2_s3: float = 0.2
     wind_tau_s: float = 5.0
     wind_std_m_s: float = 1.5
     mean_wind_tau_s: float = 120.0
-    gnss_pos_std_x_m: float = 0.02
-    gnss_pos_std_z_m: float = 0.04
+    gnss_pos_std_x_m: float = 0.03
+    gnss_pos_std_z_m: float = 0.05
     gnss_vel_std_x_m_s: float = 0.03
     gnss_vel_std_z_m_s: float = 0.05
     winch_length_std_m: float = 0.2
     winch_speed_std_m_s: float = 0.1
-    anemometer_std_m_s: float = 1.5
+    anemometer_std_m_s: float = 1.2
     load_cell_std_N: float = 50.0
     tachometer_std_rad_s: float = 0.05
-    use_winch_length: bool = True
+    use_winch_length: bool = False
     use_winch_speed: bool = True
     use_anemometer: bool = True
     gate_probability: float = 0.9995
     reset_after_rejections: int = 5
+    rejection_inflation: float = 2.0
     cov_floor: float = 1e-10
     cov_ceiling: float = 1e8
     sigma_alpha: float = 1.0
@@ -175,7 +191,7 @@ class UKFConfig(_TomlMixin):
     sigma_kappa: float = 0.0
     max_step_s: float = 0.02
     max_latency_s: float = 1.0
-    latency_compensation: bool = True
+    latency_model: Literal["rk4", "kinematic", "none"] = "kinematic"
     input_source: Literal["measured", "commanded"] = "measured"
     input_max_age_s: float = 0.1
     init_pos_std_m: float = 1.0
@@ -186,7 +202,7 @@ class UKFConfig(_TomlMixin):
         o = "UKFConfig"
         for f in fields(self):
             v = getattr(self, f.name)
-            if f.name.startswith("use_") or f.name == "latency_compensation":
+            if f.name.startswith("use_"):
                 if not isinstance(v, bool):
                     raise ValueError(f"{o}.{f.name} must be true or false, got {v!r}")
         for name in ("accel_psd_m2_s3", "wind_std_m_s", "gnss_pos_std_x_m", "gnss_pos_std_z_m",
@@ -204,6 +220,7 @@ class UKFConfig(_TomlMixin):
                 self.reset_after_rejections, int) or self.reset_after_rejections < 1:
             raise ValueError(f"{o}.reset_after_rejections must be an integer >= 1, got "
                              f"{self.reset_after_rejections!r}")
+        check_range(o, "rejection_inflation", self.rejection_inflation, 1.0, 100.0)
         check_range(o, "cov_floor", self.cov_floor, 0.0, 1.0, lo_open=True)
         check_range(o, "cov_ceiling", self.cov_ceiling, self.cov_floor, 1e12, lo_open=True)
         check_range(o, "sigma_alpha", self.sigma_alpha, 0.0, 10.0, lo_open=True)
@@ -211,6 +228,9 @@ class UKFConfig(_TomlMixin):
         check_range(o, "sigma_kappa", self.sigma_kappa, -_DIM_X + 1e-6, 100.0)
         check_range(o, "max_step_s", self.max_step_s, 0.0, 1.0, lo_open=True)
         check_range(o, "max_latency_s", self.max_latency_s, 0.0, 60.0)
+        if self.latency_model not in ("rk4", "kinematic", "none"):
+            raise ValueError(f"{o}.latency_model = {self.latency_model!r} is not one of "
+                             "rk4, kinematic, none")
         if self.input_source not in ("measured", "commanded"):
             raise ValueError(f"{o}.input_source = {self.input_source!r} is not one of "
                              "measured, commanded")
@@ -589,9 +609,10 @@ class UnscentedKalmanEstimator:
             if old is None or m.t >= old[0]:
                 self._last_input[m.sensor] = (float(m.t), float(m.value[0]))
             self.counts[m.sensor]["accepted"] += 1
-        if c.input_source == "commanded":
-            return u_cmd, 0.0
         u = u_cmd.copy()
+        u[0] = max(u[0], 0.0)  # a rope cannot push: the plant clips a negative command
+        if c.input_source == "commanded":
+            return u, 0.0
         extra = 0.0
         dt = max(t - self.t, 1e-3)
         for i, ch in enumerate((LOAD_CELL, TACHOMETER)):
@@ -632,18 +653,21 @@ class UnscentedKalmanEstimator:
         back: dict[float, np.ndarray] = {}
         blocks = []
         for m in updates:
-            tau = t - float(m.t) if c.latency_compensation else 0.0
+            tau = t - float(m.t) if c.latency_model != "none" else 0.0
             if tau > 1e-6:
                 key = round(tau, 9)
                 if key not in back:
-                    flat = self._b(sig.T, u, self._p, tau)
-                    back[key] = flat.reshape((4, self.n_sigma), order="F").T
+                    if c.latency_model == "rk4":
+                        flat = self._b(sig.T, u, self._p, tau)
+                        back[key] = flat.reshape((4, self.n_sigma), order="F").T
+                    else:
+                        back[key] = np.hstack([sig[:, 0:2] - tau * sig[:, 2:4], sig[:, 2:4]])
                 xs = back[key]
             else:
                 xs = sig[:, :4]
             blocks.append((m, self._h(m.sensor, xs, sig[:, 4:])))
         # gate each sample on its own innovation
-        accepted, reset_now = [], None
+        accepted, reset_now, inflate = [], None, False
         for m, sh in blocks:
             ch = m.sensor
             z = np.asarray(m.value, float)
@@ -659,6 +683,7 @@ class UnscentedKalmanEstimator:
                 reset_now = (m, nis)
             else:
                 self._record(t, float(m.t), ch, nis, z.size, "rejected")
+                inflate = True
         if reset_now is not None:
             # the filter disagrees with a channel for too long: trust it again
             m, nis = reset_now
@@ -667,6 +692,10 @@ class UnscentedKalmanEstimator:
             ukf.redraw()
             self._update(t, u, [m, *(a[0] for a in accepted)], force=m)
             return
+        if inflate and c.rejection_inflation > 1.0:
+            ukf.P = condition_covariance(ukf.P * c.rejection_inflation, c.cov_floor,
+                                         c.cov_ceiling)
+            ukf.redraw()
         if not accepted:
             return
         z = np.concatenate([np.asarray(m.value, float) for m, _, _ in accepted])
