@@ -127,6 +127,10 @@ class UKFConfig(_TomlMixin):
         Load-cell noise when used as the force input, N.
     tachometer_std_rad_s : float
         Tachometer noise when used as the spin input, rad/s.
+    rope_EA_N : float
+        Axial stiffness of the rope, N (``inf`` = rigid). The winch length is compared
+        with ``l_r / (1 + F_rw / EA)`` (the unstretched length of a straight rope
+        under the load-cell tension).
     use_winch_length, use_winch_speed, use_anemometer : bool
         Whether these channels update the filter. The winch length is off by default:
         with an elastic rope it is the unstretched length, metres away from the
@@ -178,6 +182,7 @@ class UKFConfig(_TomlMixin):
     anemometer_std_m_s: float = 1.2
     load_cell_std_N: float = 50.0
     tachometer_std_rad_s: float = 0.05
+    rope_EA_N: float = math.inf
     use_winch_length: bool = False
     use_winch_speed: bool = True
     use_anemometer: bool = True
@@ -220,6 +225,7 @@ class UKFConfig(_TomlMixin):
                 self.reset_after_rejections, int) or self.reset_after_rejections < 1:
             raise ValueError(f"{o}.reset_after_rejections must be an integer >= 1, got "
                              f"{self.reset_after_rejections!r}")
+        check_range(o, "rope_EA_N", self.rope_EA_N, 0.0, math.inf, lo_open=True, allow_inf=True)
         check_range(o, "rejection_inflation", self.rejection_inflation, 1.0, 100.0)
         check_range(o, "cov_floor", self.cov_floor, 0.0, 1.0, lo_open=True)
         check_range(o, "cov_ceiling", self.cov_ceiling, self.cov_floor, 1e12, lo_open=True)
@@ -637,7 +643,7 @@ class UnscentedKalmanEstimator:
             return xs[:, 2:4]
         lr = np.hypot(xs[:, 0], xs[:, 1])
         if ch == WINCH_LENGTH:
-            return lr[:, None]
+            return (lr / (1.0 + self._u_cur[0] / self.config.rope_EA_N))[:, None]
         if ch == WINCH_SPEED:
             return ((xs[:, 0] * xs[:, 2] + xs[:, 1] * xs[:, 3]) / lr)[:, None]
         # anemometer: ABM wind scaled by the mean profile's ratio
