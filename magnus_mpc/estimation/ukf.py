@@ -169,16 +169,16 @@ class UKFConfig(_TomlMixin):
         Initial (and reset) standard deviations, m, m/s, m/s.
     """
 
-    accel_psd_m2_s3: float = 0.2
-    wind_tau_s: float = 5.0
-    wind_std_m_s: float = 1.5
+    accel_psd_m2_s3: float = 0.1
+    wind_tau_s: float = 2.0
+    wind_std_m_s: float = 1.0
     mean_wind_tau_s: float = 120.0
     gnss_pos_std_x_m: float = 0.03
     gnss_pos_std_z_m: float = 0.05
     gnss_vel_std_x_m_s: float = 0.03
     gnss_vel_std_z_m_s: float = 0.05
     winch_length_std_m: float = 0.2
-    winch_speed_std_m_s: float = 0.1
+    winch_speed_std_m_s: float = 0.15
     anemometer_std_m_s: float = 1.2
     load_cell_std_N: float = 50.0
     tachometer_std_rad_s: float = 0.05
