@@ -6,8 +6,9 @@ Run: ``.venv/bin/python benchmarks/bench_ukf_world.py [--scenario turbulent-10]
 The world's closed loop (``sim.closed_loop.run``: full truth plant, wind field,
 sensors, faults) flies the baseline controller fed by the UKF's estimate (not the
 truth). Errors are taken at the control samples against the truth at the same
-instant, after the first 10 s; the NIS band is the two-sided 95 % chi-square band
-of each joint update's dimension.
+instant, after the first 10 s; NEES uses the truth state and the true wind at
+the ABM; the NIS band is the two-sided 95 % chi-square band of each joint
+update's dimension.
 """
 
 from __future__ import annotations
@@ -26,15 +27,28 @@ from sim.scenarios import get_scenario
 T_SKIP_S = 10.0
 
 
+class _Recording(UnscentedKalmanEstimator):
+    """Keeps every returned covariance (the closed loop records only the means)."""
+
+    def step(self, t, u, measurements):  # type: ignore[no-untyped-def]
+        e = super().step(t, u, measurements)
+        self.P_log.append(e.P)
+        return e
+
+
 def one(scenario: str, seed: int, duration_s: float | None, config: UKFConfig) -> dict:
     sc = get_scenario(scenario)
-    est = UnscentedKalmanEstimator(config=config, profile=sc.wind.profile)
+    est = _Recording(config=config, profile=sc.wind.profile)
+    est.P_log = []
     r = run(BaselineController(), scenario=sc, estimator=est, duration_s=duration_s, seed=seed)
     ct = r.control["t"]
     idx = np.searchsorted(r.t, ct - 1e-9)
     k = ct > T_SKIP_S
     e = r.control["x_est"][k] - r.x[idx][k]
     ew = r.control["wind_est"][k] - r.wind[idx][k]
+    err6 = np.hstack([e, ew])
+    P6 = np.array(est.P_log)[k]
+    nees = np.einsum("ni,ni->n", err6, np.linalg.solve(P6, err6[:, :, None])[:, :, 0])
     J = np.array(est.joint_nis)
     J = J[J[:, 0] > T_SKIP_S]
     lo, hi = chi2.ppf(0.025, J[:, 2]), chi2.ppf(0.975, J[:, 2])
@@ -50,6 +64,9 @@ def one(scenario: str, seed: int, duration_s: float | None, config: UKFConfig) -
         "wind_std_at_abm_m_s": [float(v) for v in np.std(r.wind[idx][k], axis=0)],
         "nis_in_band_fraction": float(np.mean((J[:, 1] > lo) & (J[:, 1] < hi))),
         "nis_per_dof_mean": float(np.mean(J[:, 1] / J[:, 2])),
+        "nees_mean": float(np.mean(nees)),
+        "nees_in_band_fraction": float(np.mean((nees > chi2.ppf(0.025, 6))
+                                               & (nees < chi2.ppf(0.975, 6)))),
         "updates": len(J),
         "counts": counts,
         "ukf_step_ms": {"median": float(np.median(st) * 1e3),
