@@ -8,14 +8,14 @@ import pytest
 from scipy.stats import chi2
 
 from magnus_mpc.control.baseline import BaselineController
-from magnus_mpc.estimation.ukf import UnscentedKalmanEstimator
+from magnus_mpc.estimation.ukf import UKFConfig, UnscentedKalmanEstimator
 from sim.closed_loop import run
 from sim.scenarios import get_scenario
 
 
-def _fly(name, duration_s, seed=None):
+def _fly(name, duration_s, seed=None, config=None):
     sc = get_scenario(name)
-    est = UnscentedKalmanEstimator(profile=sc.wind.profile)
+    est = UnscentedKalmanEstimator(config=config, profile=sc.wind.profile)
     r = run(BaselineController(), scenario=sc, estimator=est, duration_s=duration_s, seed=seed)
     idx = np.searchsorted(r.t, r.control["t"] - 1e-9)
     return r, est, r.x[idx], r.wind[idx]
@@ -23,7 +23,7 @@ def _fly(name, duration_s, seed=None):
 
 @pytest.fixture(scope="module")
 def turbulent():
-    return _fly("turbulent-10", 60.0)
+    return _fly("turbulent-10", 200.0)  # a full pumping cycle, turnarounds included
 
 
 def test_turbulent_estimation_error_is_small(turbulent):
@@ -48,7 +48,20 @@ def test_turbulent_nis_mostly_in_band_and_gate_rarely_fires(turbulent):
     c = est.counts
     assert c["gnss_pos"]["rejected"] < 0.05 * c["gnss_pos"]["accepted"]
     assert c["load_cell"]["accepted"] > 2000               # the measured force drives it
-    assert sum(v["reset"] for v in c.values()) == 0
+    # resets are rare (they come at turnarounds, where the model is furthest off)
+    assert sum(v["reset"] for v in c.values()) <= 5
+
+
+def test_measured_actuator_outputs_beat_the_command(turbulent):
+    # the winch drive and the spin drive lag their commands in the full plant: the load
+    # cell and the tachometer tell the filter what actually acted on the ABM
+    def wind_rmse(run_):
+        r, _, _, w_true = run_
+        k = r.control["t"] > 10.0
+        return np.sqrt(np.mean((r.control["wind_est"][k] - w_true[k]) ** 2))
+
+    commanded = _fly("turbulent-10", 200.0, config=UKFConfig(input_source="commanded"))
+    assert wind_rmse(turbulent) < 0.5 * wind_rmse(commanded)
 
 
 class _Recording(UnscentedKalmanEstimator):
