@@ -60,3 +60,19 @@ def test_estimator_rejects_bad_calls_with_clear_errors():
     assert est.counts["gnss_pos"]["future"] == 1
     assert est.counts["gnss_pos"]["stale"] == 1
     assert e.nis is None and e.extra["stale"] == 1.0
+
+
+def test_a_model_blow_up_or_a_broken_covariance_is_survived_and_counted():
+    u = np.array([20000.0, 10.0])
+    est = UnscentedKalmanEstimator()
+    # at the winch the rope direction is undefined: the model returns NaN there
+    est.reset(np.zeros(4), np.array([10.0, 0.0]))
+    e = est.step(0.02, u, [])
+    assert e.extra["predict_failures"] == 1.0
+    assert np.all(np.isfinite(e.x)) and np.all(np.isfinite(e.P))
+    # a covariance that cannot be factored is re-conditioned, not fatal
+    est.reset(np.array([80.0, 90.0, 1.0, 1.0]), np.array([10.0, 0.0]))
+    est.ukf.P = -np.eye(6)
+    e = est.step(0.02, u, [Measurement("gnss_pos", 0.02, np.array([80.0, 90.0]))])
+    assert e.extra["cov_repairs"] >= 1.0
+    assert np.all(np.linalg.eigvalsh(e.P) > 0.0)

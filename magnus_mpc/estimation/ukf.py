@@ -299,13 +299,39 @@ def _chol_upper(A: np.ndarray) -> np.ndarray:
 
 
 def condition_covariance(P: np.ndarray, floor: float, ceiling: float) -> np.ndarray:
-    """Symmetrize ``P`` and clip its eigenvalues to ``[floor, ceiling]``."""
+    """Symmetrize ``P`` and clip its eigenvalues to ``[floor, ceiling]`` (a non-finite
+    ``P`` is returned as it is, for the caller to reject)."""
     Ps = 0.5 * (P + P.T)
+    if not np.all(np.isfinite(Ps)):
+        return Ps
     w, V = np.linalg.eigh(Ps)
     if w[0] >= floor and w[-1] <= ceiling:
         return Ps
     w = np.clip(w, floor, ceiling)
     return (V * w) @ V.T
+
+
+class _RobustPoints:
+    """A filterpy sigma-point object whose Cholesky factorization cannot fail: a
+    covariance it cannot factor is re-conditioned with a larger floor (counted)."""
+
+    def __init__(self, points: Any, floor: float, ceiling: float) -> None:
+        self.points, self.floor, self.ceiling = points, floor, ceiling
+        self.Wm, self.Wc = points.Wm, points.Wc
+        self.repairs = 0
+
+    def num_sigmas(self) -> int:
+        return int(self.points.num_sigmas())
+
+    def sigma_points(self, x: np.ndarray, P: np.ndarray) -> np.ndarray:
+        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(P))):
+            return np.full((self.num_sigmas(), len(x)), np.nan)  # the caller rejects it
+        try:
+            return self.points.sigma_points(x, P)
+        except np.linalg.LinAlgError:
+            self.repairs += 1
+            floor = max(self.floor, 1e-9 * float(np.max(np.abs(np.diag(P)))))
+            return self.points.sigma_points(x, condition_covariance(P, floor, self.ceiling))
 
 
 class SigmaPointFilter(UnscentedKalmanFilter):
@@ -333,6 +359,7 @@ class SigmaPointFilter(UnscentedKalmanFilter):
     def __init__(self, dim_x: int, fx_batch: Callable[..., np.ndarray],
                  points: MerweScaledSigmaPoints, cov_floor: float = 1e-12,
                  cov_ceiling: float = 1e12) -> None:
+        points = _RobustPoints(points, cov_floor, cov_ceiling)
         super().__init__(dim_x=dim_x, dim_z=1, dt=1.0, hx=None, fx=None, points=points)
         self.fx_batch = fx_batch
         self.cov_floor = cov_floor
@@ -479,10 +506,12 @@ class UnscentedKalmanEstimator:
         check_range("UnscentedKalmanEstimator.reset", "t0", t0, -1e9, 1e9)
         self.ukf.x = np.concatenate([x0, w0])
         self.ukf.P = self.config.initial_P()
-        self.ukf.sigmas_f = self.points.sigma_points(self.ukf.x, self.ukf.P)
+        self.ukf.redraw()
         self.t = float(t0)
         self.w_mean = w0.copy()
         self._elapsed = 0.0
+        self.predict_failures = 0
+        self.ukf.points_fn.repairs = 0
         self.history: list[UpdateRecord] = []
         self.counts: dict[str, dict[str, int]] = {
             k: {"accepted": 0, "rejected": 0, "nonfinite": 0, "stale": 0, "future": 0,
@@ -528,6 +557,8 @@ class UnscentedKalmanEstimator:
             "nonfinite": float(sum(c["nonfinite"] for c in self.counts.values())),
             "resets": float(sum(c["reset"] for c in self.counts.values())),
             "stale": float(sum(c["stale"] for c in self.counts.values())),
+            "predict_failures": float(self.predict_failures),
+            "cov_repairs": float(self.ukf.points_fn.repairs),
             "w_mean_x": float(self.w_mean[0]),
             "w_mean_z": float(self.w_mean[1]),
         }
@@ -567,8 +598,17 @@ class UnscentedKalmanEstimator:
         n = max(1, math.ceil(dt / c.max_step_s - 1e-9))
         h = dt / n
         self.ukf.Q = self._Q(h, extra_q)
+        x_before, P_before = self.ukf.x.copy(), self.ukf.P.copy()
         for _ in range(n):
             self.ukf.predict(dt=h, u=u)
+        if not (np.all(np.isfinite(self.ukf.x)) and np.all(np.isfinite(self.ukf.P))):
+            # the model blew up on some sigma point (e.g. at the winch): hold the mean,
+            # widen the covariance by the process noise, carry on (counted)
+            self.predict_failures += 1
+            self.ukf.x = x_before
+            self.ukf.P = condition_covariance(P_before + n * self.ukf.Q, c.cov_floor,
+                                              c.cov_ceiling)
+            self.ukf.redraw()
         # the mean wind: a running average of the estimate over the time since the reset,
         # then an exponential average with time constant mean_wind_tau_s (so a wrong
         # initial wind does not bias the Gauss--Markov prior for minutes)
