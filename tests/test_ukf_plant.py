@@ -7,9 +7,11 @@ from ukf_sim import run_ukf
 
 from magnus_mpc.estimation.ukf import UKFConfig
 
-#: The model plant has no process noise and the samples' noise is known: a matched tuning.
+#: The model plant has no process noise, a rigid rope, and the samples' noise is known:
+#: a matched tuning, with the winch channels on.
 MATCHED = dict(accel_psd_m2_s3=1e-3, wind_std_m_s=0.05, wind_tau_s=20.0,
                gnss_pos_std_x_m=0.02, gnss_pos_std_z_m=0.04, use_winch_length=True,
+               use_winch_speed=True,
                winch_length_std_m=0.002, winch_speed_std_m_s=0.02, anemometer_std_m_s=0.1,
                latency_model="rk4", rejection_inflation=1.0)
 

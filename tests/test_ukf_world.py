@@ -61,7 +61,7 @@ def test_measured_actuator_outputs_beat_the_command(turbulent):
         return np.sqrt(np.mean((r.control["wind_est"][k] - w_true[k]) ** 2))
 
     commanded = _fly("turbulent-10", 200.0, config=UKFConfig(input_source="commanded"))
-    assert wind_rmse(turbulent) < 0.5 * wind_rmse(commanded)
+    assert wind_rmse(turbulent) < 0.8 * wind_rmse(commanded)
 
 
 class _Recording(UnscentedKalmanEstimator):

@@ -135,7 +135,10 @@ class UKFConfig(_TomlMixin):
         Whether these channels update the filter. The winch length is off by default:
         with an elastic rope it is the unstretched length, metres away from the
         straight-line distance at full load (the model's rope is rigid), and GNSS
-        gives the position to centimetres anyway.
+        gives the position to centimetres anyway. The winch speed is off by default
+        for the same reason: it is the drum's speed, and the rope's stretch rate
+        (``l dT/dt / EA``, about 1 m/s in gusts at 200 m) separates it from the ABM's
+        radial speed; with it on, the altitude error doubled on ``turbulent-10``.
     gate_probability : float
         Chi-square probability of the innovation gate, in (0.5, 1); 1 - p of good
         samples are rejected.
@@ -184,7 +187,7 @@ class UKFConfig(_TomlMixin):
     tachometer_std_rad_s: float = 0.05
     rope_EA_N: float = math.inf
     use_winch_length: bool = False
-    use_winch_speed: bool = True
+    use_winch_speed: bool = False
     use_anemometer: bool = True
     gate_probability: float = 0.9995
     reset_after_rejections: int = 5
