@@ -87,6 +87,8 @@ def time_steps(steps: list, x_true: np.ndarray, wind: np.ndarray) -> dict:
         cpu[k] = time.thread_time() - tic_cpu
         err[k] = e.x - x_true[k]
     n_meas = np.array([len(ms) for _, _, ms in steps])
+    has_update = np.array([any(m.sensor in est.config.enabled_updates() for m in ms)
+                           for _, _, ms in steps])
     k = slice(len(steps) // 6, None)
     return {
         "ukf_step_ms": {"median": float(np.median(dts) * 1e3),
@@ -95,8 +97,8 @@ def time_steps(steps: list, x_true: np.ndarray, wind: np.ndarray) -> dict:
         # CPU time of the calling thread: without the waits of a shared, loaded machine
         "ukf_step_cpu_ms": {"median": float(np.median(cpu) * 1e3),
                             "p99": float(np.percentile(cpu, 99) * 1e3)},
-        "ukf_step_ms_no_measurement": float(np.median(dts[n_meas == 0]) * 1e3)
-        if np.any(n_meas == 0) else None,
+        # steps with inputs only (load cell, tachometer): predict, no update
+        "ukf_step_ms_predict_only": float(np.median(dts[~has_update]) * 1e3),
         "ukf_step_ms_gnss_step": float(np.median(dts[[any(m.sensor == "gnss_pos" for m in ms)
                                                       for _, _, ms in steps]]) * 1e3),
         "measurements_per_step": float(n_meas.mean()),

@@ -262,6 +262,12 @@ class UKFConfig(_TomlMixin):
         # a zero std would make S singular when the state is also certain: floor it
         return np.diag(np.maximum(np.square(s), 1e-12))
 
+    def enabled_updates(self) -> tuple[str, ...]:
+        """The channels that update the filter with this configuration."""
+        off = {WINCH_LENGTH: not self.use_winch_length, WINCH_SPEED: not self.use_winch_speed,
+               ANEMOMETER: not self.use_anemometer}
+        return tuple(ch for ch in UPDATE_CHANNELS if not off.get(ch, False))
+
     def initial_P(self) -> np.ndarray:
         """Initial (and reset) covariance of ``X``."""
         return np.diag([self.init_pos_std_m**2] * 2 + [self.init_vel_std_m_s**2] * 2
@@ -490,8 +496,7 @@ class UnscentedKalmanEstimator:
                       for k, d in ((GNSS_POS, 2), (GNSS_VEL, 2), (WINCH_LENGTH, 1),
                                    (WINCH_SPEED, 1), (ANEMOMETER, 2))}
         self._R = {k: c.channel_R(k) for k in UPDATE_CHANNELS}
-        self._use = {GNSS_POS: True, GNSS_VEL: True, WINCH_LENGTH: c.use_winch_length,
-                     WINCH_SPEED: c.use_winch_speed, ANEMOMETER: c.use_anemometer}
+        self._use = {ch: ch in c.enabled_updates() for ch in UPDATE_CHANNELS}
         self._u_cur = np.zeros(2)
         self.reset(np.array([40.0, 40.0, 0.0, 0.0]), np.array([10.0, 0.0]))
 
