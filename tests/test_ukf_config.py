@@ -30,6 +30,7 @@ def test_bad_values_name_the_field(field, value):
 @pytest.mark.parametrize("field,value", [
     ("reset_after_rejections", 0), ("reset_after_rejections", 2.5),
     ("use_anemometer", 1), ("latency_model", "yes"), ("input_source", "guess"),
+    ("history_length", 0),
 ])
 def test_bad_types_name_the_field(field, value):
     with pytest.raises(ValueError, match=field):

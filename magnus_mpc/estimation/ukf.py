@@ -49,6 +49,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, fields
 from typing import Any, Literal
@@ -170,6 +171,9 @@ class UKFConfig(_TomlMixin):
         Oldest load-cell / tachometer sample used as input, s.
     init_pos_std_m, init_vel_std_m_s, init_wind_std_m_s : float
         Initial (and reset) standard deviations, m, m/s, m/s.
+    history_length : int
+        Records kept of sample fates, joint NIS values and step times (a bounded
+        memory for long runs), count.
     """
 
     accel_psd_m2_s3: float = 0.1
@@ -205,6 +209,7 @@ class UKFConfig(_TomlMixin):
     init_pos_std_m: float = 1.0
     init_vel_std_m_s: float = 1.0
     init_wind_std_m_s: float = 2.0
+    history_length: int = 200_000
 
     def __post_init__(self) -> None:
         o = "UKFConfig"
@@ -230,6 +235,10 @@ class UKFConfig(_TomlMixin):
                              f"{self.reset_after_rejections!r}")
         check_range(o, "rope_EA_N", self.rope_EA_N, 0.0, math.inf, lo_open=True, allow_inf=True)
         check_range(o, "rejection_inflation", self.rejection_inflation, 1.0, 100.0)
+        if isinstance(self.history_length, bool) or not isinstance(self.history_length, int) \
+                or self.history_length < 1:
+            raise ValueError(f"{o}.history_length must be an integer >= 1, got "
+                             f"{self.history_length!r}")
         check_range(o, "cov_floor", self.cov_floor, 0.0, 1.0, lo_open=True)
         check_range(o, "cov_ceiling", self.cov_ceiling, self.cov_floor, 1e12, lo_open=True)
         check_range(o, "sigma_alpha", self.sigma_alpha, 0.0, 10.0, lo_open=True)
@@ -520,7 +529,9 @@ class UnscentedKalmanEstimator:
         self._elapsed = 0.0
         self.predict_failures = 0
         self.ukf.points_fn.repairs = 0
-        self.history: list[UpdateRecord] = []
+        n_keep = self.config.history_length
+        #: The last ``history_length`` samples' fates.
+        self.history: deque[UpdateRecord] = deque(maxlen=n_keep)
         self.counts: dict[str, dict[str, int]] = {
             k: {"accepted": 0, "rejected": 0, "nonfinite": 0, "stale": 0, "future": 0,
                 "reset": 0} for k in (*UPDATE_CHANNELS, *_INPUT_CHANNELS)}
@@ -528,9 +539,10 @@ class UnscentedKalmanEstimator:
         self._last_input: dict[str, tuple[float, float]] = {}
         self.last_nis: float | None = None
         self.last_nis_dof = 0
-        self.step_times_s: list[float] = []
+        #: Wall time of the last ``history_length`` steps, s.
+        self.step_times_s: deque[float] = deque(maxlen=n_keep)
         #: ``(t, NIS, dof)`` of every joint update, s, 1, 1.
-        self.joint_nis: list[tuple[float, float, int]] = []
+        self.joint_nis: deque[tuple[float, float, int]] = deque(maxlen=n_keep)
 
     def step(self, t: float, u: np.ndarray, measurements: Sequence[Any]) -> Estimate:
         """Advance to ``t`` (s) under ``u = [F_rw (N), w_cyl (rad/s)]`` applied since the
@@ -562,6 +574,7 @@ class UnscentedKalmanEstimator:
         rej = sum(c["rejected"] for c in self.counts.values())
         extra = {
             "nis_dof": float(self.last_nis_dof),
+            "nis_t": float(self.joint_nis[-1][0]) if self.joint_nis else math.nan,
             "nonfinite": float(sum(c["nonfinite"] for c in self.counts.values())),
             "resets": float(sum(c["reset"] for c in self.counts.values())),
             "stale": float(sum(c["stale"] for c in self.counts.values())),
