@@ -144,3 +144,14 @@ def test_same_seed_same_result():
     np.testing.assert_array_equal(a.x_est, b.x_est)
     np.testing.assert_array_equal(a.P, b.P)
     assert not np.array_equal(a.x_est, c.x_est)
+
+
+def test_a_frozen_sensor_is_detected_and_not_used():
+    frozen = np.array([12.0, 1.0])  # 2 m/s off, and repeated bit for bit
+    corrupt = {("anemometer", i): frozen for i in range(100, 131)}
+    tr = run_ukf(20.0, seed=7, config=UKFConfig(**MATCHED), corrupt=corrupt)
+    c = tr.est.counts["anemometer"]
+    assert c["stuck"] == 31 - 2            # the third identical sample on
+    assert tr.est.estimate().extra["stuck"] == 29.0
+    k = tr.t > 10.0
+    assert np.sqrt(np.mean((tr.w_est[k] - tr.w_true[k]) ** 2)) < 0.1

@@ -87,6 +87,9 @@ __all__ = [
 #: Channels used as measurement updates (load cell and tachometer are inputs).
 UPDATE_CHANNELS: tuple[str, ...] = (GNSS_POS, GNSS_VEL, WINCH_LENGTH, WINCH_SPEED, ANEMOMETER)
 _INPUT_CHANNELS = (LOAD_CELL, TACHOMETER)
+#: Noisy continuous channels: bit-identical repeats mean a frozen sensor (the winch
+#: encoder is quantized and may repeat honestly).
+_STUCK_CHANNELS = (GNSS_POS, GNSS_VEL, ANEMOMETER, LOAD_CELL, TACHOMETER, WINCH_SPEED)
 _DIM_X = 6
 _EPS_T = 1e-9
 
@@ -171,6 +174,10 @@ class UKFConfig(_TomlMixin):
         Oldest load-cell / tachometer sample used as input, s.
     init_pos_std_m, init_vel_std_m_s, init_wind_std_m_s : float
         Initial (and reset) standard deviations, m, m/s, m/s.
+    stuck_after : int
+        This many bit-identical consecutive samples of a noisy channel (GNSS, anemometer,
+        load cell, tachometer, winch speed) mark it frozen: rejected as ``stuck``
+        (counted) until it changes; 0 = off, count.
     history_length : int
         Records kept of sample fates, joint NIS values and step times (a bounded
         memory for long runs), count.
@@ -209,6 +216,7 @@ class UKFConfig(_TomlMixin):
     init_pos_std_m: float = 1.0
     init_vel_std_m_s: float = 1.0
     init_wind_std_m_s: float = 2.0
+    stuck_after: int = 3
     history_length: int = 200_000
 
     def __post_init__(self) -> None:
@@ -235,6 +243,10 @@ class UKFConfig(_TomlMixin):
                              f"{self.reset_after_rejections!r}")
         check_range(o, "rope_EA_N", self.rope_EA_N, 0.0, math.inf, lo_open=True, allow_inf=True)
         check_range(o, "rejection_inflation", self.rejection_inflation, 1.0, 100.0)
+        if isinstance(self.stuck_after, bool) or not isinstance(self.stuck_after, int) \
+                or self.stuck_after < 0:
+            raise ValueError(f"{o}.stuck_after must be an integer >= 0, got "
+                             f"{self.stuck_after!r}")
         if isinstance(self.history_length, bool) or not isinstance(self.history_length, int) \
                 or self.history_length < 1:
             raise ValueError(f"{o}.history_length must be an integer >= 1, got "
@@ -300,7 +312,8 @@ class UpdateRecord:
     dof : int
         Its dimension (the chi-square degrees of freedom).
     status : str
-        ``accepted``, ``rejected`` (gate), ``nonfinite``, ``stale``, ``future`` or ``reset``.
+        ``accepted``, ``rejected`` (gate), ``nonfinite``, ``stale``, ``future``, ``stuck``
+        or ``reset``.
     """
 
     t: float
@@ -534,9 +547,11 @@ class UnscentedKalmanEstimator:
         self.history: deque[UpdateRecord] = deque(maxlen=n_keep)
         self.counts: dict[str, dict[str, int]] = {
             k: {"accepted": 0, "rejected": 0, "nonfinite": 0, "stale": 0, "future": 0,
+                "stuck": 0,
                 "reset": 0} for k in (*UPDATE_CHANNELS, *_INPUT_CHANNELS)}
         self._consecutive = dict.fromkeys(UPDATE_CHANNELS, 0)
         self._last_input: dict[str, tuple[float, float]] = {}
+        self._last_value: dict[str, tuple[np.ndarray, int]] = {}
         self.last_nis: float | None = None
         self.last_nis_dof = 0
         #: Wall time of the last ``history_length`` steps, s.
@@ -578,6 +593,7 @@ class UnscentedKalmanEstimator:
             "nonfinite": float(sum(c["nonfinite"] for c in self.counts.values())),
             "resets": float(sum(c["reset"] for c in self.counts.values())),
             "stale": float(sum(c["stale"] for c in self.counts.values())),
+            "stuck": float(sum(c["stuck"] for c in self.counts.values())),
             "predict_failures": float(self.predict_failures),
             "cov_repairs": float(self.ukf.points_fn.repairs),
             "w_mean_x": float(self.w_mean[0]),
@@ -663,6 +679,15 @@ class UnscentedKalmanEstimator:
             if t - tm > c.max_latency_s + _EPS_T:
                 self._record(t, tm, ch, math.nan, dof, "stale")
                 continue
+            if c.stuck_after > 0 and ch in _STUCK_CHANNELS:
+                last = self._last_value.get(ch)
+                if last is not None and np.array_equal(last[0], v):
+                    self._last_value[ch] = (v, last[1] + 1)
+                else:
+                    self._last_value[ch] = (v, 1)
+                if self._last_value[ch][1] >= c.stuck_after:
+                    self._record(t, tm, ch, math.nan, dof, "stuck")
+                    continue
             (inputs if ch in _INPUT_CHANNELS else updates).append(m)
         return inputs, updates
 
