@@ -77,3 +77,16 @@ def test_a_model_blow_up_or_a_broken_covariance_is_survived_and_counted():
     e = est.step(0.02, u, [Measurement("gnss_pos", 0.02, np.array([80.0, 90.0]))])
     assert e.extra["cov_repairs"] >= 1.0
     assert np.all(np.linalg.eigvalsh(e.P) > 0.0)
+
+
+def test_a_diverged_filter_is_caught_and_counted():
+    est = UnscentedKalmanEstimator()
+    est.reset(np.array([80.0, 90.0, 1.0, 1.0]), np.array([10.0, 0.0]))
+    u = np.array([20000.0, 10.0])
+    est.step(0.02, u, [])
+    good = est.ukf.x.copy()
+    est.ukf.x = np.array([1e12, 1e12, 1e28, 1e28, 10.0, 0.0])  # as if an update ran away
+    e = est.step(0.04, u, [])
+    assert e.extra["divergences"] == 1.0
+    np.testing.assert_allclose(e.x, good[:4])  # back to the last sane state
+    assert np.trace(e.P) > np.trace(est.config.initial_P())

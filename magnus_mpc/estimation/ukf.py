@@ -92,6 +92,9 @@ _INPUT_CHANNELS = (LOAD_CELL, TACHOMETER)
 _STUCK_CHANNELS = (GNSS_POS, GNSS_VEL, ANEMOMETER, LOAD_CELL, TACHOMETER, WINCH_SPEED)
 _DIM_X = 6
 _EPS_T = 1e-9
+#: A state beyond these is a diverged filter (the rope is < 1 km, the ABM is slow).
+_MAX_RANGE_M = 1e4
+_MAX_SPEED_M_S = 300.0
 
 
 @dataclass(frozen=True)
@@ -541,6 +544,8 @@ class UnscentedKalmanEstimator:
         self.w_mean = w0.copy()
         self._elapsed = 0.0
         self.predict_failures = 0
+        self.divergences = 0
+        self._last_sane = (self.ukf.x.copy(), self.ukf.P.copy())
         self.ukf.points_fn.repairs = 0
         n_keep = self.config.history_length
         #: The last ``history_length`` samples' fates.
@@ -578,6 +583,7 @@ class UnscentedKalmanEstimator:
         self._u_cur = u_use
         if updates:
             self._update(t, u_use, updates)
+        self._guard()
         est = self.estimate()
         self.step_times_s.append(time.perf_counter() - tic)
         return est
@@ -595,6 +601,7 @@ class UnscentedKalmanEstimator:
             "stale": float(sum(c["stale"] for c in self.counts.values())),
             "stuck": float(sum(c["stuck"] for c in self.counts.values())),
             "predict_failures": float(self.predict_failures),
+            "divergences": float(self.divergences),
             "cov_repairs": float(self.ukf.points_fn.repairs),
             "w_mean_x": float(self.w_mean[0]),
             "w_mean_z": float(self.w_mean[1]),
@@ -610,6 +617,24 @@ class UnscentedKalmanEstimator:
         return float(e @ np.linalg.solve(self.ukf.P, e))
 
     # ----- internals ---------------------------------------------------------------------
+    def _guard(self) -> None:
+        """Catch a diverged filter: back to the last sane state with the initial
+        covariance added (counted as a divergence)."""
+        x = self.ukf.x
+        sane = (np.all(np.isfinite(x)) and np.all(np.isfinite(self.ukf.P))
+                and float(np.hypot(x[0], x[1])) < _MAX_RANGE_M
+                and float(np.hypot(x[2], x[3])) < _MAX_SPEED_M_S
+                and float(np.hypot(x[4], x[5])) < _MAX_SPEED_M_S)
+        if sane:
+            self._last_sane = (x.copy(), self.ukf.P.copy())
+            return
+        self.divergences += 1
+        x_ok, P_ok = self._last_sane
+        self.ukf.x = x_ok.copy()
+        self.ukf.P = condition_covariance(P_ok + self.config.initial_P(), self.config.cov_floor,
+                                          self.config.cov_ceiling)
+        self.ukf.redraw()
+
     def _fx_batch(self, sigmas: np.ndarray, dt: float, u: np.ndarray) -> np.ndarray:
         c = self.config
         flat = self._f(sigmas.T, u, self.w_mean, self._p, dt, c.wind_tau_s)
@@ -764,7 +789,13 @@ class UnscentedKalmanEstimator:
             ch = m.sensor
             z = np.asarray(m.value, float)
             y, S, _ = ukf.innovation(z, self._R[ch], sh)
-            nis = float(y @ np.linalg.solve(S, y))
+            try:
+                nis = float(y @ np.linalg.solve(S, y))
+            except np.linalg.LinAlgError:
+                nis = math.nan
+            if not math.isfinite(nis):  # the filter's side broke, not the sample
+                self._record(t, float(m.t), ch, nis, z.size, "nonfinite")
+                continue
             if nis <= self._gate[ch] or m is force:
                 self._consecutive[ch] = 0
                 accepted.append((m, sh, nis))
@@ -799,7 +830,10 @@ class UnscentedKalmanEstimator:
             R[k:k + d, k:k + d] = self._R[m.sensor]
             k += d
         x_before, P_before = ukf.x.copy(), ukf.P.copy()
-        nis_joint = ukf.update_batch(z, R, sh)
+        try:
+            nis_joint = ukf.update_batch(z, R, sh)
+        except np.linalg.LinAlgError:
+            ukf.x = ukf.x * math.nan
         if not (np.all(np.isfinite(ukf.x)) and np.all(np.isfinite(ukf.P))):
             ukf.x, ukf.P = x_before, P_before  # never let a bad update through
             for m, _, nis in accepted:
