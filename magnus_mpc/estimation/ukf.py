@@ -18,31 +18,45 @@ Inputs
     older than ``input_max_age_s`` exists, the commanded value otherwise. The
     actuators lag the command in the full plant (winch drive bandwidth, drum
     inertia, spin drive), so the measured values are closer to what acted on
-    the ABM; their noise enters the process noise.
+    the ABM; their noise enters the process noise. Measured on ``turbulent-10``
+    over 200 s: wind RMSE 0.25 m/s with the measured values, 0.36 m/s with the
+    command. A negative commanded force is clipped to zero (a rope cannot push).
 
 Measurements (multirate, any subset per step, none is normal)
     ``gnss_pos`` [x, z], ``gnss_vel`` [vx, vz], ``winch_length`` (straight-line
-    rope length, m), ``winch_speed`` (m/s), ``anemometer`` (wind at 10 m; the
-    ABM's wind scaled by the mean profile's ratio ``speed(10 m) / speed(z)``).
-    All samples that arrived in a step form one joint update.
+    rope length over ``1 + F/EA``, m; off by default), ``winch_speed`` (radial
+    speed, m/s; off by default), ``anemometer`` (wind at 10 m; the ABM's wind
+    scaled by the mean profile's ratio ``speed(10 m) / speed(z)``). All samples
+    that arrived in a step form one joint update (filterpy's ``update`` with the
+    measurement sigma points evaluated in one vectorized call).
 
 Latency
     A sample stamped ``t_m`` arriving at ``t > t_m`` is compared with the state
     propagated *backwards* over ``tau = t - t_m`` (``latency_model = "rk4"``:
     through the same RK4 under the current input, wind held,
     ``h(X) = h_0(rk4(X, u, w, p, -tau))``; ``"kinematic"``: ``p - tau v``, velocity
-    kept). This is evaluated on all sigma points, so the cross-covariance is
+    kept; the default, because the model's accelerations are off in the full
+    plant). This is evaluated on all sigma points, so the cross-covariance is
     consistent. The approximation: the process noise over ``tau`` and the input's
     change over ``tau`` are neglected (``tau`` is 50-60 ms for the default GNSS).
+    Samples older than ``max_latency_s`` are rejected as ``stale``, samples
+    stamped after the step as ``future`` (both counted).
 
 Robustness
     Each sample is gated on its own Mahalanobis distance (chi-square quantile
     ``gate_probability`` with the channel's dimension); rejections and
     non-finite samples are counted per channel. After ``reset_after_rejections``
     consecutive rejections of one channel, the covariance is re-initialized and
-    that sample is applied ungated (counted as a reset). The covariance is
-    symmetrized and its eigenvalues clipped to ``[cov_floor, cov_ceiling]``
-    after every predict and update.
+    that sample is applied ungated (counted as a reset); before that, each step
+    with a rejection multiplies the covariance by ``rejection_inflation``. A
+    channel repeating bit-identical values ``stuck_after`` times is ``stuck``.
+    The covariance is symmetrized and its eigenvalues clipped to
+    ``[cov_floor, cov_ceiling]`` after every predict and update; a covariance
+    that cannot be factored is re-conditioned (``cov_repairs``); a prediction
+    that turns non-finite is undone (``predict_failures``); a state beyond 10 km
+    or 300 m/s returns to the last sane one (``divergences``). None of these
+    raise: bad data and numerical trouble are counted in ``counts`` and
+    ``Estimate.extra``.
 """
 
 from __future__ import annotations
