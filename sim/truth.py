@@ -7,13 +7,17 @@ module only adds effects around them, each switchable in ``TruthConfig``:
 - **winch drive** (``winch_drive``): the controller commands a rope-force
   set-point; the drive delivers ``F_m`` with a first-order response of
   bandwidth ``bandwidth_rad_s``, a rate limit and a force limit (the motor's
-  rating, and a fault's cap), plus a hardware speed governor that adds braking
-  (or driving) force proportional to the excess drum speed beyond
-  ``[v_hw_min, v_hw_max]`` (beyond the operating rope-speed limits).
+  rating, and a fault's cap), and a hardware drum-speed limit
+  ``[v_hw_min, v_hw_max]`` beyond the operating rope-speed limits: the drive's
+  speed limiter caps the drum's acceleration toward a limit at
+  ``(v_lim - v) / hold_time_s`` with whatever force (within its rating) that
+  takes, so the speed approaches the limit exponentially and holds it.
 - **drum inertia** (``drum_inertia``): the drum and the motor's reflected
   inertia as an equivalent mass ``m_drum`` at the rope. With a rigid rope the
   rope tension then solves ``T = F_m + m_drum dv_r/dt`` together with the ABM's
-  dynamics (closed form: the model's forces are affine in ``F_rw``).
+  dynamics (closed form: the model's forces are affine in ``F_rw``); where that
+  tension would be negative it is clipped to zero (a rigid rope cannot model
+  the drum overrunning a slack rope; the elastic rope can).
 - **rope elasticity** (``rope_elasticity``): the rope is a spring-damper
   ``T = max(0, k (l - L_u) + c (v_r - v_d))`` between the drum (paid-out length
   ``L_u``, speed ``v_d``) and the ABM, ``k = EA / L_u``, ``c = 2 zeta sqrt(k M)``.
@@ -33,7 +37,8 @@ factor on the spin drive's command (0 = failed drive) and a snag force along
 the rope at the ABM (not seen by the winch's load cell).
 
 With every effect off and no fault, ``TruthPlant`` is ``Plant``: the same RK4
-graph on the same model terms (the test checks the trajectories are equal).
+graph on the same model terms (the tests check the trajectories are equal bit for
+bit, open loop and in the closed loop).
 
 Augmented state ``X = [x, z, vx, vz, F_m, w_cyl, v_d, L_u]`` (m, m, m/s, m/s,
 N, rad/s, m/s, m). States of a switched-off effect stay constant.
@@ -68,7 +73,7 @@ TRUTH_STATES: tuple[str, ...] = ("x", "z", "vx", "vz", "F_m", "w_cyl", "v_d", "L
 #: geometric rope speed ``d l_r / dt``, ``v_d`` the drum's rope speed (the encoder's),
 #: ``L_paid`` the rope paid out (= ``l_r`` for a rigid rope), ``P_winch = F_winch v_d``,
 #: ``F_r_abm`` the ABM-side rope-force magnitude (the rope-strength limit's),
-#: ``F_motor`` the force the motor applies (set-point response + speed governor).
+#: ``F_motor`` the force the motor applies (set-point response, or the hardware speed limit's).
 TRUTH_OUTPUTS: tuple[str, ...] = (
     "F_winch", "v_r", "l_r", "F_r_abm", "w_cyl", "v_d", "L_paid", "P_winch", "Omega",
     "F_motor", "F_rope_abm",
@@ -99,8 +104,11 @@ class WinchDriveParams:
         (a 1 m drum with ~100 kg m^2 reflected inertia).
     v_hw_min_m_s, v_hw_max_m_s : float
         Hardware drum-speed limits, m/s, beyond the operating -6 / +4 m/s. Defaults -7.5 / 5.5.
-    governor_N_per_m_s : float
-        Gain of the hardware speed governor, N per m/s of excess speed. Default 50 kN/(m/s).
+    hold_time_s : float
+        Time constant of the speed limiter: the drum's acceleration toward a hardware limit
+        is capped at ``(v_lim - v) / hold_time_s``, s. Default 0.05 s (five plant steps at
+        100 Hz; a drive's speed loop is faster, the integration step is the bound). At
+        1.5 m/s from a limit (the operating limits) that cap is 30 m/s^2.
     """
 
     F_max_N: float = 55_000.0
@@ -109,7 +117,7 @@ class WinchDriveParams:
     m_drum_kg: float = 400.0
     v_hw_min_m_s: float = -7.5
     v_hw_max_m_s: float = 5.5
-    governor_N_per_m_s: float = 50_000.0
+    hold_time_s: float = 0.05
 
     def __post_init__(self) -> None:
         o = "WinchDriveParams"
@@ -119,7 +127,7 @@ class WinchDriveParams:
         check_range(o, "m_drum_kg", self.m_drum_kg, 0.0, 1e5, lo_open=True)
         check_range(o, "v_hw_min_m_s", self.v_hw_min_m_s, -100.0, 0.0, hi_open=True)
         check_range(o, "v_hw_max_m_s", self.v_hw_max_m_s, 0.0, 100.0, lo_open=True)
-        check_range(o, "governor_N_per_m_s", self.governor_N_per_m_s, 0.0, 1e8)
+        check_range(o, "hold_time_s", self.hold_time_s, 0.001, 10.0)
 
 
 @dataclass(frozen=True)
@@ -282,12 +290,11 @@ def _build_step(model: Model, cfg: TruthConfig) -> ca.Function:
             F_tgt = ca.fmin(ca.fmax(u[0], 0.0), ca.fmin(cap, wp.F_max_N))
             dF = ca.fmin(ca.fmax(wp.bandwidth_rad_s * (F_tgt - F_m), -wp.rate_N_s),
                          wp.rate_N_s)
-            gov = wp.governor_N_per_m_s * (ca.fmax(v_drum - wp.v_hw_max_m_s, 0.0)
-                                           - ca.fmax(wp.v_hw_min_m_s - v_drum, 0.0))
             lim = ca.fmin(cap, wp.F_max_N)
-            F_mot = ca.fmin(ca.fmax(F_m + gov, -lim), lim)
+            F_mot = ca.fmin(ca.fmax(F_m, -lim), lim)
         else:
             dF = zero
+            lim = cap
             F_mot = ca.fmin(ca.fmax(u[0], 0.0), cap)
         M = m_abm + m_added if cfg.added_mass else m_abm
         # extra forces on the ABM besides the model's (rope drag)
@@ -300,35 +307,56 @@ def _build_step(model: Model, cfg: TruthConfig) -> ca.Function:
                 f = 0.5 * rho * rp.cd * rp.diameter_m * l_r * vn * ca.fabs(vn)
                 ex += wgt * xi * f * (-uz_)
                 ey += wgt * xi * f * ux_
-        # rope tension at the winch and drum dynamics
+        # rope tension at the winch and drum dynamics. The drive's speed limiter caps the
+        # drum's acceleration toward each hardware limit at (v_lim - v) / hold_time, with
+        # whatever force (within the rating) that takes: F_zero - M_eff (v_lim - v) /
+        # hold_time, F_zero being the force of zero drum acceleration and M_eff the inertia
+        # the drive moves. The speed approaches a limit exponentially and cannot chatter
+        # (a switch at the limit would, inside the RK4 stages).
+        vmax, vmin = wp.v_hw_max_m_s, wp.v_hw_min_m_s
+
+        def hold(F: ca.SX, F_zero: ca.SX, M_eff: ca.SX, v: ca.SX) -> ca.SX:
+            if not cfg.winch_drive:
+                return F
+            th = wp.hold_time_s
+            F = ca.fmax(F, F_zero - M_eff * (vmax - v) / th)
+            F = ca.fmin(F, F_zero - M_eff * (vmin - v) / th)
+            return ca.fmin(ca.fmax(F, -lim), lim)
+
         if cfg.rope_elasticity:
             k = rp.EA_N / ca.fmax(L_u, 1.0)
             c = 2.0 * rp.damping_ratio * ca.sqrt(k * M)
             if cfg.drum_inertia:
                 T = ca.fmax(k * (l_r - L_u) + c * (v_r - v_d), 0.0)
+                F_mot = hold(F_mot, T, wp.m_drum_kg, v_d)
                 dv = (T - F_mot) / wp.m_drum_kg
                 dL = v_d
             else:
+                if cfg.winch_drive:  # v_d <= vmax and v_d >= vmin, v_d algebraic below
+                    F_mot = ca.fmax(F_mot, k * (l_r - L_u) + c * (v_r - vmax))
+                    F_mot = ca.fmin(F_mot, k * (l_r - L_u) + c * (v_r - vmin))
+                    F_mot = ca.fmin(ca.fmax(F_mot, -lim), lim)
                 T = ca.fmax(F_mot, 0.0)
                 vd_alg = v_r + (k * (l_r - L_u) - F_mot) / c
                 dv = zero
                 dL = vd_alg
                 v_drum = vd_alg
-        elif cfg.drum_inertia:
-            # rigid rope: T = F_mot + m_d dv_r/dt, with the model's forces affine in F_rw
-            t0 = model_terms(x4, ca.vertcat(snag, w_eff), wind, p, smooth=False)
-            F0x, F0z = t0["F_net_x"] + ex, t0["F_net_z"] + ey
-            ex_r, ez_r = px / l_r, pz / l_r
-            centr = (vx**2 + vz**2 - v_r**2) / l_r
-            md = wp.m_drum_kg
-            T = (F_mot + md * (centr + (ex_r * F0x + ez_r * F0z) / M)) / (1.0 + md / M)
-            T = ca.fmax(T, 0.0)
-            dv = zero
-            dL = zero
         else:
-            T = F_mot
             dv = zero
             dL = zero
+            if cfg.drum_inertia or cfg.winch_drive:
+                # rigid rope, the model's forces affine in F_rw: dv_r/dt = centr + (e.F0 - T)/M
+                t0 = model_terms(x4, ca.vertcat(snag, w_eff), wind, p, smooth=False)
+                F0x, F0z = t0["F_net_x"] + ex, t0["F_net_z"] + ey
+                eF0 = (px * F0x + pz * F0z) / l_r
+                centr = (vx**2 + vz**2 - v_r**2) / l_r
+                md = wp.m_drum_kg if cfg.drum_inertia else 0.0
+                F_mot = hold(F_mot, M * centr + eF0, M + md, v_r)
+            if cfg.drum_inertia:
+                # T = F_mot + m_d dv_r/dt (the drum rides on the rope)
+                T = ca.fmax((F_mot + md * (centr + eF0 / M)) / (1.0 + md / M), 0.0)
+            else:
+                T = F_mot
         tm = model_terms(x4, ca.vertcat(T + snag, w_eff), wind, p, smooth=False)
         if cfg.added_mass or cfg.rope_drag:
             acc = ca.vertcat((tm["F_net_x"] + ex) / M, (tm["F_net_z"] + ey) / M)
@@ -478,8 +506,7 @@ class TruthPlant:
         """
         if self.terminated:
             raise RuntimeError("TruthPlant.step called after the run terminated; call reset()")
-        u = np.asarray(u_cmd, dtype=float)
-        w = np.asarray(wind, dtype=float)
+        u, w = u_cmd, wind
         if not (math.isfinite(u[0] + u[1]) and math.isfinite(w[0] + w[1])):
             raise ValueError(f"TruthPlant.step: non-finite input u={u!r} or wind={w!r}")
         events: list[Event] = []
@@ -493,7 +520,7 @@ class TruthPlant:
         self._eval(self.X, u, w, self.dt)
         Xn = self._zout[:8].copy()
         self.t += self.dt
-        if not np.all(np.isfinite(Xn)):
+        if not math.isfinite(float(Xn.sum())):
             self.terminated = True
             events.append(Event(self.t, "integration_failure", "non-finite state", True))
             return events

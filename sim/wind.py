@@ -17,7 +17,9 @@ part ``cos(theta) v_x`` of the horizontal wind.
 Turbulence (``u'`` longitudinal, ``w'`` vertical) is synthesized once per run
 by the spectral (Veers) method on a grid of heights and of the advection
 coordinate ``xi = x - V_hub t`` (Taylor's frozen hypothesis with the hub-height
-mean speed ``V_hub``). The one-sided spectra are IEC 61400-1:
+mean speed ``V_hub``, advected along ``x``; for a sloped mean wind the along-slope
+advection differs by ``1 - cos(slope)``, 3.4 % at 15 deg, which is neglected).
+The one-sided spectra are IEC 61400-1:
 
 - ``kaimal`` (Ed. 3, Annex C): ``S_k(f) = 4 s_k^2 (L_k/V) / (1 + 6 f L_k/V)^(5/3)``
   with ``L_u = 8.1 Lambda_1``, ``L_w = 0.66 Lambda_1``, ``s_w = 0.5 s_u``,
@@ -346,6 +348,7 @@ class WindField:
         if self.sigma_u > 0.0:
             self._u, self._w = self._synthesize(gen)
         # scalar fast path constants
+        self._uniform = float(prof.speed_m_s) if prof.kind == "uniform" else None
         self._has_turb = self._u is not None
         self._nz = len(self.z_levels)
         self._zmax = float(self.z_levels[-1])
@@ -532,7 +535,9 @@ class WindField:
             wp = (a00 * (1 - fq) + a01 * fq) * (1 - fr) + (a10 * (1 - fq) + a11 * fq) * fr
         du, dw, slope, theta = self._event_terms(t) if self._events else (
             0.0, 0.0, self._slope0, 0.0)
-        along = float(self.config.profile.speed(z)) + du + up
+        mean = self._uniform if self._uniform is not None else float(
+            self.config.profile.speed(z))
+        along = mean + du + up
         normal = dw + wp
         c, s = math.cos(slope), math.sin(slope)
         vx = (along * c - normal * s) * (math.cos(theta) if theta else 1.0)
