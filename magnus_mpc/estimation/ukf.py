@@ -1,0 +1,861 @@
+"""Unscented Kalman filter for the ABM's state and the wind at the ABM.
+
+State ``X = [x, z, vx, vz, v_wx, v_wz]`` (m, m, m/s, m/s, m/s, m/s).
+
+Process model
+    Position and velocity: the controller's model (``magnus_mpc.model``, smooth
+    spin sign) discretized with ``magnus_mpc.integrators.rk4_function``, wind
+    held over each RK4 step. Wind: a first-order Gauss--Markov process around a
+    mean wind ``w_mean``, ``w_{k+1} = w_mean + exp(-dt/T) (w_k - w_mean)``; the
+    mean itself drifts slowly (an exponential average of the estimated wind with
+    time constant ``mean_wind_tau_s``). All ``2n+1`` sigma points go through one
+    compiled call (``PackedFunction`` of the map of the transition), instead of
+    filterpy's per-point Python loop.
+
+Inputs
+    ``u = [F_rw, w_cyl]``. With ``input_source = "measured"`` the filter uses the
+    load cell (winch rope tension) and the tachometer (spin) when a sample no
+    older than ``input_max_age_s`` exists, the commanded value otherwise. The
+    actuators lag the command in the full plant (winch drive bandwidth, drum
+    inertia, spin drive), so the measured values are closer to what acted on
+    the ABM; their noise enters the process noise. Measured on ``turbulent-10``
+    over 200 s: wind RMSE 0.25 m/s with the measured values, 0.36 m/s with the
+    command. A negative commanded force is clipped to zero (a rope cannot push).
+
+Measurements (multirate, any subset per step, none is normal)
+    ``gnss_pos`` [x, z], ``gnss_vel`` [vx, vz], ``winch_length`` (straight-line
+    rope length over ``1 + F/EA``, m; off by default), ``winch_speed`` (radial
+    speed, m/s; off by default), ``anemometer`` (wind at 10 m; the ABM's wind
+    scaled by the mean profile's ratio ``speed(10 m) / speed(z)``). All samples
+    that arrived in a step form one joint update (filterpy's ``update`` with the
+    measurement sigma points evaluated in one vectorized call).
+
+Latency
+    A sample stamped ``t_m`` arriving at ``t > t_m`` is compared with the state
+    propagated *backwards* over ``tau = t - t_m`` (``latency_model = "rk4"``:
+    through the same RK4 under the current input, wind held,
+    ``h(X) = h_0(rk4(X, u, w, p, -tau))``; ``"kinematic"``: ``p - tau v``, velocity
+    kept; the default, because the model's accelerations are off in the full
+    plant). This is evaluated on all sigma points, so the cross-covariance is
+    consistent. The approximation: the process noise over ``tau`` and the input's
+    change over ``tau`` are neglected (``tau`` is 50-60 ms for the default GNSS).
+    Samples older than ``max_latency_s`` are rejected as ``stale``, samples
+    stamped after the step as ``future`` (both counted).
+
+Robustness
+    Each sample is gated on its own Mahalanobis distance (chi-square quantile
+    ``gate_probability`` with the channel's dimension); rejections and
+    non-finite samples are counted per channel. After ``reset_after_rejections``
+    consecutive rejections of one channel, the covariance is re-initialized and
+    that sample is applied ungated (counted as a reset); before that, each step
+    with a rejection multiplies the covariance by ``rejection_inflation``. A
+    channel repeating bit-identical values ``stuck_after`` times is ``stuck``.
+    The covariance is symmetrized and its eigenvalues clipped to
+    ``[cov_floor, cov_ceiling]`` after every predict and update; a covariance
+    that cannot be factored is re-conditioned (``cov_repairs``); a prediction
+    that turns non-finite is undone (``predict_failures``); a state beyond 10 km
+    or 300 m/s returns to the last sane one (``divergences``). None of these
+    raise: bad data and numerical trouble are counted in ``counts`` and
+    ``Estimate.extra``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, fields
+from typing import Any, Literal
+
+import casadi as ca
+import numpy as np
+from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
+from filterpy.kalman import unscented_transform as _unscented_transform
+from scipy.stats import chi2
+
+from magnus_mpc.estimation.base import Estimate
+from magnus_mpc.integrators import rk4_function
+from magnus_mpc.measurements import (
+    ANEMOMETER,
+    GNSS_POS,
+    GNSS_VEL,
+    LOAD_CELL,
+    TACHOMETER,
+    WINCH_LENGTH,
+    WINCH_SPEED,
+)
+from magnus_mpc.model import Model
+from magnus_mpc.packed import PackedFunction
+from magnus_mpc.params import _TomlMixin, check_range
+from magnus_mpc.site import WindProfile
+
+__all__ = [
+    "UPDATE_CHANNELS",
+    "SigmaPointFilter",
+    "UKFConfig",
+    "UnscentedKalmanEstimator",
+    "UpdateRecord",
+]
+
+#: Channels used as measurement updates (load cell and tachometer are inputs).
+UPDATE_CHANNELS: tuple[str, ...] = (GNSS_POS, GNSS_VEL, WINCH_LENGTH, WINCH_SPEED, ANEMOMETER)
+_INPUT_CHANNELS = (LOAD_CELL, TACHOMETER)
+#: Noisy continuous channels: bit-identical repeats mean a frozen sensor (the winch
+#: encoder is quantized and may repeat honestly).
+_STUCK_CHANNELS = (GNSS_POS, GNSS_VEL, ANEMOMETER, LOAD_CELL, TACHOMETER, WINCH_SPEED)
+_DIM_X = 6
+_EPS_T = 1e-9
+#: A state beyond these is a diverged filter (the rope is < 1 km, the ABM is slow).
+_MAX_RANGE_M = 1e4
+_MAX_SPEED_M_S = 300.0
+
+
+@dataclass(frozen=True)
+class UKFConfig(_TomlMixin):
+    """Tuning of the unscented Kalman filter (SI units; loadable from TOML).
+
+    The defaults are tuned on the full plant (``turbulent-10``: added mass, elastic
+    rope, actuator lags) with the world's default sensors.
+
+    Attributes
+    ----------
+    accel_psd_m2_s3 : float
+        Spectral density of the white acceleration noise on each axis, m^2/s^3
+        (model error: unmodelled forces, added mass, rope effects).
+    wind_tau_s : float
+        Time constant of the Gauss--Markov wind around its mean, s (> 0).
+    wind_std_m_s : float
+        Stationary standard deviation of the wind around its mean, m/s.
+    mean_wind_tau_s : float
+        Time constant of the slow drift of the mean wind (exponential average of
+        the estimated wind; a plain running average until that much time has
+        passed since the reset), s (> 0).
+    gnss_pos_std_x_m, gnss_pos_std_z_m : float
+        GNSS position noise, m (the default adds 1 cm to the receiver's 2 / 4 cm for
+        the latency approximation and the model's error between samples).
+    gnss_vel_std_x_m_s, gnss_vel_std_z_m_s : float
+        GNSS velocity noise, m/s.
+    winch_length_std_m : float
+        Rope-length noise including the rope's stretch and sag (the model's rope
+        is straight and rigid), m.
+    winch_speed_std_m_s : float
+        Rope-speed noise including elastic effects, m/s.
+    anemometer_std_m_s : float
+        Ground-anemometer noise *as a measurement of the ABM's wind* (includes the
+        decorrelation between 10 m and the ABM's altitude), m/s per component.
+    load_cell_std_N : float
+        Load-cell noise when used as the force input, N.
+    tachometer_std_rad_s : float
+        Tachometer noise when used as the spin input, rad/s.
+    rope_EA_N : float
+        Axial stiffness of the rope, N (``inf`` = rigid). The winch length is compared
+        with ``l_r / (1 + F_rw / EA)`` (the unstretched length of a straight rope
+        under the load-cell tension).
+    use_winch_length, use_winch_speed, use_anemometer : bool
+        Whether these channels update the filter. The winch length is off by default:
+        with an elastic rope it is the unstretched length, metres away from the
+        straight-line distance at full load (the model's rope is rigid), and GNSS
+        gives the position to centimetres anyway. The winch speed is off by default
+        for the same reason: it is the drum's speed, and the rope's stretch rate
+        (``l dT/dt / EA``, about 1 m/s in gusts at 200 m) separates it from the ABM's
+        radial speed; with it on, the altitude error doubled on ``turbulent-10``.
+    gate_probability : float
+        Chi-square probability of the innovation gate, in (0.5, 1); 1 - p of good
+        samples are rejected.
+    reset_after_rejections : int
+        Consecutive rejections of one channel that trigger a covariance reset (>= 1).
+    rejection_inflation : float
+        Factor (>= 1) on the covariance after a step in which a sample was rejected:
+        a lone outlier costs little, while a model error that keeps the samples out
+        of the gate opens it geometrically before the reset is needed.
+    cov_floor : float
+        Smallest eigenvalue kept in the covariance, SI units squared (> 0).
+    cov_ceiling : float
+        Largest eigenvalue kept in the covariance, SI units squared.
+    sigma_alpha, sigma_beta, sigma_kappa : float
+        Van der Merwe's scaled sigma-point parameters (dimensionless).
+    max_step_s : float
+        Longest RK4 step of the process model, s; longer intervals are split.
+    max_latency_s : float
+        Older samples are rejected as stale (counted), s.
+    latency_model : {"rk4", "kinematic", "none"}
+        How a late sample is compared with the state (see module doc): ``rk4``
+        back-propagates through the model; ``kinematic`` moves the position back
+        along the velocity (``p - tau v``) and keeps the velocity (no model forces:
+        robust when the model's accelerations are wrong); ``none`` treats every
+        sample as taken now.
+    input_source : {"measured", "commanded"}
+        Where the ABM-side inputs come from (see module doc).
+    input_max_age_s : float
+        Oldest load-cell / tachometer sample used as input, s.
+    init_pos_std_m, init_vel_std_m_s, init_wind_std_m_s : float
+        Initial (and reset) standard deviations, m, m/s, m/s.
+    stuck_after : int
+        This many bit-identical consecutive samples of a noisy channel (GNSS, anemometer,
+        load cell, tachometer, winch speed) mark it frozen: rejected as ``stuck``
+        (counted) until it changes; 0 = off, count.
+    history_length : int
+        Records kept of sample fates, joint NIS values and step times (a bounded
+        memory for long runs), count.
+    """
+
+    accel_psd_m2_s3: float = 0.1
+    wind_tau_s: float = 2.0
+    wind_std_m_s: float = 1.0
+    mean_wind_tau_s: float = 120.0
+    gnss_pos_std_x_m: float = 0.03
+    gnss_pos_std_z_m: float = 0.05
+    gnss_vel_std_x_m_s: float = 0.03
+    gnss_vel_std_z_m_s: float = 0.05
+    winch_length_std_m: float = 0.2
+    winch_speed_std_m_s: float = 0.15
+    anemometer_std_m_s: float = 1.2
+    load_cell_std_N: float = 50.0
+    tachometer_std_rad_s: float = 0.05
+    rope_EA_N: float = math.inf
+    use_winch_length: bool = False
+    use_winch_speed: bool = False
+    use_anemometer: bool = True
+    gate_probability: float = 0.9995
+    reset_after_rejections: int = 5
+    rejection_inflation: float = 2.0
+    cov_floor: float = 1e-10
+    cov_ceiling: float = 1e8
+    sigma_alpha: float = 1.0
+    sigma_beta: float = 2.0
+    sigma_kappa: float = 0.0
+    max_step_s: float = 0.02
+    max_latency_s: float = 1.0
+    latency_model: Literal["rk4", "kinematic", "none"] = "kinematic"
+    input_source: Literal["measured", "commanded"] = "measured"
+    input_max_age_s: float = 0.1
+    init_pos_std_m: float = 1.0
+    init_vel_std_m_s: float = 1.0
+    init_wind_std_m_s: float = 2.0
+    stuck_after: int = 3
+    history_length: int = 200_000
+
+    def __post_init__(self) -> None:
+        o = "UKFConfig"
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if f.name.startswith("use_"):
+                if not isinstance(v, bool):
+                    raise ValueError(f"{o}.{f.name} must be true or false, got {v!r}")
+        for name in ("accel_psd_m2_s3", "wind_std_m_s", "gnss_pos_std_x_m", "gnss_pos_std_z_m",
+                     "gnss_vel_std_x_m_s", "gnss_vel_std_z_m_s", "winch_length_std_m",
+                     "winch_speed_std_m_s", "anemometer_std_m_s", "load_cell_std_N",
+                     "tachometer_std_rad_s"):
+            check_range(o, name, getattr(self, name), 0.0, 1e6)
+        for name in ("init_pos_std_m", "init_vel_std_m_s", "init_wind_std_m_s"):
+            check_range(o, name, getattr(self, name), 0.0, 1e4, lo_open=True)
+        check_range(o, "wind_tau_s", self.wind_tau_s, 0.0, 1e6, lo_open=True)
+        check_range(o, "mean_wind_tau_s", self.mean_wind_tau_s, 0.0, 1e7, lo_open=True)
+        check_range(o, "gate_probability", self.gate_probability, 0.5, 1.0, lo_open=True,
+                    hi_open=True)
+        if isinstance(self.reset_after_rejections, bool) or not isinstance(
+                self.reset_after_rejections, int) or self.reset_after_rejections < 1:
+            raise ValueError(f"{o}.reset_after_rejections must be an integer >= 1, got "
+                             f"{self.reset_after_rejections!r}")
+        check_range(o, "rope_EA_N", self.rope_EA_N, 0.0, math.inf, lo_open=True, allow_inf=True)
+        check_range(o, "rejection_inflation", self.rejection_inflation, 1.0, 100.0)
+        if isinstance(self.stuck_after, bool) or not isinstance(self.stuck_after, int) \
+                or self.stuck_after < 0:
+            raise ValueError(f"{o}.stuck_after must be an integer >= 0, got "
+                             f"{self.stuck_after!r}")
+        if isinstance(self.history_length, bool) or not isinstance(self.history_length, int) \
+                or self.history_length < 1:
+            raise ValueError(f"{o}.history_length must be an integer >= 1, got "
+                             f"{self.history_length!r}")
+        check_range(o, "cov_floor", self.cov_floor, 0.0, 1.0, lo_open=True)
+        check_range(o, "cov_ceiling", self.cov_ceiling, self.cov_floor, 1e12, lo_open=True)
+        check_range(o, "sigma_alpha", self.sigma_alpha, 0.0, 10.0, lo_open=True)
+        check_range(o, "sigma_beta", self.sigma_beta, 0.0, 10.0)
+        check_range(o, "sigma_kappa", self.sigma_kappa, -_DIM_X + 1e-6, 100.0)
+        check_range(o, "max_step_s", self.max_step_s, 0.0, 1.0, lo_open=True)
+        check_range(o, "max_latency_s", self.max_latency_s, 0.0, 60.0)
+        if self.latency_model not in ("rk4", "kinematic", "none"):
+            raise ValueError(f"{o}.latency_model = {self.latency_model!r} is not one of "
+                             "rk4, kinematic, none")
+        if self.input_source not in ("measured", "commanded"):
+            raise ValueError(f"{o}.input_source = {self.input_source!r} is not one of "
+                             "measured, commanded")
+        check_range(o, "input_max_age_s", self.input_max_age_s, 0.0, 60.0)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain ``{field: value}`` mapping (booleans and strings kept as they are)."""
+        return asdict(self)
+
+    # ----- derived matrices ----------------------------------------------------------------
+    def channel_R(self, channel: str) -> np.ndarray:
+        """Measurement-noise covariance of one update channel (its units squared)."""
+        s = {
+            GNSS_POS: (self.gnss_pos_std_x_m, self.gnss_pos_std_z_m),
+            GNSS_VEL: (self.gnss_vel_std_x_m_s, self.gnss_vel_std_z_m_s),
+            WINCH_LENGTH: (self.winch_length_std_m,),
+            WINCH_SPEED: (self.winch_speed_std_m_s,),
+            ANEMOMETER: (self.anemometer_std_m_s, self.anemometer_std_m_s),
+        }[channel]
+        # a zero std would make S singular when the state is also certain: floor it
+        return np.diag(np.maximum(np.square(s), 1e-12))
+
+    def enabled_updates(self) -> tuple[str, ...]:
+        """The channels that update the filter with this configuration."""
+        off = {WINCH_LENGTH: not self.use_winch_length, WINCH_SPEED: not self.use_winch_speed,
+               ANEMOMETER: not self.use_anemometer}
+        return tuple(ch for ch in UPDATE_CHANNELS if not off.get(ch, False))
+
+    def initial_P(self) -> np.ndarray:
+        """Initial (and reset) covariance of ``X``."""
+        return np.diag([self.init_pos_std_m**2] * 2 + [self.init_vel_std_m_s**2] * 2
+                       + [self.init_wind_std_m_s**2] * 2)
+
+
+@dataclass(frozen=True)
+class UpdateRecord:
+    """One sample's fate (kept in ``UnscentedKalmanEstimator.history``).
+
+    Attributes
+    ----------
+    t : float
+        Time of the filter step that processed it, s.
+    t_sample : float
+        Sampling instant of the measurement, s.
+    channel : str
+        Channel name.
+    nis : float
+        Its normalized innovation squared (NaN for a non-finite sample).
+    dof : int
+        Its dimension (the chi-square degrees of freedom).
+    status : str
+        ``accepted``, ``rejected`` (gate), ``nonfinite``, ``stale``, ``future``, ``stuck``
+        or ``reset``.
+    """
+
+    t: float
+    t_sample: float
+    channel: str
+    nis: float
+    dof: int
+    status: str
+
+
+def _chol_upper(A: np.ndarray) -> np.ndarray:
+    """Upper Cholesky factor (filterpy takes the rows of ``U`` with ``U^T U = A``)."""
+    return np.linalg.cholesky(A).T
+
+
+def condition_covariance(P: np.ndarray, floor: float, ceiling: float) -> np.ndarray:
+    """Symmetrize ``P`` and clip its eigenvalues to ``[floor, ceiling]`` (a non-finite
+    ``P`` is returned as it is, for the caller to reject)."""
+    Ps = 0.5 * (P + P.T)
+    if not np.all(np.isfinite(Ps)):
+        return Ps
+    w, V = np.linalg.eigh(Ps)
+    if w[0] >= floor and w[-1] <= ceiling:
+        return Ps
+    w = np.clip(w, floor, ceiling)
+    return (V * w) @ V.T
+
+
+class _RobustPoints:
+    """A filterpy sigma-point object whose Cholesky factorization cannot fail: a
+    covariance it cannot factor is re-conditioned with a larger floor (counted)."""
+
+    def __init__(self, points: Any, floor: float, ceiling: float) -> None:
+        self.points, self.floor, self.ceiling = points, floor, ceiling
+        self.Wm, self.Wc = points.Wm, points.Wc
+        self.repairs = 0
+
+    def num_sigmas(self) -> int:
+        return int(self.points.num_sigmas())
+
+    def sigma_points(self, x: np.ndarray, P: np.ndarray) -> np.ndarray:
+        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(P))):
+            return np.full((self.num_sigmas(), len(x)), np.nan)  # the caller rejects it
+        try:
+            return self.points.sigma_points(x, P)
+        except np.linalg.LinAlgError:
+            self.repairs += 1
+            floor = max(self.floor, 1e-9 * float(np.max(np.abs(np.diag(P)))))
+            return self.points.sigma_points(x, condition_covariance(P, floor, self.ceiling))
+
+
+class SigmaPointFilter(UnscentedKalmanFilter):
+    """filterpy's ``UnscentedKalmanFilter`` with batched sigma-point maps.
+
+    ``fx_batch(sigmas, dt, **fx_args)`` maps all sigma points (rows) at once;
+    ``update_batch`` takes the measurement sigma points computed by the caller
+    (one vectorized evaluation) instead of calling ``hx`` point by point; call
+    ``redraw`` before a second update without a prediction in between.
+    Everything else (sigma points, weights, unscented transform, prior/posterior
+    bookkeeping) is filterpy's.
+
+    Parameters
+    ----------
+    dim_x
+        State dimension.
+    fx_batch
+        ``(sigmas (N, dim_x), dt, **kw) -> (N, dim_x)``.
+    points
+        A filterpy sigma-point object (e.g. ``MerweScaledSigmaPoints``).
+    cov_floor, cov_ceiling
+        Eigenvalue clip applied after predict and update (see ``condition_covariance``).
+    """
+
+    def __init__(self, dim_x: int, fx_batch: Callable[..., np.ndarray],
+                 points: MerweScaledSigmaPoints, cov_floor: float = 1e-12,
+                 cov_ceiling: float = 1e12) -> None:
+        points = _RobustPoints(points, cov_floor, cov_ceiling)
+        super().__init__(dim_x=dim_x, dim_z=1, dt=1.0, hx=None, fx=None, points=points)
+        self.fx_batch = fx_batch
+        self.cov_floor = cov_floor
+        self.cov_ceiling = cov_ceiling
+
+    def compute_process_sigmas(self, dt: float, fx: Any = None, **fx_args: Any) -> None:
+        """Propagate all sigma points in one call of ``fx_batch``."""
+        sigmas = self.points_fn.sigma_points(self.x, self.P)
+        self.sigmas_f = np.asarray(self.fx_batch(sigmas, dt, **fx_args), dtype=float)
+
+    def predict(self, dt: float | None = None, UT: Any = None, fx: Any = None,
+                **fx_args: Any) -> None:
+        """filterpy's predict, with the prior covariance conditioned before the points are
+        redrawn from it."""
+        def ut(sigmas: np.ndarray, Wm: np.ndarray, Wc: np.ndarray, Q: np.ndarray,
+               mean_fn: Any = None, residual_fn: Any = None) -> tuple[np.ndarray, np.ndarray]:
+            x, P = (UT or _unscented_transform)(sigmas, Wm, Wc, Q, mean_fn, residual_fn)
+            return x, condition_covariance(P, self.cov_floor, self.cov_ceiling)
+
+        super().predict(dt=dt, UT=ut, fx=fx, **fx_args)
+
+    def innovation(self, z: np.ndarray, R: np.ndarray, sigmas_h: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(y, S, Pxz)`` of measurement ``z`` with sigma points ``sigmas_h`` (N, dim_z)."""
+        zp, S = _unscented_transform(sigmas_h, self.Wm, self.Wc, R)
+        dx = self.sigmas_f - self.x
+        dz = sigmas_h - zp
+        Pxz = (dx * self.Wc[:, None]).T @ dz
+        return z - zp, S, Pxz
+
+    def update_batch(self, z: np.ndarray, R: np.ndarray, sigmas_h: np.ndarray) -> float:
+        """Kalman update with precomputed measurement sigmas; returns the NIS."""
+        y, S, Pxz = self.innovation(z, R, sigmas_h)
+        SI = np.linalg.inv(S)
+        K = Pxz @ SI
+        self.x = self.x + K @ y
+        self.P = condition_covariance(self.P - K @ S @ K.T, self.cov_floor, self.cov_ceiling)
+        self.y, self.S, self.SI, self.K, self.z = y, S, SI, K, np.array(z)
+        self.sigmas_h = sigmas_h
+        self.x_post, self.P_post = self.x.copy(), self.P.copy()
+        self._log_likelihood = self._likelihood = self._mahalanobis = None
+        return float(y @ SI @ y)
+
+    def redraw(self) -> None:
+        """Redraw the sigma points from the current ``x``, ``P`` (before a second update
+        between two predictions)."""
+        self.sigmas_f = self.points_fn.sigma_points(self.x, self.P)
+
+
+def _transition_function(model: Model, n: int) -> ca.Function:
+    """``(X (6 x n), u, w_mean, p, dt, tau_w) -> X_next (6 x n)``: RK4 plus Gauss--Markov wind."""
+    rk4 = rk4_function(model.dynamics(smooth=True), "ukf_rk4")
+    X = ca.SX.sym("X", _DIM_X, n)
+    u = ca.SX.sym("u", 2)
+    wm = ca.SX.sym("w_mean", 2)
+    p = ca.SX.sym("p", 6)
+    dt = ca.SX.sym("dt")
+    tau = ca.SX.sym("tau_w")
+    a = ca.exp(-dt / tau)
+    cols = []
+    for j in range(n):
+        xj = X[0:4, j]
+        wj = X[4:6, j]
+        cols.append(ca.vertcat(rk4(xj, u, wj, p, dt), wm + a * (wj - wm)))
+    return ca.Function(f"ukf_f{n}", [X, u, wm, p, dt, tau], [ca.horzcat(*cols)])
+
+
+def _backprop_function(model: Model, n: int) -> ca.Function:
+    """``(X (6 x n), u, p, tau) -> x(t - tau) (4 x n)``: one RK4 step backwards, wind held."""
+    rk4 = rk4_function(model.dynamics(smooth=True), "ukf_rk4b")
+    X = ca.SX.sym("X", _DIM_X, n)
+    u = ca.SX.sym("u", 2)
+    p = ca.SX.sym("p", 6)
+    tau = ca.SX.sym("tau")
+    cols = [rk4(X[0:4, j], u, X[4:6, j], p, -tau) for j in range(n)]
+    return ca.Function(f"ukf_b{n}", [X, u, p, tau], [ca.horzcat(*cols)])
+
+
+class UnscentedKalmanEstimator:
+    """State and wind estimator (implements ``magnus_mpc.estimation.base.Estimator``).
+
+    Parameters
+    ----------
+    model
+        The controller's model (its parameters and smooth dynamics are used).
+    config
+        Tuning (default ``UKFConfig()``).
+    profile
+        Mean wind profile, used to relate the 10 m anemometer to the ABM's altitude
+        (default: uniform, ratio 1).
+    compiled
+        Compile the batched process model to C (see ``magnus_mpc.packed``).
+    anemometer_height_m
+        Height of the ground anemometer, m.
+
+    Notes
+    -----
+    Call ``reset(x0, wind0, t0)`` first, then ``step(t, u, measurements)`` at each
+    control sample with the input applied since the previous call.
+    """
+
+    def __init__(self, model: Model | None = None, config: UKFConfig | None = None, *,
+                 profile: WindProfile | None = None, compiled: bool = True,
+                 anemometer_height_m: float = 10.0) -> None:
+        self.model = model if model is not None else Model()
+        self.config = config if config is not None else UKFConfig()
+        if not isinstance(self.config, UKFConfig):
+            raise ValueError(f"UnscentedKalmanEstimator.config must be a UKFConfig, got "
+                             f"{type(config).__name__}")
+        check_range("UnscentedKalmanEstimator", "anemometer_height_m", anemometer_height_m,
+                    0.0, 1e3, lo_open=True)
+        self.profile = profile if profile is not None else WindProfile(kind="uniform")
+        self.anemometer_height_m = float(anemometer_height_m)
+        c = self.config
+        self._p = self.model.params.vector()
+        self._mass = float(self.model.params.m_abm)
+        self.points = MerweScaledSigmaPoints(_DIM_X, alpha=c.sigma_alpha, beta=c.sigma_beta,
+                                             kappa=c.sigma_kappa, sqrt_method=_chol_upper)
+        self.n_sigma = int(self.points.num_sigmas())
+        self._f = PackedFunction(_transition_function(self.model, self.n_sigma), compiled)
+        self._b = PackedFunction(_backprop_function(self.model, self.n_sigma), compiled)
+        self.ukf = SigmaPointFilter(_DIM_X, self._fx_batch, self.points, c.cov_floor,
+                                    c.cov_ceiling)
+        self._gate = {k: float(chi2.ppf(c.gate_probability, d))
+                      for k, d in ((GNSS_POS, 2), (GNSS_VEL, 2), (WINCH_LENGTH, 1),
+                                   (WINCH_SPEED, 1), (ANEMOMETER, 2))}
+        self._R = {k: c.channel_R(k) for k in UPDATE_CHANNELS}
+        self._use = {ch: ch in c.enabled_updates() for ch in UPDATE_CHANNELS}
+        self._u_cur = np.zeros(2)
+        self.reset(np.array([40.0, 40.0, 0.0, 0.0]), np.array([10.0, 0.0]))
+
+    # ----- protocol --------------------------------------------------------------------
+    def reset(self, x0: np.ndarray, wind0: np.ndarray, t0: float = 0.0) -> None:
+        """Initialize at state ``x0`` (m, m/s), wind ``wind0`` (m/s) and time ``t0`` (s)."""
+        x0 = np.asarray(x0, dtype=float).reshape(-1)
+        w0 = np.asarray(wind0, dtype=float).reshape(-1)
+        if x0.shape != (4,) or not np.all(np.isfinite(x0)):
+            raise ValueError(f"UnscentedKalmanEstimator.reset: x0 must be 4 finite numbers "
+                             f"[x, z, vx, vz], got {x0!r}")
+        if w0.shape != (2,) or not np.all(np.isfinite(w0)):
+            raise ValueError(f"UnscentedKalmanEstimator.reset: wind0 must be 2 finite numbers "
+                             f"[v_wx, v_wz], got {w0!r}")
+        check_range("UnscentedKalmanEstimator.reset", "t0", t0, -1e9, 1e9)
+        self.ukf.x = np.concatenate([x0, w0])
+        self.ukf.P = self.config.initial_P()
+        self.ukf.redraw()
+        self.t = float(t0)
+        self.w_mean = w0.copy()
+        self._elapsed = 0.0
+        self.predict_failures = 0
+        self.divergences = 0
+        self._last_sane = (self.ukf.x.copy(), self.ukf.P.copy())
+        self.ukf.points_fn.repairs = 0
+        n_keep = self.config.history_length
+        #: The last ``history_length`` samples' fates.
+        self.history: deque[UpdateRecord] = deque(maxlen=n_keep)
+        self.counts: dict[str, dict[str, int]] = {
+            k: {"accepted": 0, "rejected": 0, "nonfinite": 0, "stale": 0, "future": 0,
+                "stuck": 0,
+                "reset": 0} for k in (*UPDATE_CHANNELS, *_INPUT_CHANNELS)}
+        self._consecutive = dict.fromkeys(UPDATE_CHANNELS, 0)
+        self._last_input: dict[str, tuple[float, float]] = {}
+        self._last_value: dict[str, tuple[np.ndarray, int]] = {}
+        self.last_nis: float | None = None
+        self.last_nis_dof = 0
+        #: Wall time of the last ``history_length`` steps, s.
+        self.step_times_s: deque[float] = deque(maxlen=n_keep)
+        #: ``(t, NIS, dof)`` of every joint update, s, 1, 1.
+        self.joint_nis: deque[tuple[float, float, int]] = deque(maxlen=n_keep)
+
+    def step(self, t: float, u: np.ndarray, measurements: Sequence[Any]) -> Estimate:
+        """Advance to ``t`` (s) under ``u = [F_rw (N), w_cyl (rad/s)]`` applied since the
+        last call, then update with the measurements that arrived (possibly none)."""
+        tic = time.perf_counter()
+        t = float(t)
+        if not math.isfinite(t) or t < self.t - _EPS_T:
+            raise ValueError(f"UnscentedKalmanEstimator.step: t = {t!r} s must be finite and "
+                             f">= the previous step's {self.t!r} s")
+        u_cmd = np.asarray(u, dtype=float).reshape(-1)
+        if u_cmd.shape != (2,) or not np.all(np.isfinite(u_cmd)):
+            raise ValueError(f"UnscentedKalmanEstimator.step: u must be 2 finite numbers "
+                             f"[F_rw N, w_cyl rad/s], got {u_cmd!r}")
+        inputs, updates = self._sort(t, measurements)
+        u_use, extra_q = self._input(t, u_cmd, inputs)
+        self._predict(t - self.t, u_use, extra_q)
+        self.t = t
+        self._u_cur = u_use
+        if updates:
+            self._update(t, u_use, updates)
+        self._guard()
+        est = self.estimate()
+        self.step_times_s.append(time.perf_counter() - tic)
+        return est
+
+    # ----- results -----------------------------------------------------------------------
+    def estimate(self) -> Estimate:
+        """The current belief as an ``Estimate`` (``extra`` holds counters)."""
+        x = self.ukf.x
+        rej = sum(c["rejected"] for c in self.counts.values())
+        extra = {
+            "nis_dof": float(self.last_nis_dof),
+            "nis_t": float(self.joint_nis[-1][0]) if self.joint_nis else math.nan,
+            "nonfinite": float(sum(c["nonfinite"] for c in self.counts.values())),
+            "resets": float(sum(c["reset"] for c in self.counts.values())),
+            "stale": float(sum(c["stale"] for c in self.counts.values())),
+            "stuck": float(sum(c["stuck"] for c in self.counts.values())),
+            "predict_failures": float(self.predict_failures),
+            "divergences": float(self.divergences),
+            "cov_repairs": float(self.ukf.points_fn.repairs),
+            "w_mean_x": float(self.w_mean[0]),
+            "w_mean_z": float(self.w_mean[1]),
+        }
+        return Estimate(self.t, x[:4].copy(), x[4:].copy(), self.ukf.P.copy(), self.last_nis,
+                        rej, extra)
+
+    def nees(self, x_true: np.ndarray, wind_true: np.ndarray) -> float:
+        """Normalized estimation error squared of the current estimate against the truth
+        (state m, m/s; wind m/s); chi-square with 6 degrees of freedom when consistent."""
+        e = np.concatenate([np.asarray(x_true, float).reshape(-1),
+                            np.asarray(wind_true, float).reshape(-1)]) - self.ukf.x
+        return float(e @ np.linalg.solve(self.ukf.P, e))
+
+    # ----- internals ---------------------------------------------------------------------
+    def _guard(self) -> None:
+        """Catch a diverged filter: back to the last sane state with the initial
+        covariance added (counted as a divergence)."""
+        x = self.ukf.x
+        sane = (np.all(np.isfinite(x)) and np.all(np.isfinite(self.ukf.P))
+                and float(np.hypot(x[0], x[1])) < _MAX_RANGE_M
+                and float(np.hypot(x[2], x[3])) < _MAX_SPEED_M_S
+                and float(np.hypot(x[4], x[5])) < _MAX_SPEED_M_S)
+        if sane:
+            self._last_sane = (x.copy(), self.ukf.P.copy())
+            return
+        self.divergences += 1
+        x_ok, P_ok = self._last_sane
+        self.ukf.x = x_ok.copy()
+        self.ukf.P = condition_covariance(P_ok + self.config.initial_P(), self.config.cov_floor,
+                                          self.config.cov_ceiling)
+        self.ukf.redraw()
+
+    def _fx_batch(self, sigmas: np.ndarray, dt: float, u: np.ndarray) -> np.ndarray:
+        c = self.config
+        flat = self._f(sigmas.T, u, self.w_mean, self._p, dt, c.wind_tau_s)
+        return flat.reshape((_DIM_X, self.n_sigma), order="F").T
+
+    def _Q(self, dt: float, extra_accel_psd: float) -> np.ndarray:
+        c = self.config
+        q = c.accel_psd_m2_s3 + extra_accel_psd
+        Q = np.zeros((_DIM_X, _DIM_X))
+        for i in range(2):  # white-acceleration (continuous) noise, per axis
+            Q[i, i] = q * dt**3 / 3.0
+            Q[i, i + 2] = Q[i + 2, i] = q * dt**2 / 2.0
+            Q[i + 2, i + 2] = q * dt
+        qw = c.wind_std_m_s**2 * (1.0 - math.exp(-2.0 * dt / c.wind_tau_s))
+        Q[4, 4] = Q[5, 5] = qw
+        return Q
+
+    def _predict(self, dt: float, u: np.ndarray, extra_q: float) -> None:
+        if dt <= _EPS_T:
+            self.ukf.redraw()  # an update may have moved x, P since the points were drawn
+            return
+        c = self.config
+        n = max(1, math.ceil(dt / c.max_step_s - 1e-9))
+        h = dt / n
+        self.ukf.Q = self._Q(h, extra_q)
+        x_before, P_before = self.ukf.x.copy(), self.ukf.P.copy()
+        for _ in range(n):
+            self.ukf.predict(dt=h, u=u)
+        if not (np.all(np.isfinite(self.ukf.x)) and np.all(np.isfinite(self.ukf.P))):
+            # the model blew up on some sigma point (e.g. at the winch): hold the mean,
+            # widen the covariance by the process noise, carry on (counted)
+            self.predict_failures += 1
+            self.ukf.x = x_before
+            self.ukf.P = condition_covariance(P_before + n * self.ukf.Q, c.cov_floor,
+                                              c.cov_ceiling)
+            self.ukf.redraw()
+        # the mean wind: a running average of the estimate over the time since the reset,
+        # then an exponential average with time constant mean_wind_tau_s (so a wrong
+        # initial wind does not bias the Gauss--Markov prior for minutes)
+        self._elapsed += dt
+        a = dt / min(self._elapsed, c.mean_wind_tau_s)
+        self.w_mean = self.w_mean + min(a, 1.0) * (self.ukf.x[4:] - self.w_mean)
+
+    def _record(self, t: float, tm: float, ch: str, nis: float, dof: int, status: str) -> None:
+        self.history.append(UpdateRecord(t, tm, ch, nis, dof, status))
+        self.counts[ch][status] += 1
+
+    def _sort(self, t: float, measurements: Sequence[Any]
+              ) -> tuple[list[Any], list[Any]]:
+        inputs, updates = [], []
+        c = self.config
+        for m in measurements:
+            ch = m.sensor
+            if ch not in self.counts:
+                continue
+            if ch in UPDATE_CHANNELS and not self._use[ch]:
+                continue
+            v = np.asarray(m.value, dtype=float)
+            tm = float(m.t)
+            dof = int(v.size)
+            if not (np.all(np.isfinite(v)) and math.isfinite(tm)):
+                self._record(t, tm, ch, math.nan, dof, "nonfinite")
+                continue
+            if tm > t + _EPS_T:
+                self._record(t, tm, ch, math.nan, dof, "future")
+                continue
+            if t - tm > c.max_latency_s + _EPS_T:
+                self._record(t, tm, ch, math.nan, dof, "stale")
+                continue
+            if c.stuck_after > 0 and ch in _STUCK_CHANNELS:
+                last = self._last_value.get(ch)
+                if last is not None and np.array_equal(last[0], v):
+                    self._last_value[ch] = (v, last[1] + 1)
+                else:
+                    self._last_value[ch] = (v, 1)
+                if self._last_value[ch][1] >= c.stuck_after:
+                    self._record(t, tm, ch, math.nan, dof, "stuck")
+                    continue
+            (inputs if ch in _INPUT_CHANNELS else updates).append(m)
+        return inputs, updates
+
+    def _input(self, t: float, u_cmd: np.ndarray, inputs: list[Any]
+               ) -> tuple[np.ndarray, float]:
+        """Input over the interval and the extra acceleration PSD its noise adds."""
+        c = self.config
+        prev = dict(self._last_input)
+        for m in inputs:
+            old = self._last_input.get(m.sensor)
+            if old is None or m.t >= old[0]:
+                self._last_input[m.sensor] = (float(m.t), float(m.value[0]))
+            self.counts[m.sensor]["accepted"] += 1
+        u = u_cmd.copy()
+        u[0] = max(u[0], 0.0)  # a rope cannot push: the plant clips a negative command
+        if c.input_source == "commanded":
+            return u, 0.0
+        extra = 0.0
+        dt = max(t - self.t, 1e-3)
+        for i, ch in enumerate((LOAD_CELL, TACHOMETER)):
+            new = self._last_input.get(ch)
+            if new is None or t - new[0] > c.input_max_age_s + _EPS_T:
+                continue
+            old = prev.get(ch)
+            if old is not None and old[0] < new[0] and t - old[0] <= c.input_max_age_s + dt:
+                u[i] = 0.5 * (old[1] + new[1])  # trapezoid over the interval
+            else:
+                u[i] = new[1]
+            if i == 0:
+                u[0] = max(u[0], 0.0)
+                extra = c.load_cell_std_N**2 * dt / self._mass**2
+        return u, extra
+
+    def _h(self, ch: str, xs: np.ndarray, winds: np.ndarray) -> np.ndarray:
+        """Measurement sigmas of one channel from position/velocity rows ``xs`` (N, 4)."""
+        if ch == GNSS_POS:
+            return xs[:, 0:2]
+        if ch == GNSS_VEL:
+            return xs[:, 2:4]
+        lr = np.hypot(xs[:, 0], xs[:, 1])
+        if ch == WINCH_LENGTH:
+            return (lr / (1.0 + self._u_cur[0] / self.config.rope_EA_N))[:, None]
+        if ch == WINCH_SPEED:
+            return ((xs[:, 0] * xs[:, 2] + xs[:, 1] * xs[:, 3]) / lr)[:, None]
+        # anemometer: ABM wind scaled by the mean profile's ratio
+        ratio = (np.asarray(self.profile.speed(self.anemometer_height_m), float)
+                 / np.asarray(self.profile.speed(xs[:, 1]), float))
+        return winds * ratio[:, None]
+
+    def _update(self, t: float, u: np.ndarray, updates: list[Any],
+                force: Any = None) -> None:
+        c = self.config
+        ukf = self.ukf
+        sig = ukf.sigmas_f
+        back: dict[float, np.ndarray] = {}
+        blocks = []
+        for m in updates:
+            tau = t - float(m.t) if c.latency_model != "none" else 0.0
+            if tau > 1e-6:
+                key = round(tau, 9)
+                if key not in back:
+                    if c.latency_model == "rk4":
+                        flat = self._b(sig.T, u, self._p, tau)
+                        back[key] = flat.reshape((4, self.n_sigma), order="F").T
+                    else:
+                        back[key] = np.hstack([sig[:, 0:2] - tau * sig[:, 2:4], sig[:, 2:4]])
+                xs = back[key]
+            else:
+                xs = sig[:, :4]
+            blocks.append((m, self._h(m.sensor, xs, sig[:, 4:])))
+        # gate each sample on its own innovation
+        accepted, reset_now, inflate = [], None, False
+        for m, sh in blocks:
+            ch = m.sensor
+            z = np.asarray(m.value, float)
+            y, S, _ = ukf.innovation(z, self._R[ch], sh)
+            try:
+                nis = float(y @ np.linalg.solve(S, y))
+            except np.linalg.LinAlgError:
+                nis = math.nan
+            if not math.isfinite(nis):  # the filter's side broke, not the sample
+                self._record(t, float(m.t), ch, nis, z.size, "nonfinite")
+                continue
+            if nis <= self._gate[ch] or m is force:
+                self._consecutive[ch] = 0
+                accepted.append((m, sh, nis))
+                continue
+            self._consecutive[ch] += 1
+            if self._consecutive[ch] >= c.reset_after_rejections:
+                self._consecutive[ch] = 0
+                reset_now = (m, nis)
+            else:
+                self._record(t, float(m.t), ch, nis, z.size, "rejected")
+                inflate = True
+        if reset_now is not None:
+            # the filter disagrees with a channel for too long: trust it again
+            m, nis = reset_now
+            self._record(t, float(m.t), m.sensor, nis, m.value.size, "reset")
+            ukf.P = c.initial_P() + np.diag(np.diag(ukf.P))
+            ukf.redraw()
+            self._update(t, u, [m, *(a[0] for a in accepted)], force=m)
+            return
+        if inflate and c.rejection_inflation > 1.0:
+            ukf.P = condition_covariance(ukf.P * c.rejection_inflation, c.cov_floor,
+                                         c.cov_ceiling)
+            ukf.redraw()
+        if not accepted:
+            return
+        z = np.concatenate([np.asarray(m.value, float) for m, _, _ in accepted])
+        sh = np.hstack([b for _, b, _ in accepted])
+        dims = [m.value.size for m, _, _ in accepted]
+        R = np.zeros((z.size, z.size))
+        k = 0
+        for (m, _, _), d in zip(accepted, dims, strict=True):
+            R[k:k + d, k:k + d] = self._R[m.sensor]
+            k += d
+        x_before, P_before = ukf.x.copy(), ukf.P.copy()
+        try:
+            nis_joint = ukf.update_batch(z, R, sh)
+        except np.linalg.LinAlgError:
+            ukf.x = ukf.x * math.nan
+        if not (np.all(np.isfinite(ukf.x)) and np.all(np.isfinite(ukf.P))):
+            ukf.x, ukf.P = x_before, P_before  # never let a bad update through
+            for m, _, nis in accepted:
+                self._record(t, float(m.t), m.sensor, nis, m.value.size, "nonfinite")
+            return
+        for m, _, nis in accepted:
+            if m is not force:
+                self._record(t, float(m.t), m.sensor, nis, m.value.size, "accepted")
+        self.last_nis = nis_joint
+        self.last_nis_dof = int(z.size)
+        self.joint_nis.append((t, nis_joint, int(z.size)))
