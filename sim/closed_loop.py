@@ -57,7 +57,8 @@ class Run:
     ``[t[k], t[k+1])``), ``wind`` (N, 2, at the ABM), ``outputs`` (model
     outputs by name, each (N,)). Control-rate series in ``control`` (``t``,
     ``F_rw_cmd``, ``w_cyl_cmd``, ``x_est`` (M, 4), ``wind_est`` (M, 2),
-    ``step_s`` controller wall time, and each ``Command.info`` key).
+    ``step_s`` controller wall time, ``estimator_step_s`` estimator wall time when an
+    estimator ran, and each ``Command.info`` key).
 
     With a scenario (truth plant) ``u`` is what the actuators delivered (rope
     tension at the winch, actual spin), ``outputs`` holds the truth plant's
@@ -188,6 +189,7 @@ def run(
     c_xe = np.empty((n_ctrl, 4))
     c_we = np.empty((n_ctrl, 2))
     c_dt = np.empty(n_ctrl)
+    c_est_dt = np.full(n_ctrl, np.nan)
     info: dict[str, np.ndarray] = {}
     modes: list[str] = []
     events: list[Event] = []
@@ -221,7 +223,9 @@ def run(
         t = plant.t
         w_now = ws[i]
         if estimator is not None:
+            tic = time.perf_counter()
             est = estimator.step(t, c_u[k - 1] if k > 0 else np.zeros(2), tuple(inbox))
+            c_est_dt[k] = time.perf_counter() - tic
         else:
             est = Estimate(t, plant.x.copy(), w_now.copy())
         if inbox:
@@ -290,6 +294,8 @@ def run(
         measured.extend(inbox)
     control = {"t": c_t[:m], "F_rw_cmd": c_u[:m, 0], "w_cyl_cmd": c_u[:m, 1],
                "x_est": c_xe[:m], "wind_est": c_we[:m], "step_s": c_dt[:m]}
+    if estimator is not None:
+        control["estimator_step_s"] = c_est_dt[:m]
     control.update({key: v[:m] for key, v in info.items()})
     result = Run(ts, xs, us, ws, dict(outputs), control, tuple(modes), tuple(events),
                  plant.limits, wall, meta, tuple(measured))

@@ -12,7 +12,7 @@ from magnus_mpc.cli.common import positive_float, write_json_atomic
 
 __all__ = ["add_parser", "run_summary", "summary_table"]
 
-CONTROLLERS: tuple[str, ...] = ("baseline",)
+from magnus_mpc.cli.stack import CONTROLLERS, ESTIMATORS
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -24,7 +24,21 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "and timing. Units: s, m/s, W, N.",
     )
     p.add_argument("--controller", choices=CONTROLLERS, default="baseline",
-                   help="controller to fly (default: baseline, the study's heuristic rule)")
+                   help="mpc (LTV-MPC tracking the optimal cycle), baseline (the study's "
+                   "heuristic rule) or baseline-nospin (that rule without descent spin); "
+                   "default baseline")
+    p.add_argument("--estimator", choices=ESTIMATORS, default=None,
+                   help="ukf (state and wind from the sensors; needs --scenario) or truth "
+                   "(perfect state); default ukf with --scenario, else truth")
+    p.add_argument("--cycle", metavar="FILE",
+                   help="reference cycle (.npz from 'magnus-mpc optimize --out') for the MPC; "
+                   "default: the tracking reference for the scenario's mean wind, optimized "
+                   "once and cached")
+    p.add_argument("--config", metavar="FILE.toml",
+                   help="controller and estimator settings: tables [mpc] and [ukf]")
+    p.add_argument("--plant", choices=("scenario", "model"), default="scenario",
+                   help="with --scenario: the scenario's truth plant, or the bare model "
+                   "(every plant effect off); default scenario")
     p.add_argument("--duration", type=positive_float, default=None, metavar="S",
                    help="simulated time in s (default 600, or the scenario's)")
     p.add_argument("--wind-speed", type=positive_float, default=None, metavar="V",
@@ -94,6 +108,26 @@ def summary_table(s: dict[str, Any]) -> str:
         ("max speed ratio", _fmt(s["max_omega"])),
         ("real-time factor", _fmt(s["realtime_factor"], "x", digits=0)),
     ]
+    if s.get("reference_average_power_W") is not None:
+        ratio = s.get("power_ratio_to_reference")
+        rows.append(("reference cycle power", _fmt(s["reference_average_power_W"], "kW", 1e3)))
+        rows.append(("ratio to reference", "n/a" if ratio is None else f"{ratio:.3f}"))
+        ms = s.get("mpc_step_ms") or {}
+        if ms:
+            rows.append(("MPC solve (median / p99 / max)",
+                         f"{ms['median']:.2f} / {ms['p99']:.2f} / {ms['max']:.2f} ms"))
+        fb = s.get("fallbacks", {})
+        rows.append(("QP solves / fallbacks", f"{s.get('qp_solves', 0)} / shifted "
+                     f"{fb.get('shifted', 0)}, baseline {fb.get('baseline', 0)}"))
+    if s.get("ukf_step_ms"):
+        u = s["ukf_step_ms"]
+        rows.append(("UKF step (median / p99)", f"{u['median']:.3f} / {u['p99']:.3f} ms"))
+    if s.get("estimation_rmse"):
+        e = s["estimation_rmse"]
+        rows.append(("estimation RMSE", f"position {e['position_m']:.2f} m, velocity "
+                     f"{e['velocity_m_s']:.2f} m/s, wind {e['wind_m_s']:.2f} m/s"))
+    if s.get("nis_in_band_fraction") is not None:
+        rows.append(("NIS inside 95 % band", f"{100 * s['nis_in_band_fraction']:.1f} %"))
     broken = {k: v for k, v in s["violations"].items() if v["seconds_beyond"] > 0}
     if broken:
         for k, v in broken.items():
@@ -101,44 +135,143 @@ def summary_table(s: dict[str, Any]) -> str:
                                        f"{v['worst_excess']:.4g} past {v['limit']:g}"))
     else:
         rows.append(("limits", "all held at the plant rate"))
-    for e in s["events"]:
+    for e in s["events"][:5]:
         rows.append((f"event at {e['t']:.2f} s", f"{e['kind']}: {e['detail']}"))
+    if len(s["events"]) > 5:
+        rows.append(("more events", f"{len(s['events']) - 5} (all of them in --json)"))
     w = max(len(r[0]) for r in rows)
     return "\n".join(f"  {a:<{w}}  {b}" for a, b in rows)
 
 
+def _percentiles_ms(values: Any) -> dict[str, float] | None:
+    import numpy as np
+
+    v = np.asarray(values, float)
+    v = v[np.isfinite(v)]
+    if v.size == 0:
+        return None
+    return {"median": float(np.median(v)), "p99": float(np.percentile(v, 99)),
+            "max": float(np.max(v))}
+
+
+def stack_summary(run: Any, stack: Any) -> dict[str, Any]:
+    """Controller- and estimator-specific figures of a run (added to ``run_summary``)."""
+    import numpy as np
+
+    out: dict[str, Any] = {}
+    ctrl, est = stack.controller, stack.estimator
+    if stack.reference is not None:
+        ref = float(stack.reference.average_power_W)
+        p = run.metrics.average_power_W
+        out["reference_average_power_W"] = ref
+        out["power_ratio_to_reference"] = p / ref if math.isfinite(p) else None
+        out["mpc_step_ms"] = _percentiles_ms(run.control.get("solve_ms", []))
+        out["fallbacks"] = {"shifted": ctrl.counts["shifted"],
+                            "baseline": ctrl.counts["baseline"]}
+        out["qp_status_counts"] = dict(ctrl.status_counts)
+        out["qp_solves"] = ctrl.counts["solves"]
+    out["controller_step_ms"] = _percentiles_ms(np.asarray(run.control["step_s"]) * 1e3)
+    if est is not None:
+        from scipy.stats import chi2
+
+        out["ukf_step_ms"] = _percentiles_ms(np.asarray(run.control["estimator_step_s"]) * 1e3)
+        n_sub = max(1, round((run.control["t"][1] - run.control["t"][0])
+                             / (run.t[1] - run.t[0]))) if len(run.control["t"]) > 1 else 1
+        idx = np.minimum(np.arange(len(run.control["t"])) * n_sub, len(run.t) - 1)
+        xe, we = run.control["x_est"], run.control["wind_est"]
+        warm = run.control["t"] >= 10.0  # after the filter's first 10 s
+        if warm.any():
+            dp = np.linalg.norm(xe[warm, :2] - run.x[idx[warm], :2], axis=1)
+            dv = np.linalg.norm(xe[warm, 2:] - run.x[idx[warm], 2:], axis=1)
+            dw = np.linalg.norm(we[warm] - run.wind[idx[warm]], axis=1)
+            out["estimation_rmse"] = {"position_m": float(np.sqrt(np.mean(dp**2))),
+                                      "velocity_m_s": float(np.sqrt(np.mean(dv**2))),
+                                      "wind_m_s": float(np.sqrt(np.mean(dw**2)))}
+        recs = [r for r in getattr(est, "history", ()) if np.isfinite(r.nis)
+                and r.status in ("accepted", "rejected")]
+        if recs:
+            inside = [chi2.ppf(0.025, r.dof) <= r.nis <= chi2.ppf(0.975, r.dof) for r in recs]
+            out["nis_in_band_fraction"] = float(np.mean(inside))
+        out["estimator_counts"] = _clean(json.loads(json.dumps(getattr(est, "counts", {}),
+                                                           default=int)))
+    return out
+
+
+def _load_configs(path: str | None) -> tuple[Any, Any]:
+    if path is None:
+        return None, None
+    from magnus_mpc.control.mpc import MPCConfig
+    from magnus_mpc.estimation.ukf import UKFConfig
+    from magnus_mpc.params import load_toml_section
+
+    doc = load_toml_section(path)
+    unknown = sorted(set(doc) - {"mpc", "ukf"})
+    if unknown:
+        raise ValueError(f"{path}: unknown table(s) {', '.join(unknown)}; allowed: mpc, ukf")
+    mpc = MPCConfig.from_dict(doc["mpc"]) if "mpc" in doc else None
+    ukf = UKFConfig.from_dict(doc["ukf"]) if "ukf" in doc else None
+    return mpc, ukf
+
+
+def _progress(msg: str) -> None:
+    print(f"  {msg}", file=sys.stderr, flush=True)
+
+
 def _main(args: argparse.Namespace) -> int:
-    from magnus_mpc.control.baseline import BaselineController
+    from magnus_mpc.cli.stack import build_stack
     from magnus_mpc.viz.rerun_log import rerun_logger_from_arg
     from sim.closed_loop import run
 
-    controller = BaselineController()
+    if args.seed is not None and args.seed < 0:
+        raise ValueError(f"--seed must be >= 0, got {args.seed}")
+    mpc_cfg, ukf_cfg = _load_configs(args.config)
+    cycle = None
+    if args.cycle is not None:
+        from magnus_mpc.cycle import Cycle
+        from magnus_mpc.params import SystemParams
+
+        cycle = Cycle.load(args.cycle, expected_params=SystemParams())
+    sc = None
     if args.scenario is not None:
         from sim.scenarios import load_scenario
 
         if args.wind_speed is not None:
             raise ValueError("--wind-speed cannot be combined with --scenario (the scenario "
                              "defines the wind)")
-        if args.seed is not None and args.seed < 0:
-            raise ValueError(f"--seed must be >= 0, got {args.seed}")
         sc = load_scenario(args.scenario)
         if args.duration is not None:
             sc = sc.with_(duration_s=args.duration)
-        logger = rerun_logger_from_arg(args.rerun)
-        r = run(controller, scenario=sc, seed=args.seed, logger=logger,
-                meta={"controller": args.controller})
-        label = f"scenario {sc.name} (seed {r.meta['seed']}), {r.duration_s:g} s"
+        if args.plant == "model":
+            from sim.truth import TruthConfig
+
+            sc = sc.with_(plant=TruthConfig.model_only())
+        estimator = args.estimator or "ukf"
     else:
         if args.seed is not None:
             raise ValueError("--seed needs --scenario (the study's world has no randomness)")
-        args.duration = 600.0 if args.duration is None else args.duration
-        args.wind_speed = 10.0 if args.wind_speed is None else args.wind_speed
-        logger = rerun_logger_from_arg(args.rerun, wind=(args.wind_speed, 0.0))
-        r = run(controller, duration_s=args.duration, wind=(args.wind_speed, 0.0),
-                logger=logger,
-                meta={"controller": args.controller, "wind_speed_m_s": args.wind_speed})
-        label = f"{args.duration:g} s, wind {args.wind_speed:g} m/s uniform"
-    summary = run_summary(r)
+        if args.plant != "scenario":
+            raise ValueError("--plant needs --scenario")
+        estimator = args.estimator or "truth"
+        if estimator == "ukf":
+            raise ValueError("--estimator ukf needs --scenario (the sensors are part of the "
+                             "world)")
+    stack = build_stack(args.controller, estimator, sc, cycle=cycle, mpc_config=mpc_cfg,
+                        ukf_config=ukf_cfg, progress=None if args.json else _progress)
+    if sc is not None:
+        logger = rerun_logger_from_arg(args.rerun)
+        r = run(stack.controller, scenario=sc, seed=args.seed, logger=logger,
+                estimator=stack.estimator, x0=stack.x0,
+                meta={"controller": args.controller, "estimator": estimator})
+        label = f"scenario {sc.name} (seed {r.meta['seed']}), {r.duration_s:g} s"
+    else:
+        duration = 600.0 if args.duration is None else args.duration
+        wind_speed = 10.0 if args.wind_speed is None else args.wind_speed
+        logger = rerun_logger_from_arg(args.rerun, wind=(wind_speed, 0.0))
+        r = run(stack.controller, duration_s=duration, wind=(wind_speed, 0.0), x0=stack.x0,
+                logger=logger, meta={"controller": args.controller, "estimator": estimator,
+                                     "wind_speed_m_s": wind_speed})
+        label = f"{duration:g} s, wind {wind_speed:g} m/s uniform"
+    summary = _clean(run_summary(r) | stack_summary(r, stack))
     if args.out:
         write_json_atomic(args.out, summary)
     if args.plot:
@@ -146,13 +279,31 @@ def _main(args: argparse.Namespace) -> int:
 
         plot_run(r, args.plot)
     if args.json:
-        json.dump(summary, sys.stdout)
+        json.dump(summary, sys.stdout, allow_nan=False, default=_json_default)
         sys.stdout.write("\n")
     else:
-        print(f"closed loop: {args.controller}, {label}")
+        print(f"closed loop: {args.controller} + {estimator}, {label}")
         print(summary_table(summary))
         if args.plot:
             print(f"  figure written to {args.plot}")
     if logger is not None:
         logger.keep_alive()  # serve: keeps the web viewer up until Ctrl+C
     return 1 if r.terminated_early else 0
+
+
+def _clean(v: Any) -> Any:
+    """JSON-safe copy: NaN and inf become None."""
+    if isinstance(v, float):
+        return v if math.isfinite(v) else None
+    if isinstance(v, dict):
+        return {k: _clean(w) for k, w in v.items()}
+    if isinstance(v, (list, tuple)):
+        return [_clean(w) for w in v]
+    return v
+
+
+def _json_default(o: Any) -> Any:
+    try:
+        return float(o)
+    except (TypeError, ValueError):
+        return str(o)

@@ -107,5 +107,5 @@ def build_stack(
         from magnus_mpc.estimation.ukf import UKFConfig, UnscentedKalmanEstimator
 
         est = UnscentedKalmanEstimator(model, ukf_config if ukf_config is not None
-                                       else UKFConfig())
+                                       else UKFConfig(), profile=profile)
     return Stack(ctrl, est, x0, reference)

@@ -144,6 +144,9 @@ class Formulation:
     search_intervals_per_phase : int or None
         Coarser mesh on which the starts are searched before the best is refined
         on ``intervals_per_phase`` (``None``: search on the final mesh).
+    rate_limits : (float, float) or None
+        Largest ``|dF_rw/dt|`` (N/s) and ``|dw_cyl/dt|`` (rad/s^2): the actuators' rate
+        limits, for cycles a controller must be able to fly (``None``: unbounded).
     degree : int
         Collocation polynomial degree (Radau points).
     """
@@ -162,8 +165,15 @@ class Formulation:
     intervals_per_phase: int = 40
     search_intervals_per_phase: int | None = None
     degree: int = 3
+    rate_limits: tuple[float, float] | None = None
 
     def __post_init__(self) -> None:
+        if self.rate_limits is not None:
+            rl = tuple(float(v) for v in self.rate_limits)
+            if len(rl) != 2 or not all(math.isfinite(v) and v > 0 for v in rl):
+                raise ValueError(f"Formulation.rate_limits = {self.rate_limits!r} must be two "
+                                 "numbers > 0 (N/s, rad/s^2)")
+            object.__setattr__(self, "rate_limits", rl)
         if not self.phases:
             raise ValueError("Formulation.phases must hold at least one Phase")
         if self.objective not in ("energy", "average_power"):
@@ -237,6 +247,7 @@ class Formulation:
             "intervals_per_phase": self.intervals_per_phase,
             "search_intervals_per_phase": self.search_intervals_per_phase,
             "degree": self.degree,
+            "rate_limits": None if self.rate_limits is None else list(self.rate_limits),
         }
 
 

@@ -183,7 +183,9 @@ class Transcription:
             else:
                 first_state = s_k
             for k in range(N):
-                r_k, idx = var(f"r{ip}_{k}", 2, -1e6 * RATE_SCALE, 1e6 * RATE_SCALE, RATE_SCALE)
+                r_max = (1e6 * RATE_SCALE if f.rate_limits is None
+                         else np.asarray(f.rate_limits, float))
+                r_k, idx = var(f"r{ip}_{k}", 2, -r_max, r_max, RATE_SCALE)
                 lay["rates"].append(idx)
                 sc_cols = []
                 idxs = []
