@@ -28,7 +28,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Any, Literal
 
 import casadi as ca
@@ -609,8 +609,3 @@ def spin_limit_sweep(
         out.append(cyc)
         prev = cyc
     return out
-
-
-def sweep_formulation(base: Formulation, **changes: Any) -> Formulation:
-    """``dataclasses.replace`` on a formulation (helper for sweeps)."""
-    return replace(base, **changes)

@@ -66,9 +66,9 @@ class Transcription:
         The problem.
     model
         The machine's model (its smooth variant is used).
-    relax
-        Homotopy parameter in [0, 1]-ish: multiplies nothing when 1 (the full
-        problem); see ``solve.py`` for how stages use ``penalty_factor``.
+
+    The NLP has one parameter, ``penalty_factor`` (1 = the formulation's
+    penalty), which the homotopy stages of ``solve.py`` vary.
     """
 
     def __init__(self, formulation: Formulation, model: Model) -> None:
