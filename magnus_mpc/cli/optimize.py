@@ -49,7 +49,9 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--shear-alpha", type=float, default=None,
                    help="power-law shear exponent (wind speed given at --z-ref)")
     p.add_argument("--z-ref", type=float, default=10.0, help="shear reference height, m")
-    p.add_argument("--n-starts", type=int, default=3, help="number of generated starts")
+    p.add_argument("--n-starts", type=int, default=None,
+                   help="number of starts (default 5 for formulation 1, whose many-loop "
+                   "optimum needs them, else 3)")
     p.add_argument("--seed", type=int, default=0, help="seed of the random starts")
     p.add_argument("--intervals", type=int, default=None,
                    help="collocation intervals per phase")
@@ -152,6 +154,8 @@ def _progress(args: argparse.Namespace) -> Any:
 
 def run(args: argparse.Namespace) -> int:
     """Run the command; returns the exit code."""
+    if args.n_starts is None:
+        args.n_starts = 5 if args.formulation == 1 and args.sweep is None else 3
     if args.n_starts < 1:
         raise ValueError(f"--n-starts = {args.n_starts} must be >= 1")
     if args.spin_limit_rpm is not None and not args.spin_limit_rpm > 0:
