@@ -13,9 +13,11 @@ problem; their time derivatives are the decision inputs. The penalty is
 
     lambda * scale * integral( (dF_rw/dt / F_unit)^2 + (dw_cyl/dt / W_unit)^2 ) dt
 
-with ``F_unit`` = 1 N/s and ``W_unit`` = 1 rad/s^2 in the default SI reading
-(so the integrand is in N^2/s^2 + rad^2/s^4 and ``lambda`` carries the units
-W s / (N^2/s^2), i.e. the penalty is in joules). ``RatePenalty.units = "kN"``
+with ``F_unit`` = 1 N/s and ``W_unit`` = 1 rad/s^2 in the default SI reading:
+the integrand is then dimensionless-by-convention ``(dF_rw/dt)^2 [N^2/s^2] +
+(dw_cyl/dt)^2 [rad^2/s^4]`` and the penalty is counted in joules, i.e. lambda is
+in J s / N^2 for the force term and J s^3 / rad^2 for the spin term. The
+net objective is ``(integral P dt - penalty) / t_f`` in W. ``RatePenalty.units = "kN"``
 reads the force rate in kN/s instead (``F_unit`` = 1000 N/s).
 """
 
@@ -50,7 +52,7 @@ class RatePenalty:
     Attributes
     ----------
     weight : float
-        The study's ``lambda`` (>= 0), J per (unit rate)^2 s.
+        The study's ``lambda`` (>= 0), J s / (unit force rate)^2 (see the module docstring).
     scale : float
         User multiplier on ``weight`` (>= 0), dimensionless. ``0.2`` reproduces
         formulation 3's ~12 s cycle (spec section 6).
@@ -73,13 +75,13 @@ class RatePenalty:
 
     @property
     def force_rate_weight(self) -> float:
-        """Weight on ``(dF_rw/dt)^2`` with the rate in N/s, J / ((N/s)^2 s)."""
+        """Weight on ``(dF_rw/dt)^2`` with the rate in N/s, J s / N^2."""
         f_unit, _ = RATE_UNITS[self.units]
         return self.weight * self.scale / f_unit**2
 
     @property
     def spin_rate_weight(self) -> float:
-        """Weight on ``(dw_cyl/dt)^2`` with the rate in rad/s^2, J / ((rad/s^2)^2 s)."""
+        """Weight on ``(dw_cyl/dt)^2`` with the rate in rad/s^2, J s^3 / rad^2."""
         _, w_unit = RATE_UNITS[self.units]
         return self.weight * self.scale / w_unit**2
 
