@@ -14,8 +14,8 @@ problem; their time derivatives are the decision inputs. The penalty is
     lambda * scale * integral( (dF_rw/dt / F_unit)^2 + (dw_cyl/dt / W_unit)^2 ) dt
 
 with ``F_unit`` = 1 N/s and ``W_unit`` = 1 rad/s^2 in the default SI reading:
-the integrand is then dimensionless-by-convention ``(dF_rw/dt)^2 [N^2/s^2] +
-(dw_cyl/dt)^2 [rad^2/s^4]`` and the penalty is counted in joules, i.e. lambda is
+the integrand is ``(dF_rw/dt)^2`` in N^2/s^2 plus ``(dw_cyl/dt)^2`` in
+rad^2/s^4, and the penalty is counted in joules, i.e. lambda is
 in J s / N^2 for the force term and J s^3 / rad^2 for the spin term. The
 net objective is ``(integral P dt - penalty) / t_f`` in W. ``RatePenalty.units = "kN"``
 reads the force rate in kN/s instead (``F_unit`` = 1000 N/s).
