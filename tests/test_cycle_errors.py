@@ -110,3 +110,16 @@ def test_cli_bad_input_exit_2(monkeypatch, capsys):
     assert code == 2 and "spin-limit-rpm" in out.err
     code, out = _cli(monkeypatch, capsys, "--wind-speed", "-3")
     assert code == 2 and "wind-speed" in out.err
+
+
+def test_cli_sweep_json(monkeypatch, capsys):
+    code, out = _cli(monkeypatch, capsys, "--sweep", "spin-limit", "--sweep-rpm", "150,300",
+                     "--n-starts", "1", "--intervals", "30", "--json")
+    assert code == 0
+    data = json.loads(out.out.strip().splitlines()[-1])
+    assert [r["spin_limit_rpm"] for r in data["rows"]] == [150.0, 300.0]
+    assert data["net_objective_non_decreasing"] is True
+    # 300 rpm is above the ~280 rpm the unlimited cycle spins at: saturated there
+    assert data["saturation_rpm"] == 300.0
+    code, out = _cli(monkeypatch, capsys, "--sweep", "spin-limit", "--sweep-rpm", "200,100")
+    assert code == 2 and "ascending" in out.err
