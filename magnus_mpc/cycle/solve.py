@@ -456,6 +456,9 @@ def optimize(
                                      "cycle optimization failed: no finite iterate")
     on_search_mesh = coarse and any(final is r for r in gen)
     final_prob = prob if on_search_mesh else fine_problem()
+    if on_search_mesh and final.accepted:
+        say(f"[{formulation.name}] refinement rejected: returning the accepted solution on "
+            f"{search_f.intervals_per_phase} intervals/phase")
     accepted = [r for r in results if r.accepted]
     del refine
     summary = {
@@ -475,7 +478,7 @@ def optimize(
         "homotopy": list(homotopy),
         "linear_solver": opts.linear_solver,
         "search_intervals_per_phase": search_f.intervals_per_phase,
-        "intervals_per_phase": formulation.intervals_per_phase,
+        "intervals_per_phase": final_prob.tr.f.intervals_per_phase,
         "refinement": refine_only,
         "starts": [
             {"index": r.index, "label": labels[r.index], "status": r.status,
