@@ -170,6 +170,9 @@ class MPCConfig:
         Consecutive rejected solves bridged with the shifted plan before the baseline law.
     sync_behind_s, sync_ahead_s : float
         Reference synchronization window (see ``magnus_mpc.control.tracking``), s.
+    spin_lead_s : float
+        Lead added to the spin command, s: ``w_cmd = w_plan + spin_lead_s * dw_plan/dt``,
+        compensating a first-order cylinder drive of that time constant (0 = none).
     first_state_stage : int
         First stage whose state-only constraints (altitude, rope speed, rope length) enter
         the QP. Within the first ``dt_fine`` seconds the fast aerodynamic mode makes the
@@ -215,6 +218,7 @@ class MPCConfig:
     sync_behind_s: float = 0.15
     sync_ahead_s: float = 3.0
     first_state_stage: int = 1
+    spin_lead_s: float = 0.0
 
     def __post_init__(self) -> None:
         o = "MPCConfig"
@@ -251,6 +255,7 @@ class MPCConfig:
         check_range(o, "max_shifted_solves", self.max_shifted_solves, 0, 1000)
         check_range(o, "sync_ahead_s", self.sync_ahead_s, 0.0, 1e4, lo_open=True)
         check_range(o, "first_state_stage", self.first_state_stage, 1, self.n_fine)
+        check_range(o, "spin_lead_s", self.spin_lead_s, 0.0, 10.0)
         if self.linearize_along not in ("reference", "prediction"):
             raise ValueError(f"MPCConfig.linearize_along = {self.linearize_along!r} must be "
                              "'reference' or 'prediction'")
@@ -881,6 +886,17 @@ class MPCController:
         us = self._plan_u[k]
         return xs, np.vstack([us, us[-1:]])
 
+    def _plan_spin_rate(self, t: float) -> float:
+        """Rate of the plan's spin from this stage to the next, rad/s^2."""
+        if self._plan_u is None:
+            return 0.0
+        edges = self._plan_t + self._edges
+        k = int(np.searchsorted(edges, t + 1e-9, side="right") - 1)
+        if not 0 <= k < self.N - 1:
+            return 0.0
+        return float((self._plan_u[k + 1, 1] - self._plan_u[k, 1])
+                     / (0.5 * (self.dts[k] + self.dts[k + 1])))
+
     def _planned_rope_speed(self, t: float) -> tuple[float, float] | None:
         """Rope speed (m/s) and its rate (m/s^2) of the accepted plan at time ``t`` (s)."""
         if self._plan_x is None:
@@ -953,6 +969,8 @@ class MPCController:
         stale = self._shifted_in_row > self.config.max_shifted_solves
         if u_plan is not None and not stale and (self._shifted_in_row == 0 and finite):
             mode, u = "mpc", np.array(u_plan, dtype=float)
+            if self.config.spin_lead_s > 0:  # lead for the cylinder drive's lag
+                u[1] += self.config.spin_lead_s * self._plan_spin_rate(t)
         elif u_plan is not None and not stale:
             mode, u = "shifted", np.array(u_plan, dtype=float)
             info["fallback_shifted"] = 1.0
