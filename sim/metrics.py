@@ -108,7 +108,8 @@ def cycle_starts(
             if phase == 1 and t[i] - last_switch_t < min_phase_s and appended:
                 starts.pop()  # a reel-out blip inside a reel-in phase
                 appended = False
-            phase, last_switch_t = -1, t[i]
+            # a reel-in phase already under way when the run starts is no blip
+            phase, last_switch_t = -1, (t[i] if phase == 1 else -math.inf)
     return np.array(starts, dtype=int)
 
 

@@ -70,3 +70,11 @@ def test_winch_energy_zoh_trapezoid():
     t = np.linspace(0, 10, 101)
     v = 0.5 * t  # linear rope speed, constant force: E = F * integral(v) = F * 25
     assert winch_energy(t, np.full(101, 1000.0), v)[-1] == pytest.approx(25000.0)
+
+
+def test_run_starting_late_in_reel_in_counts_its_first_reel_out():
+    t, v_r = _square_cycle()
+    k = np.searchsorted(t, 99.5)  # start 0.5 s before the end of a reel-in phase
+    t2, v2 = t[k:] - t[k], v_r[k:]
+    np.testing.assert_allclose(t2[cycle_starts(t2, v2)], [0.5, 100.5, 200.5, 300.5],
+                               atol=0.011)

@@ -202,7 +202,7 @@ class MPCConfig:
     backoff_omega: float = 0.1
     backoff_l_r: float = 2.0
     F_rate_max: float = 100_000.0
-    spin_rate_max: float = 5.0
+    spin_rate_max: float = 10.0
     spin_bound: float = 60.0
     guard_gain: float = 5.0
     guard_margin: float = 0.02

@@ -48,12 +48,14 @@ class ReferenceBackoff:
         Altitude margin, m.
     omega : float
         Speed-ratio margin, dimensionless.
-    F_rate_max : float
-        Largest winch-force rate of the reference, N/s (below what the winch drive slews).
-    spin_rate_max : float
-        Largest spin acceleration of the reference, rad/s^2 (below what the cylinder
-        drive delivers, 5 rad/s^2 by default in ``sim``): an optimal cycle left free
-        asks for up to ~20 rad/s^2 at the turnarounds, which no drive follows.
+    F_rate_max : float or None
+        Largest winch-force rate of the reference, N/s (``None``: free).
+    spin_rate_max : float or None
+        Largest spin acceleration of the reference, rad/s^2 (``None``: free). An optimal
+        cycle left free asks for up to ~20 rad/s^2 at the turnarounds. Bounding it (e.g.
+        at 4 rad/s^2 for a 5 rad/s^2 drive) was measured to *lower* calm tracking from
+        100 % to 92 % of the reference's power without helping on the full plant, so it
+        is off by default.
     """
 
     v_r: float = 0.1
@@ -61,16 +63,21 @@ class ReferenceBackoff:
     l_r: float = 2.0
     z: float = 2.0
     omega: float = 0.1
-    F_rate_max: float = 50_000.0
-    spin_rate_max: float = 4.0
+    F_rate_max: float | None = None
+    spin_rate_max: float | None = None
 
     def __post_init__(self) -> None:
         for name, hi in (("v_r", 2.0), ("F_r", 1e4), ("l_r", 100.0), ("z", 100.0),
                          ("omega", 2.0)):
             check_range("ReferenceBackoff", name, getattr(self, name), 0.0, hi)
-        check_range("ReferenceBackoff", "F_rate_max", self.F_rate_max, 0.0, 1e8, lo_open=True)
-        check_range("ReferenceBackoff", "spin_rate_max", self.spin_rate_max, 0.0, 1e4,
-                    lo_open=True)
+        if (self.F_rate_max is None) != (self.spin_rate_max is None):
+            raise ValueError("ReferenceBackoff: give both F_rate_max and spin_rate_max, or "
+                             "neither")
+        if self.F_rate_max is not None:
+            check_range("ReferenceBackoff", "F_rate_max", self.F_rate_max, 0.0, 1e8,
+                        lo_open=True)
+            check_range("ReferenceBackoff", "spin_rate_max", self.spin_rate_max, 0.0, 1e4,
+                        lo_open=True)
 
     def apply(self, limits: Limits) -> Limits:
         """The tightened limits."""
@@ -139,8 +146,9 @@ def tracking_reference(
     if progress:
         progress(f"reference cycle: optimizing formulation 4-3 for {wind.speed_m_s:g} m/s "
                  f"({wind.kind}) under backed-off limits")
-    form = replace(formulation(4, 3, limits=tight, wind=wind),
-                   rate_limits=(backoff.F_rate_max, backoff.spin_rate_max))
+    form = formulation(4, 3, limits=tight, wind=wind)
+    if backoff.F_rate_max is not None:
+        form = replace(form, rate_limits=(backoff.F_rate_max, backoff.spin_rate_max))
     cyc = optimize(form, params, n_starts=n_starts, progress=progress)
     if cache:
         cyc.save(path)
