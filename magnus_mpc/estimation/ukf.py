@@ -8,9 +8,10 @@ Process model
     held over each RK4 step. Wind: a first-order Gauss--Markov process around a
     mean wind ``w_mean``, ``w_{k+1} = w_mean + exp(-dt/T) (w_k - w_mean)``; the
     mean itself drifts slowly (an exponential average of the estimated wind with
-    time constant ``mean_wind_tau_s``). All ``2n+1`` sigma points go through one
-    compiled call (``PackedFunction`` of the map of the transition), instead of
-    filterpy's per-point Python loop.
+    time constant ``mean_wind_tau_s``, kept at the profile's reference height and
+    scaled to the ABM's altitude by the site's mean profile, so it follows shear).
+    All ``2n+1`` sigma points go through one compiled call (``PackedFunction`` of
+    the map of the transition), instead of filterpy's per-point Python loop.
 
 Inputs
     ``u = [F_rw, w_cyl]``. With ``input_source = "measured"`` the filter uses the
@@ -53,8 +54,9 @@ Robustness
     The covariance is symmetrized and its eigenvalues clipped to
     ``[cov_floor, cov_ceiling]`` after every predict and update; a covariance
     that cannot be factored is re-conditioned (``cov_repairs``); a prediction
-    that turns non-finite is undone (``predict_failures``); a state beyond 10 km
-    or 300 m/s returns to the last sane one (``divergences``). None of these
+    that turns non-finite is undone (``predict_failures``), a sigma point the
+    model cannot propagate moves kinematically (``sigma_fallbacks``); a state beyond
+    10 km or 100 m/s returns to the last sane one (``divergences``). None of these
     raise: bad data and numerical trouble are counted in ``counts`` and
     ``Estimate.extra``.
 """
@@ -108,7 +110,7 @@ _DIM_X = 6
 _EPS_T = 1e-9
 #: A state beyond these is a diverged filter (the rope is < 1 km, the ABM is slow).
 _MAX_RANGE_M = 1e4
-_MAX_SPEED_M_S = 300.0
+_MAX_SPEED_M_S = 100.0
 
 
 @dataclass(frozen=True)
@@ -555,9 +557,12 @@ class UnscentedKalmanEstimator:
         self.ukf.P = self.config.initial_P()
         self.ukf.redraw()
         self.t = float(t0)
-        self.w_mean = w0.copy()
+        #: Mean wind brought to the profile's reference height, m/s (the mean at the
+        #: ABM is this times ``speed(z) / speed(z_ref)``: it follows the shear).
+        self.w_mean_ref = w0 / self._shear(float(x0[1]))
         self._elapsed = 0.0
         self.predict_failures = 0
+        self.sigma_fallbacks = 0
         self.divergences = 0
         self._last_sane = (self.ukf.x.copy(), self.ukf.P.copy())
         self.ukf.points_fn.repairs = 0
@@ -615,6 +620,7 @@ class UnscentedKalmanEstimator:
             "stale": float(sum(c["stale"] for c in self.counts.values())),
             "stuck": float(sum(c["stuck"] for c in self.counts.values())),
             "predict_failures": float(self.predict_failures),
+            "sigma_fallbacks": float(self.sigma_fallbacks),
             "divergences": float(self.divergences),
             "cov_repairs": float(self.ukf.points_fn.repairs),
             "w_mean_x": float(self.w_mean[0]),
@@ -631,6 +637,16 @@ class UnscentedKalmanEstimator:
         return float(e @ np.linalg.solve(self.ukf.P, e))
 
     # ----- internals ---------------------------------------------------------------------
+    def _shear(self, z: float) -> float:
+        """Mean-profile speed at altitude ``z`` (m) over that at the reference height."""
+        pr = self.profile
+        return float(pr.speed(max(z, pr.z_floor_m))) / float(pr.speed(pr.z_ref_m))
+
+    @property
+    def w_mean(self) -> np.ndarray:
+        """Mean wind at the ABM's estimated altitude, m/s."""
+        return self.w_mean_ref * self._shear(float(self.ukf.x[1]))
+
     def _guard(self) -> None:
         """Catch a diverged filter: back to the last sane state with the initial
         covariance added (counted as a divergence)."""
@@ -651,8 +667,21 @@ class UnscentedKalmanEstimator:
 
     def _fx_batch(self, sigmas: np.ndarray, dt: float, u: np.ndarray) -> np.ndarray:
         c = self.config
-        flat = self._f(sigmas.T, u, self.w_mean, self._p, dt, c.wind_tau_s)
-        return flat.reshape((_DIM_X, self.n_sigma), order="F").T
+        w_mean = self.w_mean
+        flat = self._f(sigmas.T, u, w_mean, self._p, dt, c.wind_tau_s)
+        out = flat.reshape((_DIM_X, self.n_sigma), order="F").T
+        # a sigma point where the model is singular (relative wind near zero with the
+        # cylinder spinning: the speed ratio and the lift polynomial explode) moves on
+        # kinematically instead of poisoning the whole prior (counted)
+        bad = ~np.all(np.isfinite(out), axis=1) | (
+            np.hypot(out[:, 2], out[:, 3]) > _MAX_SPEED_M_S)
+        if np.any(bad):
+            self.sigma_fallbacks += int(bad.sum())
+            sb = sigmas[bad]
+            a = math.exp(-dt / c.wind_tau_s)
+            out[bad] = np.hstack([sb[:, 0:2] + dt * sb[:, 2:4], sb[:, 2:4],
+                                  w_mean + a * (sb[:, 4:6] - w_mean)])
+        return out
 
     def _Q(self, dt: float, extra_accel_psd: float) -> np.ndarray:
         c = self.config
@@ -690,7 +719,9 @@ class UnscentedKalmanEstimator:
         # initial wind does not bias the Gauss--Markov prior for minutes)
         self._elapsed += dt
         a = dt / min(self._elapsed, c.mean_wind_tau_s)
-        self.w_mean = self.w_mean + min(a, 1.0) * (self.ukf.x[4:] - self.w_mean)
+        shear = self._shear(float(self.ukf.x[1]))
+        self.w_mean_ref = self.w_mean_ref + min(a, 1.0) * (self.ukf.x[4:] / shear
+                                                           - self.w_mean_ref)
 
     def _record(self, t: float, tm: float, ch: str, nis: float, dof: int, status: str) -> None:
         self.history.append(UpdateRecord(t, tm, ch, nis, dof, status))
