@@ -69,8 +69,17 @@ def test_a_model_blow_up_or_a_broken_covariance_is_survived_and_counted():
     # at the winch the rope direction is undefined: the model returns NaN there
     est.reset(np.zeros(4), np.array([10.0, 0.0]))
     e = est.step(0.02, u, [])
-    assert e.extra["predict_failures"] == 1.0
+    # the sigma points the model cannot propagate move on kinematically, the rest not
+    assert 1.0 <= e.extra["sigma_fallbacks"] < est.n_sigma
+    assert e.extra["predict_failures"] == 0.0
     assert np.all(np.isfinite(e.x)) and np.all(np.isfinite(e.P))
+    # a process model that fails on every point: the prediction is undone, counted
+    est.reset(np.array([80.0, 90.0, 1.0, 1.0]), np.array([10.0, 0.0]))
+    est.ukf.fx_batch = lambda sig, dt, u: sig * np.nan
+    e = est.step(0.02, u, [])
+    assert e.extra["predict_failures"] == 1.0
+    np.testing.assert_allclose(e.x, [80.0, 90.0, 1.0, 1.0])
+    est.ukf.fx_batch = est._fx_batch
     # a covariance that cannot be factored is re-conditioned, not fatal
     est.reset(np.array([80.0, 90.0, 1.0, 1.0]), np.array([10.0, 0.0]))
     est.ukf.P = -np.eye(6)
