@@ -16,33 +16,52 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "demo",
         help="run the flagship closed-loop demo and write its summary and figures",
-        description="Fly the controller at the study's conditions (10 m/s uniform wind) and "
-        "write summary.json, run.png and the rerun recording run.rrd into --out.",
+        description="Optimize (or load from the cache) the tracking reference for 10 m/s, "
+        "fly the MPC with the UKF on the turbulent-10 scenario (full truth plant, sensors), "
+        "fly the study's heuristic rule in the same seeded wind for comparison, and write "
+        "summary.json, run.png and the rerun recording run.rrd into --out.",
     )
     p.add_argument("--out", default="out/demo", metavar="DIR",
                    help="output folder (default out/demo)")
-    p.add_argument("--duration", type=positive_float, default=900.0, metavar="S",
-                   help="simulated time in s (default 900: three pumping cycles)")
+    p.add_argument("--duration", type=positive_float, default=300.0, metavar="S",
+                   help="simulated time in s (default 300: three pumping cycles)")
+    p.add_argument("--seed", type=int, default=0, metavar="N", help="wind and sensor seed")
     p.set_defaults(func=_main)
 
 
 def _main(args: argparse.Namespace) -> int:
-    from magnus_mpc.cli.simulate import run_summary, summary_table
-    from magnus_mpc.control.baseline import BaselineController
+    import sys
+
+    from magnus_mpc.cli.simulate import run_summary, stack_summary, summary_table
+    from magnus_mpc.cli.stack import build_stack
     from magnus_mpc.viz.rerun_log import RerunLogger
     from magnus_mpc.viz.run_plot import plot_run
     from sim.closed_loop import run
+    from sim.scenarios import load_scenario
 
     out = Path(args.out)
-    print(f"demo: the study's heuristic controller, {args.duration:g} s at 10 m/s uniform wind")
+    sc = load_scenario("turbulent-10").with_(duration_s=args.duration)
+    print(f"demo: MPC + UKF on scenario {sc.name} ({sc.description}), {args.duration:g} s, "
+          f"seed {args.seed}", flush=True)
+    stack = build_stack("mpc", "ukf", sc,
+                        progress=lambda m: print(f"  {m}", file=sys.stderr, flush=True))
     rrd = out / "run.rrd"
-    logger = RerunLogger(f"save:{rrd}", wind=(10.0, 0.0), out=io.StringIO())
-    r = run(BaselineController(), duration_s=args.duration, wind=(10.0, 0.0), logger=logger,
-            meta={"controller": "baseline", "scenario": "study conditions"})
-    summary = run_summary(r)
+    logger = RerunLogger(f"save:{rrd}", out=io.StringIO())
+    r = run(stack.controller, scenario=sc, seed=args.seed, estimator=stack.estimator,
+            x0=stack.x0, logger=logger, meta={"controller": "mpc", "estimator": "ukf"})
+    summary = run_summary(r) | stack_summary(r, stack)
     print(summary_table(summary))
-    write_json_atomic(out / "summary.json", summary)
-    plot_run(r, out / "run.png", title="baseline controller, 10 m/s uniform wind")
+    base = build_stack("baseline", "ukf", sc)
+    rb = run(base.controller, scenario=sc, seed=args.seed, estimator=base.estimator,
+             x0=base.x0, meta={"controller": "baseline", "estimator": "ukf"})
+    pb = rb.metrics.average_power_W
+    summary["baseline_average_power_W"] = pb if pb == pb else None
+    print(f"  baseline rule, same wind          "
+          f"{'n/a' if pb != pb else f'{pb / 1e3:.2f} kW'}")
+    from magnus_mpc.cli.simulate import _clean
+
+    write_json_atomic(out / "summary.json", _clean(summary))
+    plot_run(r, out / "run.png", title=f"MPC + UKF, {sc.name}, seed {args.seed}")
     print(f"summary: {out / 'summary.json'}")
     print(f"figure:  {out / 'run.png'}")
     print(f"rerun:   {rrd}  (open it with `magnus-mpc view {rrd}` or `rerun {rrd}`)")
