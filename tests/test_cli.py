@@ -54,3 +54,21 @@ def test_simulate_table_and_plot(tmp_path):
     assert p.returncode == 0, p.stderr
     assert "average power" in p.stdout and "real-time factor" in p.stdout
     assert png.stat().st_size > 10_000
+
+
+def test_progress_line_and_tee_logger():
+    import io
+
+    from magnus_mpc.cli.progress import ProgressLogger, TeeLogger
+    from magnus_mpc.control.baseline import BaselineController
+    from sim.closed_loop import run
+
+    buf = io.StringIO()
+    prog = ProgressLogger(20.0, stream=buf, every_s=0.0, force=True)
+    r = run(BaselineController(), duration_s=20.0, logger=TeeLogger(None, prog))
+    text = buf.getvalue()
+    assert "/ 20 s" in text and "real time" in text
+    assert r.duration_s == pytest.approx(20.0)
+    quiet = io.StringIO()
+    run(BaselineController(), duration_s=2.0, logger=ProgressLogger(2.0, stream=quiet))
+    assert quiet.getvalue() == ""  # not a terminal: nothing printed

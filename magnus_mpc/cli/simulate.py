@@ -218,6 +218,7 @@ def _progress(msg: str) -> None:
 
 
 def _main(args: argparse.Namespace) -> int:
+    from magnus_mpc.cli.progress import ProgressLogger, TeeLogger
     from magnus_mpc.cli.stack import build_stack
     from magnus_mpc.viz.rerun_log import rerun_logger_from_arg
     from sim.closed_loop import run
@@ -259,7 +260,8 @@ def _main(args: argparse.Namespace) -> int:
                         ukf_config=ukf_cfg, progress=None if args.json else _progress)
     if sc is not None:
         logger = rerun_logger_from_arg(args.rerun)
-        r = run(stack.controller, scenario=sc, seed=args.seed, logger=logger,
+        r = run(stack.controller, scenario=sc, seed=args.seed,
+                logger=TeeLogger(logger, ProgressLogger(sc.duration_s)),
                 estimator=stack.estimator, x0=stack.x0,
                 meta={"controller": args.controller, "estimator": estimator})
         label = f"scenario {sc.name} (seed {r.meta['seed']}), {r.duration_s:g} s"
@@ -268,8 +270,9 @@ def _main(args: argparse.Namespace) -> int:
         wind_speed = 10.0 if args.wind_speed is None else args.wind_speed
         logger = rerun_logger_from_arg(args.rerun, wind=(wind_speed, 0.0))
         r = run(stack.controller, duration_s=duration, wind=(wind_speed, 0.0), x0=stack.x0,
-                logger=logger, meta={"controller": args.controller, "estimator": estimator,
-                                     "wind_speed_m_s": wind_speed})
+                logger=TeeLogger(logger, ProgressLogger(duration)),
+                meta={"controller": args.controller, "estimator": estimator,
+                      "wind_speed_m_s": wind_speed})
         label = f"{duration:g} s, wind {wind_speed:g} m/s uniform"
     summary = _clean(run_summary(r) | stack_summary(r, stack))
     if args.out:
