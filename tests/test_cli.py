@@ -72,3 +72,18 @@ def test_progress_line_and_tee_logger():
     quiet = io.StringIO()
     run(BaselineController(), duration_s=2.0, logger=ProgressLogger(2.0, stream=quiet))
     assert quiet.getvalue() == ""  # not a terminal: nothing printed
+
+
+def test_run_figure_has_estimator_panels_when_an_estimator_flew(tmp_path):
+    from magnus_mpc.cli.stack import build_stack
+    from magnus_mpc.viz.run_plot import plot_run
+    from sim.closed_loop import run
+    from sim.scenarios import load_scenario
+
+    sc = load_scenario("turbulent-10").with_(duration_s=20.0)
+    st = build_stack("baseline", "ukf", sc)
+    r = run(st.controller, scenario=sc, estimator=st.estimator, x0=st.x0)
+    fig = plot_run(r, tmp_path / "r.png")
+    titles = [a.get_title() for a in fig.axes]
+    assert "estimator: wind" in titles and "estimator: state error" in titles
+    assert (tmp_path / "r.png").stat().st_size > 10_000

@@ -1,4 +1,5 @@
-"""Run summary figure: trajectory, power, rope speed and force, spin, with the limits drawn."""
+"""Run summary figure: trajectory, power, rope speed and force, spin, with the limits drawn,
+and the estimator's wind and state errors when an estimator flew."""
 
 from __future__ import annotations
 
@@ -23,7 +24,9 @@ def plot_run(run: Any, path: str | Path | None = None, title: str | None = None)
 
     lim = run.limits
     t, x, y = run.t, run.x, run.outputs
-    fig, ax = plt.subplots(3, 2, figsize=(12, 9), constrained_layout=True)
+    has_est = "estimator_step_s" in run.control
+    rows = 4 if has_est else 3
+    fig, ax = plt.subplots(rows, 2, figsize=(12, 3 * rows), constrained_layout=True)
     a = ax[0, 0]
     sc = a.scatter(x[::10, 0], x[::10, 1], c=y["P"][::10] / 1e3, s=2, cmap="coolwarm")
     fig.colorbar(sc, ax=a, label="P [kW]")
@@ -72,6 +75,22 @@ def plot_run(run: Any, path: str | Path | None = None, title: str | None = None)
     a.axhline(lim.l_r_max, color="k", ls=":", lw=0.8)
     a.set(xlabel="t [s]", ylabel="[m]", title="altitude and rope length")
     a.legend(fontsize=8)
+    if has_est:
+        ct = run.control["t"]
+        idx = np.minimum(np.searchsorted(t, ct), len(t) - 1)
+        a = ax[3, 0]
+        a.plot(t, run.wind[:, 0], lw=0.6, color="0.6", label="true v_wx at the ABM")
+        a.plot(ct, run.control["wind_est"][:, 0], lw=0.8, label="estimated v_wx")
+        a.plot(t, run.wind[:, 1], lw=0.6, color="0.8", label="true v_wz")
+        a.plot(ct, run.control["wind_est"][:, 1], lw=0.8, label="estimated v_wz")
+        a.set(xlabel="t [s]", ylabel="wind [m/s]", title="estimator: wind")
+        a.legend(fontsize=8)
+        a = ax[3, 1]
+        err = run.control["x_est"] - x[idx]
+        a.plot(ct, np.hypot(err[:, 0], err[:, 1]), lw=0.8, label="position error [m]")
+        a.plot(ct, np.hypot(err[:, 2], err[:, 3]), lw=0.8, label="velocity error [m/s]")
+        a.set(xlabel="t [s]", ylabel="error", title="estimator: state error", yscale="log")
+        a.legend(fontsize=8)
     if title:
         fig.suptitle(title)
     if path is not None:
