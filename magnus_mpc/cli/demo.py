@@ -11,6 +11,10 @@ from magnus_mpc.cli.common import positive_float, write_json_atomic
 __all__ = ["add_parser"]
 
 
+def _kw(p: float) -> str:
+    return "n/a" if p != p else f"{p / 1e3:.2f} kW"
+
+
 def add_parser(sub: argparse._SubParsersAction) -> None:
     """Register ``demo``."""
     p = sub.add_parser(
@@ -56,8 +60,14 @@ def _main(args: argparse.Namespace) -> int:
              x0=base.x0, meta={"controller": "baseline", "estimator": "ukf"})
     pb = rb.metrics.average_power_W
     summary["baseline_average_power_W"] = pb if pb == pb else None
-    print(f"  baseline rule, same wind          "
-          f"{'n/a' if pb != pb else f'{pb / 1e3:.2f} kW'}")
+    summary["baseline_run_mean_power_W"] = rb.metrics.energy_J / rb.duration_s
+    mpc_mean = r.metrics.energy_J / r.duration_s
+    summary["run_mean_power_W"] = mpc_mean
+    print("  same seeded wind, the study's heuristic rule:")
+    print(f"    whole-cycle average  MPC {_kw(r.metrics.average_power_W)}   "
+          f"baseline {_kw(pb)}")
+    print(f"    energy / duration    MPC {_kw(mpc_mean)}   "
+          f"baseline {_kw(summary['baseline_run_mean_power_W'])}  (partial cycles included)")
     from magnus_mpc.cli.simulate import _clean
 
     write_json_atomic(out / "summary.json", _clean(summary))
