@@ -157,6 +157,8 @@ def one(scenario: str, along: str, duration_s: float, cycle: Any, model: Model,
         "controller_step_ms": stats_ms(np.asarray(r.control["step_s"]) * 1e3),
         "realtime_factor": r.realtime_factor,
         "wall_time_s": r.wall_time_s,
+        # the controller's share of the loop's wall time (the rest: plant, wind, recording)
+        "controller_share_of_wall": float(np.sum(r.control["step_s"]) / r.wall_time_s),
         "counts": dict(ctrl.counts),
         "status_counts": dict(ctrl.status_counts),
         "limits_seen": {"min_altitude_m": m.min_altitude_m,
@@ -188,7 +190,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
                   f"iter med/p99 {res['qp_iterations']['median']:.0f}/"
                   f"{res['qp_iterations']['p99']:.0f} "
                   f"step med {res['controller_step_ms']['median']:.3f} ms "
-                  f"RTF {res['realtime_factor']:.0f} rejected {res['counts']['rejected']}",
+                  f"RTF {res['realtime_factor']:.0f} (controller "
+                  f"{100 * res['controller_share_of_wall']:.0f} % of it) "
+                  f"rejected {res['counts']['rejected']}",
                   flush=True)
             print("    per solve (mean ms): " + ", ".join(
                 f"{k} {bd[k]['mean_ms']:.3f}" for k in (*PIECES, "numpy_assembly_rest")),
