@@ -39,6 +39,7 @@ import numpy as np
 
 from magnus_mpc.control.mpc import MPCConfig, MPCController
 from magnus_mpc.control.reference_cache import tracking_reference
+from magnus_mpc.cycle.reference import json_safe
 from magnus_mpc.model import Model
 from magnus_mpc.params import Limits
 from sim.closed_loop import run
@@ -216,16 +217,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
            "reference_cycle_time_s": cycle.cycle_time_s,
            "mpc_config": MPCConfig().to_dict(), "linearization": comparison, "cases": cases}
 
-    def clean(v: Any) -> Any:
-        if isinstance(v, float) and not math.isfinite(v):
-            return None
-        if isinstance(v, dict):
-            return {k: clean(w) for k, w in v.items()}
-        if isinstance(v, list | tuple):
-            return [clean(w) for w in v]
-        return v
-
-    print(json.dumps(clean(out)))
+    print(json.dumps(json_safe(out)))
     return out
 
 

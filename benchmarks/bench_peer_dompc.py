@@ -67,11 +67,13 @@ from typing import Any
 
 import casadi as ca
 import numpy as np
+from bench_mpc import stats_ms  # the same statistics as bench_mpc (run from benchmarks/)
 
 from magnus_mpc.control.base import Command
 from magnus_mpc.control.mpc import MPCConfig, MPCController
 from magnus_mpc.control.reference_cache import tracking_reference
 from magnus_mpc.control.tracking import ReferenceTable
+from magnus_mpc.cycle.reference import json_safe
 from magnus_mpc.estimation.base import Estimate
 from magnus_mpc.integrators import rk4_function
 from magnus_mpc.model import Model, model_terms
@@ -259,14 +261,6 @@ class DoMpcController:
                         "ipopt_success": float(ok), "tau_s": tau})
 
 
-def stats_ms(v: Any) -> dict[str, float]:
-    """Median, p99, max and mean of finite values (ms)."""
-    a = np.asarray(v, float)
-    a = a[np.isfinite(a)]
-    return {"median": float(np.median(a)), "p99": float(np.percentile(a, 99)),
-            "max": float(np.max(a)), "mean": float(np.mean(a))}
-
-
 def summarize(name: str, r: Any, ref_power: float, T_ref: float) -> dict[str, Any]:
     """Per-step time, power and limits of one run."""
     m = r.metrics
@@ -370,16 +364,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
            "power_ratio_ours_to_dompc": pw, "power_ratio_ours_to_dompc_first_cycle": pw_first,
            "ours": so, "dompc": sp}
 
-    def clean(v: Any) -> Any:
-        if isinstance(v, float) and not math.isfinite(v):
-            return None
-        if isinstance(v, dict):
-            return {k: clean(x) for k, x in v.items()}
-        if isinstance(v, list | tuple):
-            return [clean(x) for x in v]
-        return v
-
-    print(json.dumps(clean(out)))
+    print(json.dumps(json_safe(out)))
     return out
 
 
