@@ -28,10 +28,9 @@ The peer's problem is ours, transcribed for do-mpc
   slacks with our quadratic + linear penalties.
 - constraints: spec section 5 with our back-offs (altitude, rope speed both
   sides, ABM-side rope force, speed ratio, rope length) as do-mpc soft
-  nonlinear constraints with one slack per constraint over the horizon
-  (``nl_cons_single_slack``, our L-infinity form), bounded by our ``slack_max``;
-  hard input bounds; hard input-rate limits (added to do-mpc's NLP between
-  ``prepare_nlp`` and ``create_nlp``).
+  nonlinear constraints, bounded by our ``slack_max``; hard input bounds; hard
+  input-rate limits (added to do-mpc's NLP between ``prepare_nlp`` and
+  ``create_nlp``).
 - reference synchronization: our rule (``ReferenceTable.sync`` with our window),
   the reference sampled at the stage edges.
 - wind: the current wind, held over the horizon (uniform profile in ``calm``).
@@ -40,8 +39,13 @@ What differs, by construction
 -----------------------------
 - do-mpc evaluates the nonlinear constraints at the start of each stage (x_0 ..
   x_{N-1}); ours constrains x_1 .. x_N (the initial state is fixed and cannot
-  be corrected). The do-mpc slack cost is linear per stage; the linear penalty
-  is divided by N so that its total is ours.
+  be corrected). With do-mpc's single slack over the horizon
+  (``nl_cons_single_slack``, our L-infinity form) a fixed x_0 just beyond a
+  tightened state limit forces the slack up and frees the whole horizon to
+  that violation: measured, the peer then ratcheted past the rope-length and
+  rope-force limits for tens of seconds (829 m, 58.8 kN). The peer therefore
+  has one slack per stage, each with our linear and quadratic penalties (an L1
+  sum over the stages: at least as strict as our single slack).
 - Ours runs at 50 Hz between its 10 Hz solves: the plan's input is held, and an
   inter-sample guard (``magnus_mpc.control.winch``) and a rope-speed follower
   adjust the winch force (see ``magnus_mpc.control.mpc``). The peer is a plain
@@ -139,7 +143,7 @@ class DoMpcController:
         s.t_step = c.dt_fine
         s.store_full_solution = False
         s.store_lagr_multiplier = False
-        s.nl_cons_single_slack = True
+        s.nl_cons_single_slack = False  # one slack per stage (see module doc)
         s.store_solver_stats = ["success", "iter_count"]
         s.supress_ipopt_output()
 
@@ -173,7 +177,7 @@ class DoMpcController:
         )
         for name, expr in soft:
             mpc.set_nl_cons(name, expr, ub=0.0, soft_constraint=True,
-                            penalty_term_cons=c.slack_linear / N,
+                            penalty_term_cons=c.slack_linear,
                             maximum_violation=c.slack_max)
         self.tvp = mpc.get_tvp_template()
         mpc.set_tvp_fun(lambda t_now: self.tvp)
@@ -187,7 +191,7 @@ class DoMpcController:
             mpc.nlp_cons.append(d)
             mpc.nlp_cons_lb.append(-rate * self.dts[k])
             mpc.nlp_cons_ub.append(rate * self.dts[k])
-        # our quadratic slack penalty (do-mpc's own is linear)
+        # our quadratic slack penalty on every stage's slack (do-mpc's own is linear)
         eps = ca.vertcat(*mpc.opt_x["_eps", :, 0])
         mpc.nlp_obj += c.slack_quadratic * ca.sumsqr(eps)
         mpc.create_nlp()
@@ -307,6 +311,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     peer = DoMpcController(cycle, model, limits, config, getattr(ours, "_terminal", None))
     build_s = time.perf_counter() - tic
     r_peer = run(peer, scenario=sc, x0=x0, duration_s=a.duration)
+    # ours once more, right after the peer: the machine is shared, its load drifts
+    ours_again = MPCController(cycle, model, limits, config, wind_profile=sc.wind.profile)
+    r_again = run(ours_again, scenario=sc, x0=x0, duration_s=a.duration)
 
     ref_p, T = cycle.average_power_W, cycle.cycle_time_s
     so = summarize("ours (LTV-MPC, OSQP)", r_ours, ref_p, T)
@@ -320,6 +327,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     keys = sorted({k for d in peer.ipopt_times for k in d})
     sp["nlp_function_ms_per_solve_mean"] = {
         k: float(np.mean([d.get(k, 0.0) for d in peer.ipopt_times]) * 1e3) for k in keys}
+    so["solve_ms_run_after_peer"] = stats_ms(r_again.control["solve_ms"])
     speed_median = sp["solve_ms"]["median"] / so["solve_ms"]["median"]
     speed_mean = sp["solve_ms"]["mean"] / so["solve_ms"]["mean"]
     pw = (so["average_power_W"] / sp["average_power_W"]
@@ -355,6 +363,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
           f"{sp['counts']['failed']:>14}")
     print(f"{'closed-loop real-time factor':<{w}} {so['realtime_factor']:>14.1f} "
           f"{sp['realtime_factor']:>14.2f}")
+    print(f"ours again after the peer: solve median {so['solve_ms_run_after_peer']['median']:.2f}"
+          f" ms, p99 {so['solve_ms_run_after_peer']['p99']:.2f} ms")
     print(f"speed-up per step (median / mean): {speed_median:.0f}x / {speed_mean:.0f}x; "
           f"power ours/do-mpc: whole cycles {pw if pw is None else f'{pw:.4f}'}, "
           f"first cycle span {pw_first:.4f}")
