@@ -281,6 +281,7 @@ def summarize(name: str, r: Any, ref_power: float, T_ref: float) -> dict[str, An
         "controller_step_ms": stats_ms(np.asarray(r.control["step_s"]) * 1e3),
         "average_power_W": p if math.isfinite(p) else None,
         "cycles": m.cycles,
+        "cycle_durations_s": list(m.cycle_durations_s),
         "power_first_ref_cycle_W": p_first,
         "power_ratio_to_reference": p / ref_power if math.isfinite(p) else None,
         "realtime_factor": r.realtime_factor,
@@ -351,6 +352,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
 
     print(f"{'power, whole cycles, kW':<{w}} {kw(so['average_power_W']):>14} "
           f"{kw(sp['average_power_W']):>14}")
+    cd_o, cd_p = (", ".join(f"{v:.1f}" for v in x["cycle_durations_s"]) or "none"
+                  for x in (so, sp))
+    print(f"{'whole cycles flown, s':<{w}} {cd_o:>14} {cd_p:>14}")
     print(f"{'power, first ref. cycle span, kW':<{w}} {kw(so['power_first_ref_cycle_W']):>14} "
           f"{kw(sp['power_first_ref_cycle_W']):>14}")
     for lab, key in (("min altitude, m", "min_altitude_m"), ("max |F_r|, N", "max_rope_force_N"),
