@@ -301,6 +301,11 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     ap.add_argument("--duration", type=float, default=100.0,
                     help="simulated seconds (100 s holds one whole reference cycle)")
     a = ap.parse_args(argv)
+    try:
+        import do_mpc  # noqa: F401
+    except ImportError:
+        raise SystemExit("bench_peer_dompc: do-mpc is not installed; install the benchmark "
+                         "extra: .venv/bin/pip install -e '.[bench]'") from None
     model, limits, config = Model(), Limits(), MPCConfig()
     cycle = tracking_reference(model.params, limits)
     sc = get_scenario("calm").with_(plant=TruthConfig.model_only(), duration_s=a.duration)
