@@ -1,7 +1,8 @@
 """MPC speed and the linearization choice, on the model plant with perfect state.
 
 Run: ``.venv/bin/python benchmarks/bench_mpc.py [--duration 275] [--scenarios calm
-turbulent-10]``. Last line: one JSON object.
+turbulent-10] [--set KEY=VALUE ...]`` (``--set``: ``MPCConfig`` overrides for every
+case, e.g. ``max_iter=200``). Last line: one JSON object.
 
 For each scenario (its wind, the truth plant reduced to the model:
 ``TruthConfig.model_only()``, perfect state and the true wind at the ABM) and each
@@ -132,11 +133,11 @@ def breakdown(tm: _Timer) -> dict[str, Any]:
 
 
 def one(scenario: str, along: str, duration_s: float, cycle: Any, model: Model,
-        limits: Limits) -> dict[str, Any]:
+        limits: Limits, overrides: dict[str, Any] | None = None) -> dict[str, Any]:
     sc = get_scenario(scenario)
     sc = sc.with_(plant=TruthConfig.model_only(), duration_s=max(duration_s, 1.0))
-    ctrl = MPCController(cycle, model, limits, MPCConfig(linearize_along=along),
-                         wind_profile=sc.wind.profile)
+    cfg = MPCConfig.from_dict({**(overrides or {}), "linearize_along": along})
+    ctrl = MPCController(cycle, model, limits, cfg, wind_profile=sc.wind.profile)
     tm = instrument(ctrl)
     x0 = np.asarray(cycle.at(0.0)[0], float).ravel()
     r = run(ctrl, scenario=sc, x0=x0, duration_s=duration_s)
@@ -177,13 +178,25 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     ap.add_argument("--duration", type=float, default=275.0,
                     help="simulated seconds per case (3 whole reference cycles: 275)")
     ap.add_argument("--scenarios", nargs="+", default=["calm", "turbulent-10"])
+    ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
+                    help="MPCConfig overrides for every case, e.g. max_iter=200 (values as JSON)")
     a = ap.parse_args(argv)
+    overrides: dict[str, Any] = {}
+    for item in a.set:
+        key, sep, val = item.partition("=")
+        if not sep:
+            raise SystemExit(f"bench_mpc: --set expects KEY=VALUE, got {item!r}")
+        try:
+            overrides[key] = json.loads(val)
+        except json.JSONDecodeError:
+            overrides[key] = val
+    MPCConfig.from_dict(overrides)  # a bad key or value fails here, naming it
     model, limits = Model(), Limits()
     cycle = tracking_reference(model.params, limits)
     cases = []
     for sc in a.scenarios:
         for along in ("reference", "prediction"):
-            res = one(sc, along, a.duration, cycle, model, limits)
+            res = one(sc, along, a.duration, cycle, model, limits, overrides)
             cases.append(res)
             s, bd = res["solve_ms"], res["time_per_solve"]
             print(f"{sc:<13} {along:<10} P/Pref={res['power_ratio_to_reference'] or math.nan:.4f} "
@@ -215,7 +228,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     out = {"bench": "mpc", "duration_s": a.duration,
            "reference_average_power_W": cycle.average_power_W,
            "reference_cycle_time_s": cycle.cycle_time_s,
-           "mpc_config": MPCConfig().to_dict(), "linearization": comparison, "cases": cases}
+           "mpc_config": MPCConfig.from_dict(overrides).to_dict(), "overrides": overrides,
+           "linearization": comparison, "cases": cases}
 
     print(json.dumps(json_safe(out)))
     return out
