@@ -11,7 +11,9 @@ run of this script), the default MPC flies from the start of the tracking
 reference. Reported per case:
 
 - QP solve time (``run.control["solve_ms"]``: one whole ``MPCController.solve``)
-  median / p99 / max, ms; OSQP iterations median / p99 / max;
+  median / p99 / max, ms, wall clock, and the same as CPU time of the thread
+  (``time.thread_time``: what a shared, loaded machine's preemption does not
+  inflate); OSQP iterations median / p99 / max;
 - controller step time (``run.control["step_s"]``, every ``dt_guard``), ms;
 - whole closed loop real-time factor (simulated s per wall s);
 - power over whole cycles and its ratio to the reference cycle's; the limits seen
@@ -67,6 +69,7 @@ class _Timer:
         self.current = dict.fromkeys(PIECES, 0.0)
         self.per_solve: list[dict[str, float]] = []
         self.osqp: list[tuple[float, float]] = []
+        self.cpu_s: list[float] = []
 
     def wrap(self, name: str, fn: Callable[..., Any]) -> Callable[..., Any]:
         def timed(*a: Any, **k: Any) -> Any:
@@ -92,7 +95,9 @@ def instrument(ctrl: MPCController) -> _Timer:
 
     def solve(*a: Any, **k: Any) -> Any:
         tm.current = dict.fromkeys(PIECES, 0.0)
+        cpu = time.thread_time()
         out = inner_solve(*a, **k)
+        tm.cpu_s.append(time.thread_time() - cpu)
         tm.current["total"] = out.solve_time_s
         tm.per_solve.append(tm.current)
         return out
@@ -155,6 +160,8 @@ def one(scenario: str, along: str, duration_s: float, cycle: Any, model: Model,
         "cycles": m.cycles,
         "power_ratio_to_reference": (p / cycle.average_power_W) if math.isfinite(p) else None,
         "solve_ms": stats_ms(r.control.get("solve_ms", [])),
+        # CPU time of this thread per solve: free of the preemption a shared machine adds
+        "solve_cpu_ms": stats_ms(np.asarray(tm.cpu_s) * 1e3),
         "qp_iterations": stats_ms(it),
         "controller_step_ms": stats_ms(np.asarray(r.control["step_s"]) * 1e3),
         "realtime_factor": r.realtime_factor,
@@ -198,9 +205,10 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         for along in ("reference", "prediction"):
             res = one(sc, along, a.duration, cycle, model, limits, overrides)
             cases.append(res)
-            s, bd = res["solve_ms"], res["time_per_solve"]
+            s, bd, cpu = res["solve_ms"], res["time_per_solve"], res["solve_cpu_ms"]
             print(f"{sc:<13} {along:<10} P/Pref={res['power_ratio_to_reference'] or math.nan:.4f} "
                   f"solve med/p99/max {s['median']:.2f}/{s['p99']:.2f}/{s['max']:.2f} ms "
+                  f"(CPU {cpu['median']:.2f}/{cpu['p99']:.2f}/{cpu['max']:.2f}) "
                   f"iter med/p99 {res['qp_iterations']['median']:.0f}/"
                   f"{res['qp_iterations']['p99']:.0f} "
                   f"step med {res['controller_step_ms']['median']:.3f} ms "
@@ -222,6 +230,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
                                 "prediction": pred["solve_ms"]["median"]},
             "solve_p99_ms": {"reference": ref["solve_ms"]["p99"],
                              "prediction": pred["solve_ms"]["p99"]},
+            "solve_cpu_p99_ms": {"reference": ref["solve_cpu_ms"]["p99"],
+                                 "prediction": pred["solve_cpu_ms"]["p99"]},
             "rejected": {"reference": ref["counts"]["rejected"],
                          "prediction": pred["counts"]["rejected"]},
         }

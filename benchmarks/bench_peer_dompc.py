@@ -209,6 +209,7 @@ class DoMpcController:
         self.status_counts: dict[str, int] = {}
         self.iterations: list[int] = []
         self.ipopt_times: list[dict[str, float]] = []
+        self.cpu_s: list[float] = []
 
     def _fill_tvp(self, tau: float, wind: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         xr, ur = self.table.at(tau + self.edges)
@@ -243,9 +244,10 @@ class DoMpcController:
             self._first = False
         u_prev = self._u_prev if self._u_prev is not None else ur[0]
         mpc.u0 = np.clip(u_prev, self.u_lo, self.u_hi) / SU
-        tic = time.perf_counter()
+        tic, cpu = time.perf_counter(), time.thread_time()
         u = np.asarray(mpc.make_step(x / SX), float).ravel() * SU
         dt_solve = time.perf_counter() - tic
+        self.cpu_s.append(time.thread_time() - cpu)
         st = mpc.solver_stats
         ok = bool(st.get("success", False))
         status = str(st.get("return_status", "unknown"))
@@ -312,6 +314,16 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     x0 = np.asarray(cycle.at(0.0)[0], float).ravel()
 
     ours = MPCController(cycle, model, limits, config, wind_profile=sc.wind.profile)
+    ours_cpu: list[float] = []
+    inner_solve = ours.solve
+
+    def timed_solve(*args: Any, **kw: Any) -> Any:
+        cpu = time.thread_time()
+        out = inner_solve(*args, **kw)
+        ours_cpu.append(time.thread_time() - cpu)
+        return out
+
+    ours.solve = timed_solve  # type: ignore[method-assign]
     r_ours = run(ours, scenario=sc, x0=x0, duration_s=a.duration)
     tic = time.perf_counter()
     peer = DoMpcController(cycle, model, limits, config, getattr(ours, "_terminal", None))
@@ -334,6 +346,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     sp["nlp_function_ms_per_solve_mean"] = {
         k: float(np.mean([d.get(k, 0.0) for d in peer.ipopt_times]) * 1e3) for k in keys}
     so["solve_ms_run_after_peer"] = stats_ms(r_again.control["solve_ms"])
+    so["solve_cpu_ms"] = stats_ms(np.asarray(ours_cpu) * 1e3)
+    sp["solve_cpu_ms"] = stats_ms(np.asarray(peer.cpu_s) * 1e3)
+    speed_cpu_median = sp["solve_cpu_ms"]["median"] / so["solve_cpu_ms"]["median"]
     speed_median = sp["solve_ms"]["median"] / so["solve_ms"]["median"]
     speed_mean = sp["solve_ms"]["mean"] / so["solve_ms"]["mean"]
     pw = (so["average_power_W"] / sp["average_power_W"]
@@ -343,6 +358,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     rows = [("solve per MPC step, median ms", "solve_ms", "median", "{:.2f}"),
             ("solve per MPC step, p99 ms", "solve_ms", "p99", "{:.2f}"),
             ("solve per MPC step, max ms", "solve_ms", "max", "{:.2f}"),
+            ("solve CPU time, median ms", "solve_cpu_ms", "median", "{:.2f}"),
+            ("solve CPU time, p99 ms", "solve_cpu_ms", "p99", "{:.2f}"),
             ("solver iterations, median", "iterations", "median", "{:.0f}"),
             ("controller call, median ms", "controller_step_ms", "median", "{:.3f}")]
     w = 34
@@ -374,12 +391,14 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
           f"{sp['realtime_factor']:>14.2f}")
     print(f"ours again after the peer: solve median {so['solve_ms_run_after_peer']['median']:.2f}"
           f" ms, p99 {so['solve_ms_run_after_peer']['p99']:.2f} ms")
-    print(f"speed-up per step (median / mean): {speed_median:.0f}x / {speed_mean:.0f}x; "
+    print(f"speed-up per step (median / mean / CPU median): {speed_median:.0f}x / "
+          f"{speed_mean:.0f}x / {speed_cpu_median:.0f}x; "
           f"power ours/do-mpc: whole cycles {pw if pw is None else f'{pw:.4f}'}, "
           f"first cycle span {pw_first:.4f}")
     out = {"bench": "peer_dompc", "scenario": "calm (model plant, perfect state)",
            "duration_s": a.duration, "reference_average_power_W": ref_p,
            "speedup_median": speed_median, "speedup_mean": speed_mean,
+           "speedup_cpu_median": speed_cpu_median,
            "power_ratio_ours_to_dompc": pw, "power_ratio_ours_to_dompc_first_cycle": pw_first,
            "ours": so, "dompc": sp}
 
