@@ -57,6 +57,9 @@ What differs, by construction
 Per-step time: ours is the whole ``MPCController.solve`` (synchronization,
 linearization, QP update and OSQP solve: ``run.control["solve_ms"]``); the peer's
 is the whole ``do_mpc.controller.MPC.make_step`` (IPOPT and do-mpc's bookkeeping).
+Both in wall time and in CPU time of the calling thread (``time.thread_time``;
+CPU time misses work the linear solver may hand to other threads, so the wall
+time is the peer's honest figure and the CPU ratio a lower bound).
 Power: the average over whole cycles (``sim.metrics``), and the mean power over
 the first reference-cycle duration.
 """
