@@ -1,0 +1,207 @@
+# ---
+# jupyter:
+#   jupytext:
+#     formats: ipynb,py:percent
+#     text_representation:
+#       extension: .py
+#       format_name: percent
+#   kernelspec:
+#     display_name: Python 3
+#     language: python
+#     name: python3
+# ---
+
+# %% [markdown]
+# # 02 — Tune the MPC
+#
+# Weight and horizon sweeps of `MPCConfig` on the `calm` scenario with the bare model as
+# plant and perfect state (no estimator): what each setting buys in cycle-average power,
+# what it costs in limit violations and in QP solve time. The notebook ends by writing the
+# chosen tuning to a TOML file with an `[mpc]` table and checks that
+# `magnus-mpc simulate --config` accepts it and reproduces the notebook's run.
+#
+# `FAST_MODE` (`MAGNUS_MPC_FAST=1` or the parameter cell) shortens the runs and the sweeps.
+
+# %% tags=["parameters"]
+import os
+
+FAST_MODE = os.environ.get("MAGNUS_MPC_FAST", "0") == "1"
+OUT_DIR = os.environ.get("MAGNUS_MPC_OUT", "out/notebooks")
+
+# %%
+import json
+import math
+from dataclasses import replace
+from pathlib import Path
+
+import matplotlib
+
+if not os.environ.get("DISPLAY"):
+    matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+import numpy as np
+import tomli_w
+
+import magnus_mpc.cli
+from magnus_mpc.cli.stack import build_stack
+from magnus_mpc.control.mpc import MPCConfig
+from magnus_mpc.viz.run_plot import plot_run
+from sim.closed_loop import run
+from sim.scenarios import load_scenario
+from sim.truth import TruthConfig
+
+out = Path(OUT_DIR) / "02_tune_mpc"
+out.mkdir(parents=True, exist_ok=True)
+DURATION_S = 100.0 if FAST_MODE else 300.0
+scenario = load_scenario("calm").with_(duration_s=DURATION_S, plant=TruthConfig.model_only())
+BASE = MPCConfig()
+print(f"FAST_MODE={FAST_MODE}: {DURATION_S:g} s per run on {scenario.name} (model plant, "
+      "perfect state)")
+
+# %% [markdown]
+# One closed-loop run per setting. Figures: the whole-cycle average power, the mean power
+# over the run, the time spent beyond any limit (summed over the limits), and the QP
+# solve time per MPC step (median and 95th percentile, ms).
+
+# %%
+def evaluate(cfg: MPCConfig, label: str) -> dict:
+    stack = build_stack("mpc", "truth", scenario, mpc_config=cfg)
+    r = run(stack.controller, scenario=scenario, estimator=None, x0=stack.x0)
+    m = r.metrics
+    solve = np.asarray(r.control["solve_ms"], float)
+    solve = solve[np.isfinite(solve)]
+    viol_s = sum(v.seconds_beyond for v in m.violations.values())
+    worst = {k: v.worst_excess for k, v in m.violations.items() if v.seconds_beyond > 0}
+    row = {"label": label, "cfg": cfg, "run": r, "Pavg_kW": m.average_power_W / 1e3,
+           "Pmean_kW": m.energy_J / m.duration_s / 1e3, "cycles": m.cycles,
+           "ref_kW": stack.reference.average_power_W / 1e3, "violation_s": viol_s,
+           "worst": worst, "solve_p50_ms": float(np.percentile(solve, 50)),
+           "solve_p95_ms": float(np.percentile(solve, 95)),
+           "fallbacks": dict(stack.controller.counts)}
+    print(f"{label:26s} Pavg {row['Pavg_kW']:7.2f} kW  mean {row['Pmean_kW']:7.2f} kW  "
+          f"beyond limits {viol_s:6.2f} s  solve p50 {row['solve_p50_ms']:6.2f} ms  "
+          f"p95 {row['solve_p95_ms']:6.2f} ms")
+    return row
+
+
+def show_table(rows: list[dict]) -> None:
+    print(f"{'setting':26s} {'Pavg kW':>8s} {'ref kW':>7s} {'cycles':>6s} {'beyond s':>8s} "
+          f"{'p50 ms':>7s} {'p95 ms':>7s}  worst excess")
+    for w in rows:
+        print(f"{w['label']:26s} {w['Pavg_kW']:8.2f} {w['ref_kW']:7.2f} {w['cycles']:6d} "
+              f"{w['violation_s']:8.2f} {w['solve_p50_ms']:7.2f} {w['solve_p95_ms']:7.2f}  "
+              f"{w['worst'] or '-'}")
+
+
+def tradeoff_plot(rows: list[dict], x: list[float], xlabel: str, name: str) -> None:
+    fig, ax = plt.subplots(1, 3, figsize=(13, 3.8))
+    ax[0].plot(x, [w["Pavg_kW"] for w in rows], "o-", label="whole-cycle Pavg")
+    ax[0].plot(x, [w["Pmean_kW"] for w in rows], "s--", label="mean over run")
+    ax[0].axhline(rows[0]["ref_kW"], color="k", ls=":", label="reference cycle")
+    ax[0].set(xlabel=xlabel, ylabel="power [kW]", title="power")
+    ax[0].legend(fontsize=8)
+    ax[1].plot(x, [w["violation_s"] for w in rows], "o-")
+    ax[1].set(xlabel=xlabel, ylabel="time beyond limits [s]", title="violations")
+    ax[2].plot(x, [w["solve_p50_ms"] for w in rows], "o-", label="median")
+    ax[2].plot(x, [w["solve_p95_ms"] for w in rows], "s--", label="95th percentile")
+    ax[2].set(xlabel=xlabel, ylabel="QP solve [ms]", title="solve time")
+    ax[2].legend(fontsize=8)
+    for a in ax:
+        a.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(out / f"{name}.png", dpi=110)
+    plt.show()
+    plt.close(fig)
+
+# %% [markdown]
+# ## Weight sweep
+#
+# The economic weight `w_econ` (per 100 kW) pulls the plan toward more power than the
+# reference promises; the tracking weights `q_position = q_velocity` pull it back onto
+# the reference.
+
+# %%
+W_ECON = [0.0, 1.0] if FAST_MODE else [0.0, 0.25, 0.5, 1.0, 2.0]
+econ_rows = [evaluate(replace(BASE, w_econ=v), f"w_econ={v:g}") for v in W_ECON]
+show_table(econ_rows)
+tradeoff_plot(econ_rows, W_ECON, "w_econ [per 100 kW]", "sweep_w_econ")
+
+# %%
+Q_TRACK = [0.3, 3.0] if FAST_MODE else [0.1, 0.3, 1.0, 3.0, 10.0]
+q_rows = [evaluate(replace(BASE, q_position=v, q_velocity=v), f"q_position=q_velocity={v:g}")
+          for v in Q_TRACK]
+show_table(q_rows)
+tradeoff_plot(q_rows, Q_TRACK, "q_position = q_velocity", "sweep_q_track")
+
+# %% [markdown]
+# ## Horizon sweep
+#
+# Longer horizons see further along the cycle but add coarse stages to the QP.
+
+# %%
+HORIZONS = [5.0, 15.0] if FAST_MODE else [3.0, 5.0, 10.0, 15.0, 20.0]
+h_rows = [evaluate(replace(BASE, horizon_s=h), f"horizon_s={h:g}") for h in HORIZONS]
+show_table(h_rows)
+tradeoff_plot(h_rows, HORIZONS, "horizon [s]", "sweep_horizon")
+
+# %% [markdown]
+# ## Choice
+#
+# Rule: no time beyond any limit, a 95th-percentile solve time within the QP period
+# `dt_fine` (real time with margin), then the highest whole-cycle average power. Each
+# sweep varied one knob around the defaults, so the chosen setting is the best single
+# change; the default is a candidate too (it appears in the sweeps where a value equals
+# it, and is evaluated below otherwise).
+
+# %%
+default_row = evaluate(BASE, "default")
+all_rows = [default_row, *econ_rows, *q_rows, *h_rows]
+budget_ms = 1e3 * BASE.dt_fine
+ok = [w for w in all_rows if w["violation_s"] == 0.0 and w["solve_p95_ms"] <= budget_ms
+      and math.isfinite(w["Pavg_kW"])]
+chosen = max(ok, key=lambda w: w["Pavg_kW"]) if ok else default_row
+print(f"{len(ok)} of {len(all_rows)} settings qualify (p95 solve <= {budget_ms:g} ms, "
+      "no violation)")
+print(f"chosen: {chosen['label']} -> Pavg {chosen['Pavg_kW']:.2f} kW "
+      f"({100 * chosen['Pavg_kW'] / chosen['ref_kW']:.1f} % of the reference cycle)")
+fig = plot_run(chosen["run"], title=f"chosen tuning: {chosen['label']}")
+fig.savefig(out / "chosen_run.png", dpi=110)
+plt.show()
+plt.close(fig)
+
+# %% [markdown]
+# ## Save the tuning and check the CLI accepts it
+#
+# The swept knobs are written explicitly; every other field keeps its default.
+
+# %%
+TUNED_KEYS = ("w_econ", "q_position", "q_velocity", "horizon_s")
+cfg = chosen["cfg"]
+toml_path = out / "mpc_tuned.toml"
+doc = {"mpc": {k: getattr(cfg, k) for k in TUNED_KEYS}}
+tmp = toml_path.with_suffix(".toml.tmp")
+tmp.write_text(f"# MPC tuning chosen by notebooks/02_tune_mpc ({chosen['label']})\n"
+               + tomli_w.dumps(doc))
+os.replace(tmp, toml_path)
+print(toml_path.read_text())
+loaded = MPCConfig.from_toml(toml_path)
+print("TOML reloads to the chosen config:", loaded == cfg)
+if loaded != cfg:
+    raise RuntimeError("the saved TOML does not reproduce the chosen MPCConfig")
+
+# %%
+summary_path = out / "cli_summary.json"
+code = magnus_mpc.cli.main([
+    "simulate", "--controller", "mpc", "--estimator", "truth", "--scenario", "calm",
+    "--plant", "model", "--duration", f"{DURATION_S:g}", "--config", str(toml_path),
+    "--json", "--out", str(summary_path),
+])
+cli = json.loads(summary_path.read_text())
+print(f"\nexit code {code}")
+if code != 0:
+    raise RuntimeError(f"magnus-mpc simulate --config returned {code}")
+cli_kw = cli["average_power_W"] / 1e3
+print(f"CLI run with {toml_path.name}: Pavg {cli_kw:.2f} kW over {cli['cycles']} cycle(s); "
+      f"notebook run of the chosen setting: {chosen['Pavg_kW']:.2f} kW")
+if not math.isclose(cli_kw, chosen["Pavg_kW"], rel_tol=1e-3):
+    raise RuntimeError("the CLI run with the saved config does not reproduce the notebook's")
