@@ -29,6 +29,8 @@ FAST_MODE = os.environ.get("MAGNUS_MPC_FAST", "0") == "1"
 OUT_DIR = os.environ.get("MAGNUS_MPC_OUT", "out/notebooks")
 
 # %%
+import contextlib
+import io
 import json
 import math
 from dataclasses import replace
@@ -191,13 +193,14 @@ if loaded != cfg:
 
 # %%
 summary_path = out / "cli_summary.json"
-code = magnus_mpc.cli.main([
-    "simulate", "--controller", "mpc", "--estimator", "truth", "--scenario", "calm",
-    "--plant", "model", "--duration", f"{DURATION_S:g}", "--config", str(toml_path),
-    "--json", "--out", str(summary_path),
-])
+with contextlib.redirect_stdout(io.StringIO()):  # the JSON is read from --out below
+    code = magnus_mpc.cli.main([
+        "simulate", "--controller", "mpc", "--estimator", "truth", "--scenario", "calm",
+        "--plant", "model", "--duration", f"{DURATION_S:g}", "--config", str(toml_path),
+        "--json", "--out", str(summary_path),
+    ])
 cli = json.loads(summary_path.read_text())
-print(f"\nexit code {code}")
+print(f"magnus-mpc simulate --config {toml_path.name}: exit code {code}")
 if code != 0:
     raise RuntimeError(f"magnus-mpc simulate --config returned {code}")
 cli_kw = cli["average_power_W"] / 1e3

@@ -33,6 +33,9 @@ FAST_MODE = os.environ.get("MAGNUS_MPC_FAST", "0") == "1"
 OUT_DIR = os.environ.get("MAGNUS_MPC_OUT", "out/notebooks")
 
 # %%
+import contextlib
+import io
+import json
 from collections import defaultdict
 from dataclasses import replace
 from pathlib import Path
@@ -43,8 +46,10 @@ if not os.environ.get("DISPLAY"):
     matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
+import tomli_w
 from scipy.stats import chi2
 
+import magnus_mpc.cli
 from magnus_mpc.cli.stack import build_stack
 from magnus_mpc.estimation.ukf import UKFConfig
 from sim.closed_loop import run
@@ -119,6 +124,11 @@ def evaluate(cfg: UKFConfig, label: str) -> dict:
     return row
 
 
+def sig(v: float) -> float:
+    """``v`` rounded to 6 significant digits (clean values in the tables and the TOML)."""
+    return float(f"{v:.6g}")
+
+
 def show(rows):
     chans = sorted({c for w in rows for c in w["nis_ratio"]})
     print(f"{'setting':24s} {'NEES/dof':>8s} {'in band':>7s} {'pos m':>7s} {'wind m/s':>8s} "
@@ -181,7 +191,7 @@ plt.close(fig)
 
 # %%
 A_FACTORS = [0.3, 3.0] if FAST_MODE else [0.1, 0.3, 1.0, 3.0, 10.0]
-acc_rows = [evaluate(replace(BASE, accel_psd_m2_s3=BASE.accel_psd_m2_s3 * k),
+acc_rows = [evaluate(replace(BASE, accel_psd_m2_s3=sig(BASE.accel_psd_m2_s3 * k)),
                      f"accel_psd x{k:g}") if k != 1.0 else default for k in A_FACTORS]
 show(acc_rows)
 sweep_plot(acc_rows, A_FACTORS, "factor on accel_psd_m2_s3", "sweep_accel_psd")
@@ -191,7 +201,7 @@ sweep_plot(acc_rows, A_FACTORS, "factor on accel_psd_m2_s3", "sweep_accel_psd")
 
 # %%
 W_FACTORS = [0.5, 2.0] if FAST_MODE else [0.25, 0.5, 1.0, 2.0, 4.0]
-wind_rows = [evaluate(replace(BASE, wind_std_m_s=BASE.wind_std_m_s * k),
+wind_rows = [evaluate(replace(BASE, wind_std_m_s=sig(BASE.wind_std_m_s * k)),
                       f"wind_std x{k:g}") if k != 1.0 else default for k in W_FACTORS]
 show(wind_rows)
 sweep_plot(wind_rows, W_FACTORS, "factor on wind_std_m_s", "sweep_wind_std")
@@ -208,3 +218,43 @@ for name, rows in (("accel_psd_m2_s3", acc_rows), ("wind_std_m_s", wind_rows)):
     print(f"{name:16s}: most consistent {best['label']:18s} NEES/dof {best['nees_ratio']:.2f}"
           f" (default {default['nees_ratio']:.2f}); position RMSE {best['pos_rmse_m']:.3f} m "
           f"(default {default['pos_rmse_m']:.3f} m)")
+
+# %% [markdown]
+# ## The two knobs together, and a tuning file for the CLI
+#
+# The best value of each single-knob sweep is evaluated in combination (a combination is
+# never assumed to be good without a run). The most consistent of default, singles and
+# combination is written as an `[ukf]` table that `magnus-mpc simulate --config` reads.
+
+# %%
+best_a = min(acc_rows, key=lambda w: abs(np.log(w["nees_ratio"])))["cfg"]
+best_w = min(wind_rows, key=lambda w: abs(np.log(w["nees_ratio"])))["cfg"]
+combo_cfg = replace(BASE, accel_psd_m2_s3=best_a.accel_psd_m2_s3,
+                    wind_std_m_s=best_w.wind_std_m_s)
+candidates = [default, *acc_rows, *wind_rows]
+if combo_cfg not in [w["cfg"] for w in candidates]:
+    candidates.append(evaluate(combo_cfg, "combination"))
+chosen = min(candidates, key=lambda w: abs(np.log(w["nees_ratio"])))
+print(f"chosen: {chosen['label']} (accel_psd_m2_s3 = {chosen['cfg'].accel_psd_m2_s3:g} m^2/s^3, "
+      f"wind_std_m_s = {chosen['cfg'].wind_std_m_s:g} m/s), NEES/dof {chosen['nees_ratio']:.2f}")
+
+toml_path = out / "ukf_tuned.toml"
+tmp = toml_path.with_suffix(".toml.tmp")
+tmp.write_text(f"# UKF tuning chosen by notebooks/03_tune_ukf ({chosen['label']}, "
+               f"{DURATION_S:g} s of {scenario.name})\n" + tomli_w.dumps(
+                   {"ukf": {"accel_psd_m2_s3": chosen["cfg"].accel_psd_m2_s3,
+                            "wind_std_m_s": chosen["cfg"].wind_std_m_s}}))
+os.replace(tmp, toml_path)
+print(toml_path.read_text())
+if UKFConfig.from_toml(toml_path, section="ukf") != chosen["cfg"]:
+    raise RuntimeError("the saved TOML does not reproduce the chosen UKFConfig")
+summary_path = out / "cli_summary.json"
+with contextlib.redirect_stdout(io.StringIO()):  # the JSON is read from --out below
+    code = magnus_mpc.cli.main(["simulate", "--controller", "mpc", "--scenario",
+                                scenario.name, "--duration", "20", "--config", str(toml_path),
+                                "--json", "--out", str(summary_path)])
+cli = json.loads(summary_path.read_text())
+print(f"magnus-mpc simulate --config {toml_path.name} (20 s): exit code {code}, "
+      f"NIS in the 95 % band for {cli['nis_in_band_fraction']:.1%} of the updates")
+if code != 0:
+    raise RuntimeError(f"magnus-mpc simulate --config returned {code}")

@@ -137,7 +137,7 @@ def ctrl_index(r):
 # %%
 gusty = load_scenario("gusty")
 GUST_SHIFT = 240.0 if FAST_MODE else 0.0
-GUST_S = 100.0 if FAST_MODE else 520.0
+GUST_S = 85.0 if FAST_MODE else 520.0
 sc_gust = window(gusty, GUST_S, GUST_SHIFT)
 events = sc_gust.wind.events
 sc_calm = sc_gust.with_(wind=replace(sc_gust.wind, events=()))
@@ -185,7 +185,7 @@ plt.close(fig)
 # %%
 faulty = load_scenario("sensor-faults")
 FAULT_SHIFT = 70.0 if FAST_MODE else 0.0
-FAULT_S = 120.0 if FAST_MODE else 500.0
+FAULT_S = 100.0 if FAST_MODE else 500.0
 sc_f = window(faulty, FAULT_S, FAULT_SHIFT)
 faults = sc_f.faults
 sc_ok = sc_f.with_(faults=())

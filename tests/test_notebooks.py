@@ -19,6 +19,7 @@ import pytest
 from nbclient import NotebookClient
 
 from magnus_mpc.control.mpc import MPCConfig
+from magnus_mpc.params import load_toml_section
 
 ROOT = Path(__file__).resolve().parents[1]
 NOTEBOOKS = sorted((ROOT / "notebooks").glob("[0-9][0-9]_*.py"))
@@ -72,5 +73,8 @@ def test_notebook_runs_in_fast_mode(script: Path, venv_kernel: str, tmp_path: Pa
     figures = list((out / script.stem).glob("*.png"))
     assert figures, f"{script.stem} wrote no figure to {out}"
     if script.stem == "02_tune_mpc":
-        cfg = MPCConfig.from_toml(out / script.stem / "mpc_tuned.toml")
-        assert isinstance(cfg, MPCConfig)
+        # the saved tuning loads, and holds exactly the knobs the notebook swept
+        path = out / script.stem / "mpc_tuned.toml"
+        MPCConfig.from_toml(path)
+        assert set(load_toml_section(path, "mpc")) == {"w_econ", "q_position", "q_velocity",
+                                                        "horizon_s"}
