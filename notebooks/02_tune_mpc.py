@@ -66,6 +66,16 @@ print(f"FAST_MODE={FAST_MODE}: {DURATION_S:g} s per run on {scenario.name} (mode
 # solve time per MPC step (median and 95th percentile, ms).
 
 # %%
+#: Unit of each limit's excess, and the excess below which the choice rule ignores it
+#: (a plan riding a limit exceeds it by solver tolerance, e.g. 0.003 N on 50 kN).
+UNITS = {"altitude_min": "m", "rope_speed_min": "m/s", "rope_speed_max": "m/s",
+         "rope_force_abm_max": "N", "winch_force_min": "N", "omega_max": "",
+         "rope_length_max": "m"}
+TOLERANCE = {"altitude_min": 0.01, "rope_speed_min": 0.001, "rope_speed_max": 0.001,
+             "rope_force_abm_max": 1.0, "winch_force_min": 1.0, "omega_max": 0.001,
+             "rope_length_max": 0.01}
+
+
 def evaluate(cfg: MPCConfig, label: str) -> dict:
     stack = build_stack("mpc", "truth", scenario, mpc_config=cfg)
     r = run(stack.controller, scenario=scenario, estimator=None, x0=stack.x0)
@@ -74,10 +84,12 @@ def evaluate(cfg: MPCConfig, label: str) -> dict:
     solve = solve[np.isfinite(solve)]
     viol_s = sum(v.seconds_beyond for v in m.violations.values())
     worst = {k: v.worst_excess for k, v in m.violations.items() if v.seconds_beyond > 0}
+    significant = {k: e for k, e in worst.items() if e > TOLERANCE.get(k, 0.0)}
     row = {"label": label, "cfg": cfg, "run": r, "Pavg_kW": m.average_power_W / 1e3,
            "Pmean_kW": m.energy_J / m.duration_s / 1e3, "cycles": m.cycles,
            "ref_kW": stack.reference.average_power_W / 1e3, "violation_s": viol_s,
-           "worst": worst, "solve_p50_ms": float(np.percentile(solve, 50)),
+           "worst": worst, "significant": significant,
+           "solve_p50_ms": float(np.percentile(solve, 50)),
            "solve_p95_ms": float(np.percentile(solve, 95)),
            "fallbacks": dict(stack.controller.counts)}
     print(f"{label:26s} Pavg {row['Pavg_kW']:7.2f} kW  mean {row['Pmean_kW']:7.2f} kW  "
@@ -92,7 +104,8 @@ def show_table(rows: list[dict]) -> None:
     for w in rows:
         print(f"{w['label']:26s} {w['Pavg_kW']:8.2f} {w['ref_kW']:7.2f} {w['cycles']:6d} "
               f"{w['violation_s']:8.2f} {w['solve_p50_ms']:7.2f} {w['solve_p95_ms']:7.2f}  "
-              f"{w['worst'] or '-'}")
+              + (", ".join(f"{k} +{e:.3g} {UNITS.get(k, '')}" for k, e in w["worst"].items())
+                 or "-"))
 
 
 def tradeoff_plot(rows: list[dict], x: list[float], xlabel: str, name: str) -> None:
@@ -149,21 +162,25 @@ tradeoff_plot(h_rows, HORIZONS, "horizon [s]", "sweep_horizon")
 # %% [markdown]
 # ## Choice
 #
-# Rule: no time beyond any limit, a 95th-percentile solve time within the QP period
-# `dt_fine` (real time with margin), then the highest whole-cycle average power. Each
-# sweep varied one knob around the defaults, so the chosen setting is the best single
-# change; the default is a candidate too (it appears in the sweeps where a value equals
-# it, and is evaluated below otherwise).
+# Rule: no limit exceeded by more than a small tolerance (`TOLERANCE`: 1 N of rope
+# force, 1 mm/s of rope speed, 1 cm of altitude or rope length), a 95th-percentile solve
+# time within the QP period `dt_fine` (real time with margin), then the highest
+# whole-cycle average power. Each sweep varied one knob around the defaults, so the chosen
+# setting is the best single change; the default is a candidate too (it is in the sweeps
+# where a swept value equals it, and is evaluated here otherwise).
 
 # %%
-default_row = evaluate(BASE, "default")
-all_rows = [default_row, *econ_rows, *q_rows, *h_rows]
+all_rows = [*econ_rows, *q_rows, *h_rows]
+default_row = next((w for w in all_rows if w["cfg"] == BASE), None)
+if default_row is None:
+    default_row = evaluate(BASE, "default")
+    all_rows.insert(0, default_row)
 budget_ms = 1e3 * BASE.dt_fine
-ok = [w for w in all_rows if w["violation_s"] == 0.0 and w["solve_p95_ms"] <= budget_ms
+ok = [w for w in all_rows if not w["significant"] and w["solve_p95_ms"] <= budget_ms
       and math.isfinite(w["Pavg_kW"])]
 chosen = max(ok, key=lambda w: w["Pavg_kW"]) if ok else default_row
 print(f"{len(ok)} of {len(all_rows)} settings qualify (p95 solve <= {budget_ms:g} ms, "
-      "no violation)")
+      "no limit exceeded beyond its tolerance)")
 print(f"chosen: {chosen['label']} -> Pavg {chosen['Pavg_kW']:.2f} kW "
       f"({100 * chosen['Pavg_kW'] / chosen['ref_kW']:.1f} % of the reference cycle)")
 fig = plot_run(chosen["run"], title=f"chosen tuning: {chosen['label']}")
