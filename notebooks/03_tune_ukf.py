@@ -210,14 +210,19 @@ sweep_plot(wind_rows, W_FACTORS, "factor on wind_std_m_s", "sweep_wind_std")
 # ## Summary
 #
 # The most consistent setting of each sweep (mean NEES / dof closest to 1 on a log
-# scale), next to the default.
+# scale), next to the default. Consistency is not accuracy: a filter can become honest
+# about its error by admitting a larger one, so the errors are printed alongside.
 
 # %%
 for name, rows in (("accel_psd_m2_s3", acc_rows), ("wind_std_m_s", wind_rows)):
     best = min(rows, key=lambda w: abs(np.log(w["nees_ratio"])))
     print(f"{name:16s}: most consistent {best['label']:18s} NEES/dof {best['nees_ratio']:.2f}"
           f" (default {default['nees_ratio']:.2f}); position RMSE {best['pos_rmse_m']:.3f} m "
-          f"(default {default['pos_rmse_m']:.3f} m)")
+          f"(default {default['pos_rmse_m']:.3f} m), wind RMSE {best['wind_rmse_m_s']:.2f} m/s "
+          f"(default {default['wind_rmse_m_s']:.2f} m/s)")
+    if best is rows[0] or best is rows[-1]:
+        print(f"    note: at the edge of the swept range of {name}; a wider sweep may find "
+              "a more consistent value")
 
 # %% [markdown]
 # ## The two knobs together, and a tuning file for the CLI
