@@ -10,7 +10,7 @@ cached; the controller never sees the turbulence realization.
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -55,6 +55,23 @@ def _profile_of(scenario: Any) -> WindProfile:
     return scenario.wind.profile
 
 
+def _with_actuators(config: MPCConfig | None, scenario: Any) -> MPCConfig:
+    """The MPC settings with the scenario's cylinder drive filled in.
+
+    The drive's time constant and acceleration limit are actuator data (a datasheet's),
+    read from the scenario's plant description (``plant.spin_drive``, ``plant.spin.tau_s``,
+    ``plant.spin.accel_max_rad_s2``) when the settings model no drive of their own
+    (``spin_drive_tau_s = 0``). The controller never sees the plant's state.
+    """
+    cfg = config if config is not None else MPCConfig()
+    plant = getattr(scenario, "plant", None)
+    if cfg.has_spin_drive or plant is None or not getattr(plant, "spin_drive", False):
+        return cfg
+    spin = plant.spin
+    return replace(cfg, spin_drive_tau_s=float(spin.tau_s),
+                   spin_drive_accel_max=float(spin.accel_max_rad_s2))
+
+
 def build_stack(
     controller: str,
     estimator: str,
@@ -77,7 +94,8 @@ def build_stack(
     cycle
         A reference ``Cycle`` to track instead of the cached tracking reference.
     mpc_config, ukf_config
-        Settings (defaults when ``None``).
+        Settings (defaults when ``None``). The MPC's cylinder-drive model is taken from
+        the scenario's plant unless ``mpc_config`` sets one (see ``_with_actuators``).
     """
     if controller not in CONTROLLERS:
         raise ValueError(f"controller {controller!r} is not one of {', '.join(CONTROLLERS)}")
@@ -94,7 +112,8 @@ def build_stack(
 
             cycle = tracking_reference(model.params, limits, profile, progress=progress)
         reference = cycle
-        ctrl: Any = MPCController(cycle, model, limits, mpc_config, wind_profile=profile)
+        ctrl: Any = MPCController(cycle, model, limits, _with_actuators(mpc_config, scenario),
+                                  wind_profile=profile)
         x0 = np.asarray(cycle.at(0.0)[0], float).ravel()  # start on the reference
     elif controller == "baseline":
         ctrl = BaselineController(model, limits)

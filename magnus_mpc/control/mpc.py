@@ -170,9 +170,20 @@ class MPCConfig:
         Consecutive rejected solves bridged with the shifted plan before the baseline law.
     sync_behind_s, sync_ahead_s : float
         Reference synchronization window (see ``magnus_mpc.control.tracking``), s.
-    spin_lead_s : float
-        Lead added to the spin command, s: ``w_cmd = w_plan + spin_lead_s * dw_plan/dt``,
-        compensating a first-order cylinder drive of that time constant (0 = none).
+    spin_drive_tau_s : float
+        Time constant of the cylinder's spin drive the controller assumes, s (0: an ideal
+        drive, the spin is the command). With a drive, the controller keeps the actual spin
+        (predicted from its own commands through this first-order response, or taken from
+        ``Estimate.extra["w_cyl"]`` when an estimator provides it); the QP's spin input is
+        the actual spin trajectory, its first stage starts from the actual spin and its rate
+        is bounded by ``spin_drive_accel_max``, and between solves the command inverts the
+        drive so that the actual spin follows the plan (see ``_spin_command``).
+    spin_drive_accel_max : float
+        Spin acceleration limit of that drive, rad/s^2; the QP's spin rate is bounded at
+        ``spin_drive_margin`` times it.
+    spin_drive_margin : float
+        Fraction of ``spin_drive_accel_max`` the plan may use (the rest is for the drive's
+        first-order transients), dimensionless.
     first_state_stage : int
         First stage whose state-only constraints (altitude, rope speed, rope length) enter
         the QP. Within the first ``dt_fine`` seconds the fast aerodynamic mode makes the
@@ -218,7 +229,9 @@ class MPCConfig:
     sync_behind_s: float = 0.15
     sync_ahead_s: float = 3.0
     first_state_stage: int = 1
-    spin_lead_s: float = 0.0
+    spin_drive_tau_s: float = 0.0
+    spin_drive_accel_max: float = 1.0e6
+    spin_drive_margin: float = 0.9
 
     def __post_init__(self) -> None:
         o = "MPCConfig"
@@ -255,10 +268,25 @@ class MPCConfig:
         check_range(o, "max_shifted_solves", self.max_shifted_solves, 0, 1000)
         check_range(o, "sync_ahead_s", self.sync_ahead_s, 0.0, 1e4, lo_open=True)
         check_range(o, "first_state_stage", self.first_state_stage, 1, self.n_fine)
-        check_range(o, "spin_lead_s", self.spin_lead_s, 0.0, 10.0)
+        check_range(o, "spin_drive_tau_s", self.spin_drive_tau_s, 0.0, 10.0)
+        check_range(o, "spin_drive_accel_max", self.spin_drive_accel_max, 0.0, 1e6,
+                    lo_open=True)
+        check_range(o, "spin_drive_margin", self.spin_drive_margin, 0.0, 1.0, lo_open=True)
         if self.linearize_along not in ("reference", "prediction"):
             raise ValueError(f"MPCConfig.linearize_along = {self.linearize_along!r} must be "
                              "'reference' or 'prediction'")
+
+    @property
+    def has_spin_drive(self) -> bool:
+        """Whether the controller models a lagging spin drive."""
+        return self.spin_drive_tau_s > 0.0
+
+    @property
+    def plan_spin_rate_max(self) -> float:
+        """Bound of the QP's spin rate, rad/s^2."""
+        if self.has_spin_drive:
+            return min(self.spin_rate_max, self.spin_drive_margin * self.spin_drive_accel_max)
+        return self.spin_rate_max
 
     @property
     def stage_dts(self) -> np.ndarray:
@@ -608,7 +636,7 @@ class MPCController:
         rb = slice(self._row_ubox, self._row_ubox + 2 * N)
         self._l[rb] = np.tile(lo_u, N)
         self._u[rb] = np.tile(hi_u, N)
-        rate = np.array([c.F_rate_max, c.spin_rate_max]) / _SU
+        rate = np.array([c.F_rate_max, c.plan_spin_rate_max]) / _SU
         self._rate_step = np.outer(dts, rate).ravel()
         rr = slice(self._row_rate + 2, self._row_rate + 2 * N)
         self._l[rr] = -self._rate_step[2:]
@@ -681,6 +709,7 @@ class MPCController:
         self._plan_t = 0.0
         self._z_prev: np.ndarray | None = None
         self._u_prev: np.ndarray | None = None
+        self._w_act: float | None = None
         self._k = 0
         self._shifted_in_row = 0
         self._u_hold = np.zeros(2)
@@ -720,7 +749,9 @@ class MPCController:
         # fast aerodynamic mode (~0.3 s period) makes the first-stage prediction sensitive
         # to the input's linearization point
         xl[0] = x0
-        u_prev = self._u_prev if self._u_prev is not None else ur[0]
+        u_prev = self._u_prev.copy() if self._u_prev is not None else ur[0].copy()
+        if self._w_act is not None:  # the plan's spin starts from the drive's actual spin
+            u_prev[1] = self._w_act
         ul[0] = u_prev
         ul_full = np.vstack([ul[:N], ul[N - 1:N]])
         ws = self._wind_along(np.asarray(wind, float), float(x0[1]), xl[:, 1])
@@ -886,16 +917,44 @@ class MPCController:
         us = self._plan_u[k]
         return xs, np.vstack([us, us[-1:]])
 
-    def _plan_spin_rate(self, t: float) -> float:
-        """Rate of the plan's spin from this stage to the next, rad/s^2."""
+    def _plan_spin_at(self, t: float) -> float | None:
+        """The accepted plan's spin at time ``t`` (s), rad/s: linear between stage middles
+        (each stage holds its average), or None once the plan has run out."""
         if self._plan_u is None:
-            return 0.0
+            return None
         edges = self._plan_t + self._edges
-        k = int(np.searchsorted(edges, t + 1e-9, side="right") - 1)
-        if not 0 <= k < self.N - 1:
-            return 0.0
-        return float((self._plan_u[k + 1, 1] - self._plan_u[k, 1])
-                     / (0.5 * (self.dts[k] + self.dts[k + 1])))
+        if t >= edges[-1]:
+            return None
+        mids = 0.5 * (edges[:-1] + edges[1:])
+        return float(np.interp(t, mids, self._plan_u[:, 1]))
+
+    def _drive_response(self, w0: float, w_cmd: float, h: float) -> tuple[float, float]:
+        """Spin after ``h`` s under the held command ``w_cmd`` (rad/s) from ``w0`` (rad/s),
+        and its mean over the interval, through the assumed drive (first order with an
+        acceleration limit, exact per sub-step)."""
+        c = self.config
+        tau, a = c.spin_drive_tau_s, c.spin_drive_accel_max
+        n = max(1, math.ceil(h / 0.005 - 1e-9))
+        dt = h / n
+        w, total = w0, 0.0
+        for _ in range(n):
+            err = w_cmd - w
+            if abs(err) > a * tau:  # saturated: constant acceleration (sub-step granularity)
+                w_new = w + math.copysign(a * dt, err)
+                total += 0.5 * (w + w_new) * dt
+            else:
+                e = math.exp(-dt / tau)
+                w_new = w_cmd - err * e
+                total += (w_cmd - err * tau / dt * (1.0 - e)) * dt
+            w = w_new
+        return w, total / h
+
+    def _spin_command(self, w_target: float, w0: float, h: float) -> float:
+        """Command (rad/s) that brings the assumed drive from ``w0`` to ``w_target`` in
+        ``h`` seconds (inverse of its linear response; the drive's acceleration limit
+        clips what that cannot reach)."""
+        e = math.exp(-h / self.config.spin_drive_tau_s)
+        return (w_target - w0 * e) / (1.0 - e)
 
     def _planned_rope_speed(self, t: float) -> tuple[float, float] | None:
         """Rope speed (m/s) and its rate (m/s^2) of the accepted plan at time ``t`` (s)."""
@@ -914,15 +973,32 @@ class MPCController:
 
     def _inner_loop(self, t: float, x: np.ndarray, u: np.ndarray, wind: np.ndarray,
                     track: bool) -> tuple[float, float, bool]:
-        """The winch loop between solves (see module doc); returns ``(F_rw, w_cyl, acted)``."""
+        """The winch loop between solves (see module doc); returns ``(F_rw, w_cyl, acted)``.
+
+        ``u[1]`` is the spin wanted over the interval; with a modelled spin drive the
+        command inverts the drive from the actual spin, and the winch force is computed at
+        the spin the drive will actually deliver (its mean over the interval).
+        """
         c, lim = self.config, self.limits
         F, w = float(u[0]), float(u[1])
         vrel = math.hypot(wind[0] - x[2], wind[1] - x[3])
         w_om = lim.omega_max * vrel / self.model.params.r_cyl
-        w = float(np.clip(w, -min(w_om, lim.w_cyl_max), min(w_om, lim.w_cyl_max)))
+        w_cap = min(w_om, lim.w_cyl_max)
+        w = float(np.clip(w, -w_cap, w_cap))
+        drive = c.has_spin_drive and self._w_act is not None
+        h = self.dt
+
+        def delivered(w_tgt: float) -> tuple[float, float]:
+            if not drive:
+                return w_tgt, w_tgt
+            cmd = float(np.clip(self._spin_command(w_tgt, self._w_act, h), -lim.w_cyl_max,
+                                lim.w_cyl_max))
+            return cmd, self._drive_response(self._w_act, cmd, h)[1]
+
+        w_cmd, w_eff = delivered(w)
         l_r = math.hypot(x[0], x[1])
         v_r = (x[0] * x[2] + x[1] * x[3]) / l_r
-        F0 = self._winch.force(x, w, wind, 0.0)
+        F0 = self._winch.force(x, w_eff, wind, 0.0)
         m = self._winch.m
         if track:
             plan = self._planned_rope_speed(t)
@@ -938,9 +1014,10 @@ class MPCController:
         if F_g > cap:
             F_g = cap
             acted = True
-            if F_lo > cap and w > 0:  # holding the speed needs more than the rope may take
-                w, _ = self._winch.spin_cut(x, w, wind, a_up, cap)
-        return max(F_g, lim.F_rw_min), w, acted
+            if F_lo > cap and w_eff > 0:  # holding the speed needs more than the rope may take
+                w_cut, _ = self._winch.spin_cut(x, w_eff, wind, a_up, cap)
+                w_cmd, _ = delivered(w_cut)
+        return max(F_g, lim.F_rw_min), w_cmd, acted
 
     def step(self, t: float, estimate: Estimate) -> Command:
         """Inputs for the next ``dt_guard`` seconds (N, rad/s).
@@ -953,6 +1030,10 @@ class MPCController:
         x = np.asarray(estimate.x, dtype=float)
         wind = np.asarray(estimate.wind, dtype=float)
         info: dict[str, float] = {}
+        if self.config.has_spin_drive:
+            w_meas = estimate.extra.get("w_cyl") if estimate.extra else None
+            if w_meas is not None and math.isfinite(w_meas):
+                self._w_act = float(w_meas)
         finite = bool(np.all(np.isfinite(x)) and np.all(np.isfinite(wind)))
         sol = None
         if finite and (self._k % self._solve_every == 0 or self._plan_u is None):
@@ -969,8 +1050,9 @@ class MPCController:
         stale = self._shifted_in_row > self.config.max_shifted_solves
         if u_plan is not None and not stale and (self._shifted_in_row == 0 and finite):
             mode, u = "mpc", np.array(u_plan, dtype=float)
-            if self.config.spin_lead_s > 0:  # lead for the cylinder drive's lag
-                u[1] += self.config.spin_lead_s * self._plan_spin_rate(t)
+            if self.config.has_spin_drive:  # the actual spin follows the plan's ramp
+                w_next = self._plan_spin_at(t + self.dt)
+                u[1] = u[1] if w_next is None else w_next
         elif u_plan is not None and not stale:
             mode, u = "shifted", np.array(u_plan, dtype=float)
             info["fallback_shifted"] = 1.0
@@ -992,5 +1074,10 @@ class MPCController:
             F, w, acted = float(u[0]), float(u[1]), False
         info["guard_active"] = float(acted)
         info["F_plan"] = float(u[0])
+        if self.config.has_spin_drive:
+            if self._w_act is None:  # the drive starts settled at the first command
+                self._w_act = w
+            info["w_cyl_assumed"] = self._w_act
+            self._w_act = self._drive_response(self._w_act, w, self.dt)[0]
         self._u_prev = np.array([F, w])
         return Command(F, w, mode, info)
