@@ -65,11 +65,12 @@ def _with_actuators(config: MPCConfig | None, scenario: Any) -> MPCConfig:
     """
     cfg = config if config is not None else MPCConfig()
     plant = getattr(scenario, "plant", None)
-    if cfg.has_spin_drive or plant is None or not getattr(plant, "spin_drive", False):
+    if plant is None:
         return cfg
-    spin = plant.spin
-    return replace(cfg, spin_drive_tau_s=float(spin.tau_s),
-                   spin_drive_accel_max=float(spin.accel_max_rad_s2))
+    if not cfg.has_spin_drive and getattr(plant, "spin_drive", False):
+        cfg = replace(cfg, spin_drive_tau_s=float(plant.spin.tau_s),
+                      spin_drive_accel_max=float(plant.spin.accel_max_rad_s2))
+    return cfg
 
 
 def build_stack(

@@ -132,6 +132,24 @@ class MPCConfig:
         Input-rate weights, dimensionless (on scaled change squared per second).
     w_econ : float
         Weight of the economic term, per 100 kW of power.
+    econ_sigma_lo, econ_sigma_hi : float
+        Turbulence schedule of the economic term, m/s: its weight is ``w_econ`` times
+        ``clip((sigma - lo) / (hi - lo), 0, 1)`` with ``sigma`` the RMS deviation of the
+        estimated wind from its running mean (window ``turbulence_window_s``). In steady
+        wind the reference is the optimum and tracking it is best (a fixed ``w_econ = 30``
+        cost 13-15 % of the calm cycle); in turbulence tracking a fixed cycle throws away
+        what the gusts offer and the power term takes it (measured +10 % on turbulent-10).
+        ``econ_sigma_hi = 0`` disables the schedule (full weight always).
+    turbulence_window_s : float
+        Time constant of the running wind mean and variance, s.
+    econ_state_gradient : bool
+        Keep the state part of the linearized power (``F dv_r/dx``); without it the term
+        only rewards winch force in proportion to the planned rope speed.
+    econ_reel_out_only : bool
+        Apply the economic term only on stages where the reference reels out (``v_r >
+        0``). Over the reel-in a myopic power term slows the return and lengthens the
+        cycle (measured: -15 % of the calm cycle's power at ``w_econ = 30`` applied
+        everywhere).
     terminal_weight : float
         Multiplier of the Riccati terminal cost (0 disables it).
     slack_quadratic, slack_linear : float
@@ -150,6 +168,13 @@ class MPCConfig:
         Rope-speed guard gain, 1/s.
     guard_margin : float
         The guard holds ``v_r`` this far inside its limits, m/s.
+    guard_margin_per_sigma : float
+        Extra rope-speed margin of the guard per m/s of estimated turbulence
+        (``turbulence_m_s``), dimensionless (m/s per m/s).
+    force_margin_per_sigma : float
+        Margin of the guard's rope-force cap below the rope strength per m/s of estimated
+        turbulence, N s/m: the drive's lag and the drum's inertia let the tension overshoot
+        the commanded force in gusts.
     speed_tracking : bool
         Between solves, set the winch force so that the rope speed follows the plan's
         (model inversion along the rope) instead of holding the planned force.
@@ -202,7 +227,12 @@ class MPCConfig:
     r_spin: float = 0.1
     rd_force: float = 0.05
     rd_spin: float = 0.05
-    w_econ: float = 0.0
+    w_econ: float = 30.0
+    econ_state_gradient: bool = True
+    econ_sigma_lo: float = 0.25
+    econ_sigma_hi: float = 0.75
+    turbulence_window_s: float = 20.0
+    econ_reel_out_only: bool = True
     terminal_weight: float = 1.0
     slack_quadratic: float = 1.0e3
     slack_linear: float = 1.0e2
@@ -217,6 +247,8 @@ class MPCConfig:
     spin_bound: float = 60.0
     guard_gain: float = 5.0
     guard_margin: float = 0.02
+    guard_margin_per_sigma: float = 0.0
+    force_margin_per_sigma: float = 0.0
     speed_tracking: bool = True
     speed_gain: float = 10.0
     linearize_along: str = "reference"
@@ -250,7 +282,8 @@ class MPCConfig:
         for name in ("q_position", "q_velocity", "r_force", "r_spin", "rd_force", "rd_spin",
                      "w_econ", "terminal_weight", "slack_quadratic", "slack_linear",
                      "backoff_z", "backoff_v_r", "backoff_F_r", "backoff_omega", "backoff_l_r",
-                     "guard_margin", "time_limit_s", "sync_behind_s"):
+                     "guard_margin", "time_limit_s", "sync_behind_s",
+                     "guard_margin_per_sigma", "force_margin_per_sigma"):
             check_range(o, name, getattr(self, name), 0.0, 1e12)
         check_range(o, "r_force", self.r_force, 0.0, 1e12, lo_open=True)
         check_range(o, "r_spin", self.r_spin, 0.0, 1e12, lo_open=True)
@@ -268,6 +301,12 @@ class MPCConfig:
         check_range(o, "max_shifted_solves", self.max_shifted_solves, 0, 1000)
         check_range(o, "sync_ahead_s", self.sync_ahead_s, 0.0, 1e4, lo_open=True)
         check_range(o, "first_state_stage", self.first_state_stage, 1, self.n_fine)
+        check_range(o, "econ_sigma_lo", self.econ_sigma_lo, 0.0, 100.0)
+        if self.econ_sigma_hi != 0.0:
+            check_range(o, "econ_sigma_hi", self.econ_sigma_hi, self.econ_sigma_lo, 100.0,
+                        lo_open=True)
+        check_range(o, "turbulence_window_s", self.turbulence_window_s, 0.0, 1e5,
+                    lo_open=True)
         check_range(o, "spin_drive_tau_s", self.spin_drive_tau_s, 0.0, 10.0)
         check_range(o, "spin_drive_accel_max", self.spin_drive_accel_max, 0.0, 1e6,
                     lo_open=True)
@@ -710,6 +749,8 @@ class MPCController:
         self._z_prev: np.ndarray | None = None
         self._u_prev: np.ndarray | None = None
         self._w_act: float | None = None
+        self._wind_mean: np.ndarray | None = None
+        self._wind_var: np.ndarray | None = None
         self._k = 0
         self._shifted_in_row = 0
         self._u_hold = np.zeros(2)
@@ -718,6 +759,30 @@ class MPCController:
         for key in self.counts:
             self.counts[key] = 0
         self.status_counts.clear()
+
+    @property
+    def turbulence_m_s(self) -> float:
+        """RMS deviation of the estimated wind from its running mean, m/s."""
+        return math.sqrt(float(np.sum(self._wind_var))) if self._wind_var is not None else 0.0
+
+    @property
+    def econ_weight(self) -> float:
+        """Economic weight in force now (``w_econ`` under the turbulence schedule)."""
+        c = self.config
+        if c.w_econ <= 0.0 or c.econ_sigma_hi == 0.0:
+            return c.w_econ
+        f = (self.turbulence_m_s - c.econ_sigma_lo) / (c.econ_sigma_hi - c.econ_sigma_lo)
+        return c.w_econ * min(max(f, 0.0), 1.0)
+
+    def _observe_wind(self, wind: np.ndarray) -> None:
+        """Update the running mean and variance of the estimated wind."""
+        if self._wind_mean is None:
+            self._wind_mean, self._wind_var = wind.copy(), np.zeros(2)
+            return
+        a = min(1.0, self.dt / self.config.turbulence_window_s)
+        d = wind - self._wind_mean
+        self._wind_mean = self._wind_mean + a * d
+        self._wind_var = (1.0 - a) * (self._wind_var + a * d * d)
 
     @property
     def last_solution(self) -> MpcSolution | None:
@@ -819,13 +884,21 @@ class MPCController:
         for e, i, jj in self._P_term_entries:
             Pv[e] = 2 * PN[i, jj]
         q[4 * N - 4:4 * N] = -2 * PN @ xrs[-1]
-        if c.w_econ > 0:
+        w_econ = self.econ_weight
+        if w_econ > 0:
             # -w_econ * dt * (F v_r) / 1e5, linearized at the linearization point
             vr_l = g[:N, 1]
             F_l = ul[:N, 0]
-            coef_x = -c.w_econ * dts[1:N, None] * F_l[1:N, None] * Gx[1:N, 1, :] * _SX / 1e5
-            q[:4 * (N - 1)] += coef_x.ravel()
-            q[4 * N:4 * N + 2 * N:2] += -c.w_econ * dts * vr_l * _SU[0] / 1e5
+            we = np.full(N, w_econ)
+            if c.econ_reel_out_only:  # only where the reference reels out
+                vr_ref = np.einsum("ki,ki->k", xr[:N, :2], xr[:N, 2:]) / np.hypot(
+                    xr[:N, 0], xr[:N, 1])
+                we = np.where(vr_ref > 0.0, we, 0.0)
+            coef_x = (-we[1:N, None] * dts[1:N, None] * F_l[1:N, None] * Gx[1:N, 1, :] * _SX
+                      / 1e5)
+            if c.econ_state_gradient:
+                q[:4 * (N - 1)] += coef_x.ravel()
+            q[4 * N:4 * N + 2 * N:2] += -we * dts * vr_l * _SU[0] / 1e5
         A_data = vals[self._perm]
         P_data = Pv[self._Pperm]
         if not self._update_qp(q, lo, hi, A_data, P_data):
@@ -1005,12 +1078,15 @@ class MPCController:
             if plan is not None:  # follow the plan's rope speed: F = F0 - m a
                 v_p, a_p = plan
                 F = F0 - m * (a_p + c.speed_gain * (v_p - v_r))
-        a_up = c.guard_gain * (lim.v_r_max - c.guard_margin - v_r)
-        a_dn = c.guard_gain * (lim.v_r_min + c.guard_margin - v_r)
+        sigma = self.turbulence_m_s
+        margin = c.guard_margin + c.guard_margin_per_sigma * sigma
+        a_up = c.guard_gain * (lim.v_r_max - margin - v_r)
+        a_dn = c.guard_gain * (lim.v_r_min + margin - v_r)
         F_lo, F_hi = F0 - m * a_up, F0 - m * a_dn
         F_g = min(max(F, F_lo), F_hi)
-        cap = self._winch.force_cap(x, lim.F_r_max, lim.F_rw_max, self.dt)
         acted = F_g != F
+        cap = self._winch.force_cap(x, lim.F_r_max - c.force_margin_per_sigma * sigma,
+                                    lim.F_rw_max, self.dt)
         if F_g > cap:
             F_g = cap
             acted = True
@@ -1036,11 +1112,14 @@ class MPCController:
                 self._w_act = float(w_meas)
         finite = bool(np.all(np.isfinite(x)) and np.all(np.isfinite(wind)))
         sol = None
+        if finite:
+            self._observe_wind(wind)
         if finite and (self._k % self._solve_every == 0 or self._plan_u is None):
             sol = self.solve(t, x, wind)
             info.update({"solve_ms": sol.solve_time_s * 1e3, "qp_iterations": sol.iterations,
                          "slack_max": sol.slack_max, "tau_s": sol.tau,
-                         "qp_accepted": float(sol.action != REJECTED)})
+                         "qp_accepted": float(sol.action != REJECTED),
+                         "econ_weight": self.econ_weight})
             if sol.action == REJECTED:
                 self._shifted_in_row += 1
         elif not finite:
