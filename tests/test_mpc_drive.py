@@ -1,0 +1,105 @@
+"""The MPC's cylinder-drive model and its turbulence-scheduled economic term."""
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from magnus_mpc.cli.stack import build_stack
+from magnus_mpc.control.mpc import MPCConfig, MPCController
+from magnus_mpc.control.reference_cache import tracking_reference
+from sim.closed_loop import run
+from sim.scenarios import get_scenario
+from sim.truth import TruthConfig
+
+TAU, ACC = 0.3, 5.0
+
+
+@pytest.fixture(scope="module")
+def reference():
+    return tracking_reference()
+
+
+@pytest.fixture(scope="module")
+def driven(reference):
+    return MPCController(reference, config=MPCConfig(spin_drive_tau_s=TAU,
+                                                      spin_drive_accel_max=ACC))
+
+
+def _euler(w0: float, u: float, h: float, n: int = 20000) -> tuple[float, float]:
+    """Independent fine integration of dw/dt = clip((u - w) / tau, -a, a)."""
+    dt, w, total = h / n, w0, 0.0
+    for _ in range(n):
+        w_new = w + dt * min(max((u - w) / TAU, -ACC), ACC)
+        total += 0.5 * (w + w_new) * dt
+        w = w_new
+    return w, total / h
+
+
+@pytest.mark.parametrize(("w0", "u", "h"), [(10.0, 10.5, 0.02), (10.0, 9.0, 0.1),
+                                            (20.0, 30.0, 0.02), (5.0, -5.0, 0.05)])
+def test_drive_response_matches_an_independent_integration(driven, w0, u, h):
+    w, mean = driven._drive_response(w0, u, h)
+    w_ref, mean_ref = _euler(w0, u, h)
+    assert w == pytest.approx(w_ref, abs=2e-3)
+    assert mean == pytest.approx(mean_ref, abs=2e-3)
+
+
+def test_spin_command_inverts_the_drive(driven):
+    """In the drive's linear range the command lands the spin on the target in one period."""
+    w0, target, h = 12.0, 12.08, 0.02
+    cmd = driven._spin_command(target, w0, h)
+    assert abs(cmd - w0) <= ACC * TAU  # inside the linear range: no acceleration limit
+    assert _euler(w0, cmd, h)[0] == pytest.approx(target, abs=1e-4)
+    # asking for the drive's full acceleration is not clipped by the plan's bound
+    assert driven.config.plan_spin_rate_max == pytest.approx(0.9 * ACC)
+
+
+def test_econ_weight_follows_the_estimated_turbulence(reference):
+    cfg = MPCConfig(w_econ=30.0, econ_sigma_lo=0.25, econ_sigma_hi=0.75)
+    mpc = MPCController(reference, config=cfg)
+    for _ in range(3000):
+        mpc._observe_wind(np.array([10.0, 0.0]))
+    assert mpc.turbulence_m_s == 0.0 and mpc.econ_weight == 0.0
+    rng = np.random.default_rng(1)
+    for _ in range(20000):  # 400 s of white wind, 0.5 m/s per component
+        mpc._observe_wind(np.array([10.0, 0.0]) + 0.5 * rng.standard_normal(2))
+    sigma = mpc.turbulence_m_s
+    assert sigma == pytest.approx(0.5 * math.sqrt(2.0), rel=0.1)
+    assert mpc.econ_weight == pytest.approx(30.0 * (sigma - 0.25) / 0.5, rel=1e-9)
+    with pytest.raises(ValueError, match="econ_sigma_hi"):
+        MPCConfig(econ_sigma_lo=0.5, econ_sigma_hi=0.4)
+
+
+def test_stack_takes_the_drive_from_the_scenario():
+    sc = get_scenario("calm")
+    cfg = build_stack("mpc", "truth", sc).controller.config
+    assert cfg.spin_drive_tau_s == sc.plant.spin.tau_s
+    assert cfg.spin_drive_accel_max == sc.plant.spin.accel_max_rad_s2
+    bare = build_stack("mpc", "truth", sc.with_(plant=TruthConfig.model_only()))
+    assert not bare.controller.config.has_spin_drive
+
+
+def test_drive_model_recovers_the_power_a_lagging_spin_drive_costs(reference):
+    """Calm wind, the truth plant with only its spin drive (tau 0.3 s, 5 rad/s^2): the
+    MPC that models the drive keeps the power an MPC blind to it loses (measured over
+    280 s: 98.9 % against 65 % of the reference)."""
+    sc = get_scenario("calm")
+    sc = sc.with_(plant=replace(TruthConfig.model_only(), spin_drive=True))
+    dur = 2 * reference.cycle_time_s + 5.0
+    x0 = reference.at(0.0)[0]
+    aware = build_stack("mpc", "truth", sc).controller
+    blind = MPCController(reference, config=MPCConfig())
+    ra = run(aware, scenario=sc, x0=x0, duration_s=dur)
+    rb = run(blind, scenario=sc, x0=x0, duration_s=dur)
+    ref = reference.average_power_W
+    assert ra.metrics.average_power_W >= 0.97 * ref  # over whole cycles
+    # the blind MPC falls so far behind that it may not close two cycles: compare the
+    # mean power over the whole (equal) run instead
+    mean_a = ra.metrics.energy_J / ra.duration_s
+    mean_b = rb.metrics.energy_J / rb.duration_s
+    assert mean_b <= 0.85 * mean_a
+    lo, hi = ra.metrics.rope_speed_range_m_s
+    assert lo >= -6.1 and hi <= 4.1
+    assert ra.metrics.max_rope_force_N <= 50_500.0
