@@ -14,7 +14,9 @@ where the input is applied, coarse further out), a QP in scaled variables:
   the current estimate is always the first point.
 - cost: tracking of the reference (state and input, weighted per second of
   stage), input-rate penalty, an economic term ``-w_econ * P`` with ``P =
-  F_rw v_r`` linearized, soft-constraint slacks (quadratic + linear), and a
+  F_rw v_r`` linearized on the reel-out stages and scheduled by the estimated
+  turbulence (zero in steady wind, where the reference is the optimum; see
+  ``MPCConfig.econ_sigma_lo``), soft-constraint slacks (quadratic + linear), and a
   terminal cost ``x' P_N x`` from the periodic discrete Riccati recursion along
   the reference (seeded by ``control.dare`` at the cycle start).
 - constraints: spec section 5 linearized -- altitude, rope speed (both sides),
@@ -25,6 +27,19 @@ where the input is applied, coarse further out), a QP in scaled variables:
 The QP's sparsity pattern is fixed at construction (every block entry is
 stored, zero or not) and updated in place with ``OSQP.update``, warm-started
 from the shifted previous solution.
+
+Cylinder drive
+--------------
+A real spin drive lags its command (first order, ``spin_drive_tau_s``) and
+has an acceleration limit (``spin_drive_accel_max``). With a drive modelled,
+the QP's spin input is the *actual* spin trajectory: its first stage starts
+from the actual spin (predicted from the controller's own commands through the
+drive model, or ``Estimate.extra["w_cyl"]`` when an estimator provides it) and
+its rate is bounded inside the drive's limit; between solves the command
+inverts the drive so that the actual spin follows the plan's ramp, and the
+winch force is computed at the spin the drive delivers. Measured on calm wind
+with only the spin drive in the plant: 98.9 % of the reference's power against
+65 % for an MPC blind to the drive.
 
 Between solves (every ``dt_guard``, default 0.02 s)
 ---------------------------------------------------
