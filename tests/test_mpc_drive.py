@@ -103,3 +103,26 @@ def test_drive_model_recovers_the_power_a_lagging_spin_drive_costs(reference):
     lo, hi = ra.metrics.rope_speed_range_m_s
     assert lo >= -6.1 and hi <= 4.1
     assert ra.metrics.max_rope_force_N <= 50_500.0
+
+
+def test_force_cap_backs_off_with_the_estimated_turbulence(reference):
+    """The guard's rope-force cap sits ``force_margin_per_sigma * sigma`` below the rope
+    strength (checked against the rope's own geometry, ``max_winch_force``)."""
+    from magnus_mpc.control.winch import max_winch_force
+    from magnus_mpc.params import Limits
+
+    mpc = MPCController(reference, config=MPCConfig(force_margin_per_sigma=2000.0))
+    x, u = reference.at(20.0)
+    wind = np.array([10.0, 0.0])
+    demand = np.array([80_000.0, u[1]])  # far above what the rope may take
+    mpc._wind_mean, mpc._wind_var = wind.copy(), np.zeros(2)
+    F_calm = mpc._inner_loop(20.0, x, demand, wind, track=False)[0]
+    mpc._wind_var = np.array([0.5, 0.5])  # sigma = 1 m/s
+    F_turb = mpc._inner_loop(20.0, x, demand, wind, track=False)[0]
+    lim = Limits()
+    w_rope = mpc.model.params.w_rope
+    x_end = x[:2] + x[2:] * mpc.dt
+    expect = min(max_winch_force(x, lim.F_r_max - 2000.0, w_rope),
+                 max_winch_force(np.r_[x_end, x[2:]], lim.F_r_max - 2000.0, w_rope))
+    assert F_turb == pytest.approx(expect, rel=1e-9)
+    assert F_calm - F_turb == pytest.approx(2000.0, abs=100.0)

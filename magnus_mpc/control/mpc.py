@@ -189,7 +189,9 @@ class MPCConfig:
     force_margin_per_sigma : float
         Margin of the guard's rope-force cap below the rope strength per m/s of estimated
         turbulence, N s/m: the drive's lag and the drum's inertia let the tension overshoot
-        the commanded force in gusts.
+        the commanded force in gusts. Measured on turbulent-10 (UKF, seeds 0 and 2): 2000
+        lowered the peak ABM-side force from 52.3 / 52.7 kN to 51.3 / 51.1 kN at no
+        measurable cost in power (0.769 / 0.797 against 0.766 / 0.792 of the reference).
     speed_tracking : bool
         Between solves, set the winch force so that the rope speed follows the plan's
         (model inversion along the rope) instead of holding the planned force.
@@ -263,7 +265,7 @@ class MPCConfig:
     guard_gain: float = 5.0
     guard_margin: float = 0.02
     guard_margin_per_sigma: float = 0.0
-    force_margin_per_sigma: float = 0.0
+    force_margin_per_sigma: float = 2000.0
     speed_tracking: bool = True
     speed_gain: float = 10.0
     linearize_along: str = "reference"
