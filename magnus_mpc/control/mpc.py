@@ -192,6 +192,11 @@ class MPCConfig:
         the commanded force in gusts. Measured on turbulent-10 (UKF, seeds 0 and 2): 2000
         lowered the peak ABM-side force from 52.3 / 52.7 kN to 51.3 / 51.1 kN at no
         measurable cost in power (0.769 / 0.797 against 0.766 / 0.792 of the reference).
+        The QP's force and rope-speed limits carry the same turbulence margins as the guard
+        (a plan counting on force the guard denies lets the ABM run away in gusts);
+        measured over seeds 0-4 that was neutral to slightly positive (mean 0.836 against
+        0.827 of the reference, lowest rope speed better on two seeds, highest ~0.1 m/s
+        worse on three).
     speed_tracking : bool
         Between solves, set the winch force so that the rope speed follows the plan's
         (model inversion along the rope) instead of holding the planned force.
@@ -874,7 +879,14 @@ class MPCController:
             _SOFT_USES_U[ty], np.einsum("ij,ij->i", Gu[st, grow], ul_full[st]), 0.0)
         stage0 = st == 0
         const[stage0] += np.einsum("ij,j->i", Gx[0, grow[stage0]], x0)
-        lim = self._soft_lim[ty]
+        soft_lim = self._soft_lim.copy()
+        # the guard's turbulence margins, known to the plan (else it counts on force or
+        # speed the guard will deny)
+        sigma = self.turbulence_m_s
+        soft_lim[3] -= c.force_margin_per_sigma * sigma
+        soft_lim[1] -= c.guard_margin_per_sigma * sigma
+        soft_lim[2] += c.guard_margin_per_sigma * sigma
+        lim = soft_lim[ty]
         sense = _SOFT_SENSE[ty]
         bound = (lim - const) / rs
         rows = self._soft_row_idx
