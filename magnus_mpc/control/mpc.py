@@ -14,7 +14,9 @@ where the input is applied, coarse further out), a QP in scaled variables:
   the current estimate is always the first point.
 - cost: tracking of the reference (state and input, weighted per second of
   stage), input-rate penalty, an economic term ``-w_econ * P`` with ``P =
-  F_rw v_r`` linearized, soft-constraint slacks (quadratic + linear), and a
+  F_rw v_r`` linearized on the reel-out stages and scheduled by the estimated
+  turbulence (zero in steady wind, where the reference is the optimum; see
+  ``MPCConfig.econ_sigma_lo``), soft-constraint slacks (quadratic + linear), and a
   terminal cost ``x' P_N x`` from the periodic discrete Riccati recursion along
   the reference (seeded by ``control.dare`` at the cycle start).
 - constraints: spec section 5 linearized -- altitude, rope speed (both sides),
@@ -25,6 +27,19 @@ where the input is applied, coarse further out), a QP in scaled variables:
 The QP's sparsity pattern is fixed at construction (every block entry is
 stored, zero or not) and updated in place with ``OSQP.update``, warm-started
 from the shifted previous solution.
+
+Cylinder drive
+--------------
+A real spin drive lags its command (first order, ``spin_drive_tau_s``) and
+has an acceleration limit (``spin_drive_accel_max``). With a drive modelled,
+the QP's spin input is the *actual* spin trajectory: its first stage starts
+from the actual spin (predicted from the controller's own commands through the
+drive model, or ``Estimate.extra["w_cyl"]`` when an estimator provides it) and
+its rate is bounded inside the drive's limit; between solves the command
+inverts the drive so that the actual spin follows the plan's ramp, and the
+winch force is computed at the spin the drive delivers. Measured on calm wind
+with only the spin drive in the plant: 98.9 % of the reference's power against
+65 % for an MPC blind to the drive.
 
 Between solves (every ``dt_guard``, default 0.02 s)
 ---------------------------------------------------
@@ -132,6 +147,24 @@ class MPCConfig:
         Input-rate weights, dimensionless (on scaled change squared per second).
     w_econ : float
         Weight of the economic term, per 100 kW of power.
+    econ_sigma_lo, econ_sigma_hi : float
+        Turbulence schedule of the economic term, m/s: its weight is ``w_econ`` times
+        ``clip((sigma - lo) / (hi - lo), 0, 1)`` with ``sigma`` the RMS deviation of the
+        estimated wind from its running mean (window ``turbulence_window_s``). In steady
+        wind the reference is the optimum and tracking it is best (a fixed ``w_econ = 30``
+        cost 13-15 % of the calm cycle); in turbulence tracking a fixed cycle throws away
+        what the gusts offer and the power term takes it (measured +10 % on turbulent-10).
+        ``econ_sigma_hi = 0`` disables the schedule (full weight always).
+    turbulence_window_s : float
+        Time constant of the running wind mean and variance, s.
+    econ_state_gradient : bool
+        Keep the state part of the linearized power (``F dv_r/dx``); without it the term
+        only rewards winch force in proportion to the planned rope speed.
+    econ_reel_out_only : bool
+        Apply the economic term only on stages where the reference reels out (``v_r >
+        0``). Over the reel-in a myopic power term slows the return and lengthens the
+        cycle (measured: -15 % of the calm cycle's power at ``w_econ = 30`` applied
+        everywhere).
     terminal_weight : float
         Multiplier of the Riccati terminal cost (0 disables it).
     slack_quadratic, slack_linear : float
@@ -150,6 +183,20 @@ class MPCConfig:
         Rope-speed guard gain, 1/s.
     guard_margin : float
         The guard holds ``v_r`` this far inside its limits, m/s.
+    guard_margin_per_sigma : float
+        Extra rope-speed margin of the guard per m/s of estimated turbulence
+        (``turbulence_m_s``), dimensionless (m/s per m/s).
+    force_margin_per_sigma : float
+        Margin of the guard's rope-force cap below the rope strength per m/s of estimated
+        turbulence, N s/m: the drive's lag and the drum's inertia let the tension overshoot
+        the commanded force in gusts. Measured on turbulent-10 (UKF, seeds 0 and 2): 2000
+        lowered the peak ABM-side force from 52.3 / 52.7 kN to 51.3 / 51.1 kN at no
+        measurable cost in power (0.769 / 0.797 against 0.766 / 0.792 of the reference).
+        The QP's force and rope-speed limits carry the same turbulence margins as the guard
+        (a plan counting on force the guard denies lets the ABM run away in gusts);
+        measured over seeds 0-4 that was neutral to slightly positive (mean 0.836 against
+        0.827 of the reference, lowest rope speed better on two seeds, highest ~0.1 m/s
+        worse on three).
     speed_tracking : bool
         Between solves, set the winch force so that the rope speed follows the plan's
         (model inversion along the rope) instead of holding the planned force.
@@ -170,9 +217,20 @@ class MPCConfig:
         Consecutive rejected solves bridged with the shifted plan before the baseline law.
     sync_behind_s, sync_ahead_s : float
         Reference synchronization window (see ``magnus_mpc.control.tracking``), s.
-    spin_lead_s : float
-        Lead added to the spin command, s: ``w_cmd = w_plan + spin_lead_s * dw_plan/dt``,
-        compensating a first-order cylinder drive of that time constant (0 = none).
+    spin_drive_tau_s : float
+        Time constant of the cylinder's spin drive the controller assumes, s (0: an ideal
+        drive, the spin is the command). With a drive, the controller keeps the actual spin
+        (predicted from its own commands through this first-order response, or taken from
+        ``Estimate.extra["w_cyl"]`` when an estimator provides it); the QP's spin input is
+        the actual spin trajectory, its first stage starts from the actual spin and its rate
+        is bounded by ``spin_drive_accel_max``, and between solves the command inverts the
+        drive so that the actual spin follows the plan (see ``_spin_command``).
+    spin_drive_accel_max : float
+        Spin acceleration limit of that drive, rad/s^2; the QP's spin rate is bounded at
+        ``spin_drive_margin`` times it.
+    spin_drive_margin : float
+        Fraction of ``spin_drive_accel_max`` the plan may use (the rest is for the drive's
+        first-order transients), dimensionless.
     first_state_stage : int
         First stage whose state-only constraints (altitude, rope speed, rope length) enter
         the QP. Within the first ``dt_fine`` seconds the fast aerodynamic mode makes the
@@ -191,7 +249,12 @@ class MPCConfig:
     r_spin: float = 0.1
     rd_force: float = 0.05
     rd_spin: float = 0.05
-    w_econ: float = 0.0
+    w_econ: float = 30.0
+    econ_state_gradient: bool = True
+    econ_sigma_lo: float = 0.25
+    econ_sigma_hi: float = 0.75
+    turbulence_window_s: float = 20.0
+    econ_reel_out_only: bool = True
     terminal_weight: float = 1.0
     slack_quadratic: float = 1.0e3
     slack_linear: float = 1.0e2
@@ -206,6 +269,8 @@ class MPCConfig:
     spin_bound: float = 60.0
     guard_gain: float = 5.0
     guard_margin: float = 0.02
+    guard_margin_per_sigma: float = 0.0
+    force_margin_per_sigma: float = 2000.0
     speed_tracking: bool = True
     speed_gain: float = 10.0
     linearize_along: str = "reference"
@@ -218,7 +283,9 @@ class MPCConfig:
     sync_behind_s: float = 0.15
     sync_ahead_s: float = 3.0
     first_state_stage: int = 1
-    spin_lead_s: float = 0.0
+    spin_drive_tau_s: float = 0.0
+    spin_drive_accel_max: float = 1.0e6
+    spin_drive_margin: float = 0.9
 
     def __post_init__(self) -> None:
         o = "MPCConfig"
@@ -237,7 +304,8 @@ class MPCConfig:
         for name in ("q_position", "q_velocity", "r_force", "r_spin", "rd_force", "rd_spin",
                      "w_econ", "terminal_weight", "slack_quadratic", "slack_linear",
                      "backoff_z", "backoff_v_r", "backoff_F_r", "backoff_omega", "backoff_l_r",
-                     "guard_margin", "time_limit_s", "sync_behind_s"):
+                     "guard_margin", "time_limit_s", "sync_behind_s",
+                     "guard_margin_per_sigma", "force_margin_per_sigma"):
             check_range(o, name, getattr(self, name), 0.0, 1e12)
         check_range(o, "r_force", self.r_force, 0.0, 1e12, lo_open=True)
         check_range(o, "r_spin", self.r_spin, 0.0, 1e12, lo_open=True)
@@ -255,10 +323,31 @@ class MPCConfig:
         check_range(o, "max_shifted_solves", self.max_shifted_solves, 0, 1000)
         check_range(o, "sync_ahead_s", self.sync_ahead_s, 0.0, 1e4, lo_open=True)
         check_range(o, "first_state_stage", self.first_state_stage, 1, self.n_fine)
-        check_range(o, "spin_lead_s", self.spin_lead_s, 0.0, 10.0)
+        check_range(o, "econ_sigma_lo", self.econ_sigma_lo, 0.0, 100.0)
+        if self.econ_sigma_hi != 0.0:
+            check_range(o, "econ_sigma_hi", self.econ_sigma_hi, self.econ_sigma_lo, 100.0,
+                        lo_open=True)
+        check_range(o, "turbulence_window_s", self.turbulence_window_s, 0.0, 1e5,
+                    lo_open=True)
+        check_range(o, "spin_drive_tau_s", self.spin_drive_tau_s, 0.0, 10.0)
+        check_range(o, "spin_drive_accel_max", self.spin_drive_accel_max, 0.0, 1e6,
+                    lo_open=True)
+        check_range(o, "spin_drive_margin", self.spin_drive_margin, 0.0, 1.0, lo_open=True)
         if self.linearize_along not in ("reference", "prediction"):
             raise ValueError(f"MPCConfig.linearize_along = {self.linearize_along!r} must be "
                              "'reference' or 'prediction'")
+
+    @property
+    def has_spin_drive(self) -> bool:
+        """Whether the controller models a lagging spin drive."""
+        return self.spin_drive_tau_s > 0.0
+
+    @property
+    def plan_spin_rate_max(self) -> float:
+        """Bound of the QP's spin rate, rad/s^2."""
+        if self.has_spin_drive:
+            return min(self.spin_rate_max, self.spin_drive_margin * self.spin_drive_accel_max)
+        return self.spin_rate_max
 
     @property
     def stage_dts(self) -> np.ndarray:
@@ -608,7 +697,7 @@ class MPCController:
         rb = slice(self._row_ubox, self._row_ubox + 2 * N)
         self._l[rb] = np.tile(lo_u, N)
         self._u[rb] = np.tile(hi_u, N)
-        rate = np.array([c.F_rate_max, c.spin_rate_max]) / _SU
+        rate = np.array([c.F_rate_max, c.plan_spin_rate_max]) / _SU
         self._rate_step = np.outer(dts, rate).ravel()
         rr = slice(self._row_rate + 2, self._row_rate + 2 * N)
         self._l[rr] = -self._rate_step[2:]
@@ -681,6 +770,9 @@ class MPCController:
         self._plan_t = 0.0
         self._z_prev: np.ndarray | None = None
         self._u_prev: np.ndarray | None = None
+        self._w_act: float | None = None
+        self._wind_mean: np.ndarray | None = None
+        self._wind_var: np.ndarray | None = None
         self._k = 0
         self._shifted_in_row = 0
         self._u_hold = np.zeros(2)
@@ -689,6 +781,30 @@ class MPCController:
         for key in self.counts:
             self.counts[key] = 0
         self.status_counts.clear()
+
+    @property
+    def turbulence_m_s(self) -> float:
+        """RMS deviation of the estimated wind from its running mean, m/s."""
+        return math.sqrt(float(np.sum(self._wind_var))) if self._wind_var is not None else 0.0
+
+    @property
+    def econ_weight(self) -> float:
+        """Economic weight in force now (``w_econ`` under the turbulence schedule)."""
+        c = self.config
+        if c.w_econ <= 0.0 or c.econ_sigma_hi == 0.0:
+            return c.w_econ
+        f = (self.turbulence_m_s - c.econ_sigma_lo) / (c.econ_sigma_hi - c.econ_sigma_lo)
+        return c.w_econ * min(max(f, 0.0), 1.0)
+
+    def _observe_wind(self, wind: np.ndarray) -> None:
+        """Update the running mean and variance of the estimated wind."""
+        if self._wind_mean is None:
+            self._wind_mean, self._wind_var = wind.copy(), np.zeros(2)
+            return
+        a = min(1.0, self.dt / self.config.turbulence_window_s)
+        d = wind - self._wind_mean
+        self._wind_mean = self._wind_mean + a * d
+        self._wind_var = (1.0 - a) * (self._wind_var + a * d * d)
 
     @property
     def last_solution(self) -> MpcSolution | None:
@@ -720,7 +836,9 @@ class MPCController:
         # fast aerodynamic mode (~0.3 s period) makes the first-stage prediction sensitive
         # to the input's linearization point
         xl[0] = x0
-        u_prev = self._u_prev if self._u_prev is not None else ur[0]
+        u_prev = self._u_prev.copy() if self._u_prev is not None else ur[0].copy()
+        if self._w_act is not None:  # the plan's spin starts from the drive's actual spin
+            u_prev[1] = self._w_act
         ul[0] = u_prev
         ul_full = np.vstack([ul[:N], ul[N - 1:N]])
         ws = self._wind_along(np.asarray(wind, float), float(x0[1]), xl[:, 1])
@@ -761,7 +879,14 @@ class MPCController:
             _SOFT_USES_U[ty], np.einsum("ij,ij->i", Gu[st, grow], ul_full[st]), 0.0)
         stage0 = st == 0
         const[stage0] += np.einsum("ij,j->i", Gx[0, grow[stage0]], x0)
-        lim = self._soft_lim[ty]
+        soft_lim = self._soft_lim.copy()
+        # the guard's turbulence margins, known to the plan (else it counts on force or
+        # speed the guard will deny)
+        sigma = self.turbulence_m_s
+        soft_lim[3] -= c.force_margin_per_sigma * sigma
+        soft_lim[1] -= c.guard_margin_per_sigma * sigma
+        soft_lim[2] += c.guard_margin_per_sigma * sigma
+        lim = soft_lim[ty]
         sense = _SOFT_SENSE[ty]
         bound = (lim - const) / rs
         rows = self._soft_row_idx
@@ -788,13 +913,21 @@ class MPCController:
         for e, i, jj in self._P_term_entries:
             Pv[e] = 2 * PN[i, jj]
         q[4 * N - 4:4 * N] = -2 * PN @ xrs[-1]
-        if c.w_econ > 0:
+        w_econ = self.econ_weight
+        if w_econ > 0:
             # -w_econ * dt * (F v_r) / 1e5, linearized at the linearization point
             vr_l = g[:N, 1]
             F_l = ul[:N, 0]
-            coef_x = -c.w_econ * dts[1:N, None] * F_l[1:N, None] * Gx[1:N, 1, :] * _SX / 1e5
-            q[:4 * (N - 1)] += coef_x.ravel()
-            q[4 * N:4 * N + 2 * N:2] += -c.w_econ * dts * vr_l * _SU[0] / 1e5
+            we = np.full(N, w_econ)
+            if c.econ_reel_out_only:  # only where the reference reels out
+                vr_ref = np.einsum("ki,ki->k", xr[:N, :2], xr[:N, 2:]) / np.hypot(
+                    xr[:N, 0], xr[:N, 1])
+                we = np.where(vr_ref > 0.0, we, 0.0)
+            coef_x = (-we[1:N, None] * dts[1:N, None] * F_l[1:N, None] * Gx[1:N, 1, :] * _SX
+                      / 1e5)
+            if c.econ_state_gradient:
+                q[:4 * (N - 1)] += coef_x.ravel()
+            q[4 * N:4 * N + 2 * N:2] += -we * dts * vr_l * _SU[0] / 1e5
         A_data = vals[self._perm]
         P_data = Pv[self._Pperm]
         if not self._update_qp(q, lo, hi, A_data, P_data):
@@ -886,16 +1019,44 @@ class MPCController:
         us = self._plan_u[k]
         return xs, np.vstack([us, us[-1:]])
 
-    def _plan_spin_rate(self, t: float) -> float:
-        """Rate of the plan's spin from this stage to the next, rad/s^2."""
+    def _plan_spin_at(self, t: float) -> float | None:
+        """The accepted plan's spin at time ``t`` (s), rad/s: linear between stage middles
+        (each stage holds its average), or None once the plan has run out."""
         if self._plan_u is None:
-            return 0.0
+            return None
         edges = self._plan_t + self._edges
-        k = int(np.searchsorted(edges, t + 1e-9, side="right") - 1)
-        if not 0 <= k < self.N - 1:
-            return 0.0
-        return float((self._plan_u[k + 1, 1] - self._plan_u[k, 1])
-                     / (0.5 * (self.dts[k] + self.dts[k + 1])))
+        if t >= edges[-1]:
+            return None
+        mids = 0.5 * (edges[:-1] + edges[1:])
+        return float(np.interp(t, mids, self._plan_u[:, 1]))
+
+    def _drive_response(self, w0: float, w_cmd: float, h: float) -> tuple[float, float]:
+        """Spin after ``h`` s under the held command ``w_cmd`` (rad/s) from ``w0`` (rad/s),
+        and its mean over the interval, through the assumed drive (first order with an
+        acceleration limit, exact per sub-step)."""
+        c = self.config
+        tau, a = c.spin_drive_tau_s, c.spin_drive_accel_max
+        n = max(1, math.ceil(h / 0.005 - 1e-9))
+        dt = h / n
+        w, total = w0, 0.0
+        for _ in range(n):
+            err = w_cmd - w
+            if abs(err) > a * tau:  # saturated: constant acceleration (sub-step granularity)
+                w_new = w + math.copysign(a * dt, err)
+                total += 0.5 * (w + w_new) * dt
+            else:
+                e = math.exp(-dt / tau)
+                w_new = w_cmd - err * e
+                total += (w_cmd - err * tau / dt * (1.0 - e)) * dt
+            w = w_new
+        return w, total / h
+
+    def _spin_command(self, w_target: float, w0: float, h: float) -> float:
+        """Command (rad/s) that brings the assumed drive from ``w0`` to ``w_target`` in
+        ``h`` seconds (inverse of its linear response; the drive's acceleration limit
+        clips what that cannot reach)."""
+        e = math.exp(-h / self.config.spin_drive_tau_s)
+        return (w_target - w0 * e) / (1.0 - e)
 
     def _planned_rope_speed(self, t: float) -> tuple[float, float] | None:
         """Rope speed (m/s) and its rate (m/s^2) of the accepted plan at time ``t`` (s)."""
@@ -914,33 +1075,54 @@ class MPCController:
 
     def _inner_loop(self, t: float, x: np.ndarray, u: np.ndarray, wind: np.ndarray,
                     track: bool) -> tuple[float, float, bool]:
-        """The winch loop between solves (see module doc); returns ``(F_rw, w_cyl, acted)``."""
+        """The winch loop between solves (see module doc); returns ``(F_rw, w_cyl, acted)``.
+
+        ``u[1]`` is the spin wanted over the interval; with a modelled spin drive the
+        command inverts the drive from the actual spin, and the winch force is computed at
+        the spin the drive will actually deliver (its mean over the interval).
+        """
         c, lim = self.config, self.limits
         F, w = float(u[0]), float(u[1])
         vrel = math.hypot(wind[0] - x[2], wind[1] - x[3])
         w_om = lim.omega_max * vrel / self.model.params.r_cyl
-        w = float(np.clip(w, -min(w_om, lim.w_cyl_max), min(w_om, lim.w_cyl_max)))
+        w_cap = min(w_om, lim.w_cyl_max)
+        w = float(np.clip(w, -w_cap, w_cap))
+        drive = c.has_spin_drive and self._w_act is not None
+        h = self.dt
+
+        def delivered(w_tgt: float) -> tuple[float, float]:
+            if not drive:
+                return w_tgt, w_tgt
+            cmd = float(np.clip(self._spin_command(w_tgt, self._w_act, h), -lim.w_cyl_max,
+                                lim.w_cyl_max))
+            return cmd, self._drive_response(self._w_act, cmd, h)[1]
+
+        w_cmd, w_eff = delivered(w)
         l_r = math.hypot(x[0], x[1])
         v_r = (x[0] * x[2] + x[1] * x[3]) / l_r
-        F0 = self._winch.force(x, w, wind, 0.0)
+        F0 = self._winch.force(x, w_eff, wind, 0.0)
         m = self._winch.m
         if track:
             plan = self._planned_rope_speed(t)
             if plan is not None:  # follow the plan's rope speed: F = F0 - m a
                 v_p, a_p = plan
                 F = F0 - m * (a_p + c.speed_gain * (v_p - v_r))
-        a_up = c.guard_gain * (lim.v_r_max - c.guard_margin - v_r)
-        a_dn = c.guard_gain * (lim.v_r_min + c.guard_margin - v_r)
+        sigma = self.turbulence_m_s
+        margin = c.guard_margin + c.guard_margin_per_sigma * sigma
+        a_up = c.guard_gain * (lim.v_r_max - margin - v_r)
+        a_dn = c.guard_gain * (lim.v_r_min + margin - v_r)
         F_lo, F_hi = F0 - m * a_up, F0 - m * a_dn
         F_g = min(max(F, F_lo), F_hi)
-        cap = self._winch.force_cap(x, lim.F_r_max, lim.F_rw_max, self.dt)
         acted = F_g != F
+        cap = self._winch.force_cap(x, lim.F_r_max - c.force_margin_per_sigma * sigma,
+                                    lim.F_rw_max, self.dt)
         if F_g > cap:
             F_g = cap
             acted = True
-            if F_lo > cap and w > 0:  # holding the speed needs more than the rope may take
-                w, _ = self._winch.spin_cut(x, w, wind, a_up, cap)
-        return max(F_g, lim.F_rw_min), w, acted
+            if F_lo > cap and w_eff > 0:  # holding the speed needs more than the rope may take
+                w_cut, _ = self._winch.spin_cut(x, w_eff, wind, a_up, cap)
+                w_cmd, _ = delivered(w_cut)
+        return max(F_g, lim.F_rw_min), w_cmd, acted
 
     def step(self, t: float, estimate: Estimate) -> Command:
         """Inputs for the next ``dt_guard`` seconds (N, rad/s).
@@ -953,13 +1135,20 @@ class MPCController:
         x = np.asarray(estimate.x, dtype=float)
         wind = np.asarray(estimate.wind, dtype=float)
         info: dict[str, float] = {}
+        if self.config.has_spin_drive:
+            w_meas = estimate.extra.get("w_cyl") if estimate.extra else None
+            if w_meas is not None and math.isfinite(w_meas):
+                self._w_act = float(w_meas)
         finite = bool(np.all(np.isfinite(x)) and np.all(np.isfinite(wind)))
         sol = None
+        if finite:
+            self._observe_wind(wind)
         if finite and (self._k % self._solve_every == 0 or self._plan_u is None):
             sol = self.solve(t, x, wind)
             info.update({"solve_ms": sol.solve_time_s * 1e3, "qp_iterations": sol.iterations,
                          "slack_max": sol.slack_max, "tau_s": sol.tau,
-                         "qp_accepted": float(sol.action != REJECTED)})
+                         "qp_accepted": float(sol.action != REJECTED),
+                         "econ_weight": self.econ_weight})
             if sol.action == REJECTED:
                 self._shifted_in_row += 1
         elif not finite:
@@ -969,8 +1158,9 @@ class MPCController:
         stale = self._shifted_in_row > self.config.max_shifted_solves
         if u_plan is not None and not stale and (self._shifted_in_row == 0 and finite):
             mode, u = "mpc", np.array(u_plan, dtype=float)
-            if self.config.spin_lead_s > 0:  # lead for the cylinder drive's lag
-                u[1] += self.config.spin_lead_s * self._plan_spin_rate(t)
+            if self.config.has_spin_drive:  # the actual spin follows the plan's ramp
+                w_next = self._plan_spin_at(t + self.dt)
+                u[1] = u[1] if w_next is None else w_next
         elif u_plan is not None and not stale:
             mode, u = "shifted", np.array(u_plan, dtype=float)
             info["fallback_shifted"] = 1.0
@@ -992,5 +1182,10 @@ class MPCController:
             F, w, acted = float(u[0]), float(u[1]), False
         info["guard_active"] = float(acted)
         info["F_plan"] = float(u[0])
+        if self.config.has_spin_drive:
+            if self._w_act is None:  # the drive starts settled at the first command
+                self._w_act = w
+            info["w_cyl_assumed"] = self._w_act
+            self._w_act = self._drive_response(self._w_act, w, self.dt)[0]
         self._u_prev = np.array([F, w])
         return Command(F, w, mode, info)
