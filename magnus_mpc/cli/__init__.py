@@ -21,7 +21,8 @@ EXIT_FAILED = 1
 EXIT_USAGE = 2
 
 #: Sub-command modules, in the order ``--help`` lists them.
-COMMANDS: tuple[str, ...] = ("demo", "simulate", "optimize", "scenarios", "wind", "view")
+COMMANDS: tuple[str, ...] = ("demo", "simulate", "optimize", "scenarios", "wind", "view",
+                             "campaign")
 
 
 class CliError(Exception):

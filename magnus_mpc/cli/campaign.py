@@ -1,0 +1,295 @@
+"""``magnus-mpc campaign``: a grid of closed-loop runs, resumable, on processes or Dask."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+from typing import Any
+
+from magnus_mpc.cli.common import positive_int, write_json_atomic
+
+__all__ = ["PRESETS", "add_parser", "campaign_row_extras", "preset_path"]
+
+
+#: Named grids (``--preset``): shipped grid files ``sim/data/grid_<name>.toml``.
+PRESETS: tuple[str, ...] = ("power-curve", "fault-matrix")
+
+
+def preset_path(name: str) -> Path:
+    """Path of the shipped grid file of preset ``name``."""
+    import sim
+
+    if name not in PRESETS:
+        raise ValueError(f"preset {name!r} is not one of {', '.join(PRESETS)}")
+    return Path(sim.__file__).parent / "data" / f"grid_{name.replace('-', '_')}.toml"
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    """Register ``campaign``."""
+    p = sub.add_parser(
+        "campaign",
+        help="run a grid of closed-loop simulations (resumable; processes or Dask)",
+        description="Expand a grid (controller x estimator x scenario x wind speed x "
+        "turbulence intensity x seed x fault), fly every run not yet in OUT/results.csv "
+        "and write a summary and figures. Re-running the same command resumes. "
+        "Units: s, m/s, W, N.",
+    )
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--grid", metavar="FILE.toml", help="grid file (see sim.campaign)")
+    src.add_argument("--preset", choices=sorted(PRESETS),
+                     help="a named grid: power-curve (4-20 m/s, MPC and baseline, plus the "
+                     "optimal cycles) or fault-matrix (every fault case x {mpc, baseline})")
+    p.add_argument("--out", metavar="DIR", required=True,
+                   help="output folder: spec.json, results.csv, summary.csv, figures")
+    p.add_argument("--workers", type=positive_int, default=None, metavar="N",
+                   help="local worker processes (default: the number of CPUs)")
+    p.add_argument("--scheduler", metavar="ADDRESS", default=None,
+                   help="run on a dask.distributed cluster, e.g. tcp://host:8786")
+    p.add_argument("--rerun", metavar="RUN_ID", default=None,
+                   help="fly one run of the campaign again in this process and print its "
+                   "full summary (compared with its row)")
+    from magnus_mpc.viz.rerun_log import rerun_mode_arg
+
+    p.add_argument("--viz", type=rerun_mode_arg, default="off", metavar="MODE",
+                   help="with --rerun: rerun visualization mode, as simulate's --rerun "
+                   "(off, spawn, save:PATH.rrd, serve[:PORT])")
+    p.add_argument("--no-figures", action="store_true", help="skip the figures")
+    p.add_argument("--json", action="store_true",
+                   help="print exactly one JSON object (the campaign summary) on stdout")
+    p.set_defaults(func=_main)
+
+
+def campaign_row_extras(run: Any, stack: Any) -> dict[str, Any]:
+    """Extra row values from ``magnus_mpc.cli.simulate`` (picklable, top level)."""
+    from magnus_mpc.cli.simulate import run_summary, stack_summary
+
+    s = run_summary(run) | stack_summary(run, stack)
+    out: dict[str, Any] = {k: s[k] for k in ("energy_J", "cycle_time_s", "max_rope_length_m",
+                                             "max_winch_force_N", "qp_solves")
+                           if k in s}
+    rmse = s.get("estimation_rmse") or {}
+    for k, v in rmse.items():
+        out[f"rmse_{k}"] = v
+    ms = s.get("mpc_step_ms") or {}
+    for k, v in ms.items():
+        out[f"mpc_step_ms_{k}"] = v
+    if stack.reference is not None:
+        out.update(_reference_binding(stack.reference))
+    return out
+
+
+def _reference_binding(cycle: Any) -> dict[str, Any]:
+    """How close the reference cycle rides the rope-force and speed-ratio limits."""
+    import numpy as np
+
+    from magnus_mpc.model import Model
+    from magnus_mpc.params import Limits
+
+    lim = Limits()
+    try:
+        x, u = np.asarray(cycle.x), np.asarray(cycle.u)
+        wind = np.asarray(cycle.wind.velocity(x[:, 1]), float)
+        y = Model(cycle.params).outputs(x, u, wind)
+        return {"ref_max_F_r_abm_N": float(np.max(y["F_r_abm"])),
+                "ref_max_omega": float(np.max(y["Omega"])),
+                "ref_max_spin_rad_s": float(np.max(np.abs(u[:, 1]))),
+                "ref_F_r_fraction": float(np.max(y["F_r_abm"]) / lim.F_r_max),
+                "ref_omega_fraction": float(np.max(y["Omega"]) / lim.omega_max)}
+    except Exception:  # an unusual cycle layout: no binding figures, the run still counts
+        return {}
+
+
+def _progress(msg: str) -> None:
+    print(f"  {msg}", file=sys.stderr, flush=True)
+
+
+def _load_spec(args: argparse.Namespace) -> Any:
+    from sim.campaign import CampaignSpec
+
+    if args.grid is not None:
+        path = Path(args.grid)
+        if not path.is_file():
+            raise ValueError(f"--grid: no such file {args.grid!r}")
+        try:
+            return CampaignSpec.from_toml(path)
+        except TypeError as exc:
+            raise ValueError(f"{args.grid}: {exc}") from None
+    return CampaignSpec.from_toml(preset_path(args.preset))
+
+
+def _optimal_cycles(speeds: list[float]) -> dict[float, dict[str, float]]:
+    """Optimal 4-3 cycle Pavg at the true limits per wind speed (W); failures left out."""
+    from magnus_mpc.cycle import formulation, optimize
+    from magnus_mpc.site import WindProfile
+
+    out: dict[float, dict[str, float]] = {}
+    for v in speeds:
+        try:
+            c = optimize(formulation(4, 3, wind=WindProfile(speed_m_s=v)))
+        except Exception as exc:  # a failed optimization is reported, not fatal
+            _progress(f"optimal cycle at {v:g} m/s failed: {exc}")
+            continue
+        out[v] = {"optimal_average_power_W": float(c.average_power_W),
+                  **_reference_binding(c)}
+    return out
+
+
+def _main(args: argparse.Namespace) -> int:
+    from magnus_mpc.cli import CliError
+    from magnus_mpc.cli.simulate import _clean
+    from magnus_mpc.cli.stack import build_stack
+    from sim import campaign as cp
+
+    spec = _load_spec(args)
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise ValueError(f"--out {args.out!r} exists and is not a folder")
+    if args.rerun is not None:
+        return _rerun(args, spec, out)
+    if args.viz != "off":
+        raise ValueError("--viz needs --rerun RUN_ID")
+    import os
+
+    workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
+    prog = None if args.json else _progress
+    if prog:
+        prog(f"campaign {spec.name}: {spec.n_runs} runs -> {out}")
+    res = cp.run_campaign(spec, out, build_stack, workers=workers, scheduler=args.scheduler,
+                          row_extras=campaign_row_extras, progress=_progress)
+    summ = cp.summarize(res.rows)
+    cp.write_summary(out / cp.SUMMARY_FILE, res.rows)
+    figures: list[str] = []
+    optimal: dict[float, dict[str, float]] = {}
+    if args.preset == "power-curve" or spec.name == "power-curve":
+        optimal = _optimal_cycles(sorted(set(spec.wind_speeds_m_s or ())))
+        write_json_atomic(out / "optimal_cycles.json",
+                          _clean({f"{k:g}": v for k, v in optimal.items()}))
+        _write_power_curve(out, res.rows, optimal)
+        figures.append(str(out / "power_curve.csv"))
+    if not args.no_figures:
+        f = cp.plot_power_vs_wind(res.rows, out / "power_vs_wind.png",
+                                  {k: v["optimal_average_power_W"] for k, v in optimal.items()})
+        if f is not None:
+            figures.append(str(f))
+    errors = sum(r["status"] == "error" for r in res.rows)
+    summary = {"name": res.spec.name, "entropy": res.spec.entropy, "runs": spec.n_runs,
+               "finished": len(res.rows), "ran": res.ran, "skipped": res.skipped,
+               "errors": errors,
+               "terminated": sum(r["status"] == "terminated" for r in res.rows),
+               "hard_violation_runs": sum(bool(r["hard_violations"]) and
+                                          isinstance(r["hard_violations"], str)
+                                          for r in res.rows),
+               "wall_s": res.wall_s,
+               "runs_per_min": 60.0 * res.ran / res.wall_s if res.wall_s > 0 else None,
+               "results": str(out / cp.RESULTS_FILE), "summary": str(out / cp.SUMMARY_FILE),
+               "figures": figures, "groups": summ}
+    write_json_atomic(out / "campaign.json", _clean(summary))
+    if args.json:
+        json.dump(_clean(summary), sys.stdout, default=str)
+        sys.stdout.write("\n")
+    else:
+        print(f"campaign {res.spec.name}: {len(res.rows)}/{spec.n_runs} runs finished "
+              f"({res.ran} now, {res.skipped} before), {errors} errors, "
+              f"{summary['hard_violation_runs']} with a hard-limit violation, "
+              f"{res.wall_s:.1f} s")
+        for s in summ:
+            p = s["power_mean_W"]
+            print(f"  {s['controller']:>15} + {s['estimator']:<5} {s['scenario']:<14} "
+                  f"v={_g(s['wind_speed_m_s'])} ti={_g(s['turbulence_intensity'])} "
+                  f"{s['fault']:<18} n={s['runs']} P={_g(p / 1e3)} kW "
+                  f"(sd {_g(s['power_std_W'] / 1e3)}) errors={s['errors']} "
+                  f"hard={s['hard_violation_runs']} recover={_g(s['recover_s_max'])} s")
+        for f in figures:
+            print(f"  written: {f}")
+    if errors:
+        raise CliError(f"{errors} run(s) raised an exception (see the error column of "
+                       f"{out / cp.RESULTS_FILE})")
+    return 0
+
+
+def _rerun(args: argparse.Namespace, spec: Any, out: Path) -> int:
+    """Fly one run again in this process; print its full summary and its stored row."""
+    from dataclasses import replace
+
+    from magnus_mpc.cli.simulate import _clean, _json_default, run_summary, stack_summary
+    from magnus_mpc.cli.stack import build_stack
+    from magnus_mpc.viz.rerun_log import rerun_logger_from_arg
+    from sim import campaign as cp
+    from sim.closed_loop import run as fly
+
+    sp = out / cp.SPEC_FILE
+    if spec.entropy is None:
+        if not sp.exists():
+            raise ValueError(f"--rerun: {sp} does not exist (the grid has no entropy and the "
+                             "campaign has not been run in this folder)")
+        spec = replace(spec, entropy=json.loads(sp.read_text()).get("entropy"))
+    runs = {r.run_id: r for r in spec.runs()}
+    rs = runs.get(args.rerun)
+    if rs is None:
+        raise ValueError(f"--rerun: no run {args.rerun!r} in this grid ({len(runs)} runs, "
+                         f"ids like {next(iter(runs))!r})")
+    stored = {r["run_id"]: r for r in cp.load_results(out)}.get(rs.run_id)
+    sc = cp.scenario_for(rs)
+    stack = build_stack(rs.controller, rs.estimator, sc,
+                        progress=None if args.json else _progress)
+    logger = rerun_logger_from_arg(args.viz)
+    r = fly(stack.controller, scenario=sc, estimator=stack.estimator, seed=rs.seed,
+            x0=stack.x0, logger=logger,
+            meta={"controller": rs.controller, "estimator": rs.estimator, "run_id": rs.run_id})
+    s = _clean(run_summary(r) | stack_summary(r, stack))
+    s["coordinates"] = rs.coordinates()
+    if stored is not None:
+        p0 = stored["average_power_W"]
+        p1 = r.metrics.average_power_W
+        same = (math.isnan(p0) and math.isnan(p1)) if isinstance(p0, float) and \
+            math.isnan(p0) else p0 == p1
+        s["stored_average_power_W"] = None if isinstance(p0, float) and math.isnan(p0) else p0
+        s["reproduces_stored_row"] = bool(same)
+    if args.json:
+        json.dump(s, sys.stdout, allow_nan=False, default=_json_default)
+        sys.stdout.write("\n")
+    else:
+        from magnus_mpc.cli.simulate import summary_table
+
+        print(f"rerun {rs.run_id}: {rs.controller} + {rs.estimator}, {rs.scenario}, "
+              f"fault {rs.fault}, seed #{rs.seed_index} ({rs.seed})")
+        print(summary_table(s))
+        if "reproduces_stored_row" in s:
+            print(f"  reproduces the stored row: {s['reproduces_stored_row']}")
+    if logger is not None:
+        logger.keep_alive()
+    return 1 if r.terminated_early else 0
+
+
+def _g(v: Any) -> str:
+    return "-" if not isinstance(v, (int, float)) or not math.isfinite(v) else f"{v:.3g}"
+
+
+def _write_power_curve(out: Path, rows: list[dict[str, Any]],
+                       optimal: dict[float, dict[str, float]]) -> None:
+    """power_curve.csv: per wind speed, optimal / reference / closed-loop Pavg and binding."""
+    from sim import campaign as cp
+
+    table: dict[float, dict[str, Any]] = {}
+    for r in rows:
+        v = r["wind_speed_m_s"]
+        if not isinstance(v, float) or not math.isfinite(v):
+            continue
+        d = table.setdefault(v, {"wind_speed_m_s": v})
+        d[f"{r['controller']}_average_power_W"] = r["average_power_W"]
+        d[f"{r['controller']}_hard_violations"] = r["hard_violations"]
+        if r["controller"] == "mpc":
+            for k in ("reference_average_power_W", "x_ref_F_r_fraction",
+                      "x_ref_omega_fraction", "x_ref_max_spin_rad_s"):
+                if k in r:
+                    d[k.removeprefix("x_")] = r[k]
+    for v, o in optimal.items():
+        d = table.setdefault(v, {"wind_speed_m_s": v})
+        d["optimal_average_power_W"] = o["optimal_average_power_W"]
+        for k in ("ref_F_r_fraction", "ref_omega_fraction", "ref_max_spin_rad_s"):
+            if k in o:
+                d[f"optimal_{k.removeprefix('ref_')}"] = o[k]
+    cp._write_table(out / "power_curve.csv", [table[v] for v in sorted(table)])

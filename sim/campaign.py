@@ -1,0 +1,812 @@
+"""Campaigns: grids and Monte-Carlo sets of independent closed-loop runs.
+
+A ``CampaignSpec`` is frozen data: controllers x estimators x scenarios x mean
+wind speeds x turbulence intensities x seeds x faults, each run ``duration_s``
+long. ``CampaignSpec.runs()`` expands it into ``RunSpec`` rows with a stable
+``run_id``. Seeds come from ``numpy.random.SeedSequence(entropy).spawn(n_seeds)``:
+seed index ``j`` uses child ``j`` (spawn key ``(j,)``) for every controller, wind
+speed and fault, so runs that differ only in the controller fly the same
+turbulence realization (common random numbers). The entropy and each run's spawn
+key are recorded in its row.
+
+``run_campaign`` executes the missing runs on a local process pool (default) or a
+Dask cluster (``scheduler=ADDRESS``) and rewrites the table ``results.csv`` in the
+output folder atomically (temporary file, then rename) after every finished run,
+so an interrupted campaign loses at most the runs in flight; running it again
+skips the finished ones. ``summarize`` groups the rows over seeds and
+``plot_power_vs_wind`` draws power versus mean wind speed per controller.
+
+``sim`` does not import the CLI layer: the caller gives a ``stack_factory``
+(a picklable, top-level callable ``(controller, estimator, scenario) -> Stack``
+with ``controller``, ``estimator``, ``x0`` and ``reference``), and optionally a
+``row_extras`` callable ``(run, stack) -> dict`` whose flat values join the row.
+
+Grid TOML (every key optional except ``controllers``; unknown keys are an error)::
+
+    name = "power-curve"
+    entropy = 20261212                 # default: drawn once and recorded in spec.json
+    controllers = ["mpc", "baseline"]
+    estimators = ["truth"]             # default ["truth"]
+    scenarios = ["calm"]               # built-in names or TOML paths; default ["calm"]
+    wind_speeds_m_s = [4.0, 8.0]       # mean speed of the profile; default: the scenario's
+    turbulence_intensities = [0.1]     # default: the scenario's
+    seeds = 3                          # number of seeds (>= 1), default 1
+    faults = ["none", "load_cell.bias"]  # names of FAULT_CASES, default ["none"]
+    duration_s = 600.0                 # simulated time of each run, s
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import io
+import json
+import math
+import os
+import tempfile
+import time
+import traceback
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import asdict, dataclass, fields, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from magnus_mpc.params import Limits, check_range, load_toml_section
+from sim.faults import Fault
+from sim.scenarios import Scenario, load_scenario
+from sim.wind import WindEvent
+
+__all__ = ["FAULT_CASES", "HARD_LIMIT_TOLERANCES", "RESULT_COLUMNS", "CampaignResult",
+           "CampaignSpec", "RunSpec", "execute_run", "fault_case", "load_results",
+           "plot_power_vs_wind", "run_campaign", "summarize"]
+
+RESULTS_FILE = "results.csv"
+SPEC_FILE = "spec.json"
+SUMMARY_FILE = "summary.csv"
+
+#: Fault cases of the grid's ``faults`` axis: name -> one-line description. Onsets are at
+#: 40 % of the run (``fault_case`` builds them for a run length).
+FAULT_CASES: dict[str, str] = {
+    "none": "no fault",
+    "gnss.dropout": "GNSS position and velocity give no sample for 10 s",
+    "anemometer.stuck": "the anemometer repeats its last value for 30 s",
+    "load_cell.bias": "load cell reads 2000 N high for 30 s",
+    "winch_speed.drift": "encoder speed drifts by 0.01 m/s per s for 30 s",
+    "tachometer.noise": "tachometer noise x20 for 30 s",
+    "winch.force_cap": "winch delivers at most 20 kN for 20 s",
+    "spin_drive.failure": "spin drive dead (factor 0) for 10 s",
+    "rope.snag": "a 5 kN force step pulls the ABM along the rope for 5 s",
+    "eog50": "IEC extreme operating gust, class I (V_ref 50 m/s: V_e1 = 0.8 x 1.4 V_ref), "
+             "amplitude from the turbulence's sigma, 10.5 s",
+    "overspeed": "wind beyond the operating envelope: +12 m/s ramp over 20 s, kept",
+}
+
+#: Hard limits the fault matrix checks and the excess it tolerates (SI units of the limit).
+HARD_LIMIT_TOLERANCES: dict[str, float] = {
+    "altitude_min": 0.0,            # m: the ground
+    "rope_force_abm_max": 1000.0,   # N: 2 % of the 50 kN rope strength
+    "rope_length_max": 1.0,         # m
+    "rope_speed_min": 0.1,          # m/s at the drum
+    "rope_speed_max": 0.1,          # m/s at the drum
+}
+
+
+def fault_case(name: str, duration_s: float) -> tuple[tuple[Fault, ...], tuple[WindEvent, ...],
+                                                      float, float]:
+    """Faults and wind events of the case ``name`` for a run of ``duration_s`` s.
+
+    Returns ``(faults, wind_events, onset_s, end_s)`` (times in s; ``end_s`` is when the
+    disturbance stops, the start of the recovery clock).
+    """
+    if name not in FAULT_CASES:
+        raise ValueError(f"fault {name!r} is not one of {', '.join(FAULT_CASES)}")
+    t0 = round(0.4 * duration_s, 1)
+    if name == "none":
+        return (), (), math.nan, math.nan
+    spans = {"gnss.dropout": 10.0, "winch.force_cap": 20.0, "spin_drive.failure": 10.0,
+             "rope.snag": 5.0, "eog50": 10.5, "overspeed": 20.0}
+    t1 = t0 + spans.get(name, 30.0)
+    if t1 > duration_s:
+        raise ValueError(f"fault {name!r} needs a run longer than {t1:g} s "
+                         f"(duration_s = {duration_s:g} s)")
+    one = {
+        "anemometer.stuck": Fault("anemometer", "stuck", t0, t1),
+        "load_cell.bias": Fault("load_cell", "bias", t0, t1, 2000.0),
+        "winch_speed.drift": Fault("winch_speed", "drift", t0, t1, 0.01),
+        "tachometer.noise": Fault("tachometer", "noise", t0, t1, 20.0),
+        "winch.force_cap": Fault("winch", "force_cap", t0, t1, 20_000.0),
+        "spin_drive.failure": Fault("spin_drive", "failure", t0, t1, 0.0),
+        "rope.snag": Fault("rope", "snag", t0, t1, 5000.0),
+    }
+    if name in one:
+        return (one[name],), (), t0, t1
+    if name == "gnss.dropout":
+        return (Fault("gnss_pos", "dropout", t0, t1), Fault("gnss_vel", "dropout", t0, t1)), \
+            (), t0, t1
+    if name == "eog50":
+        return (), (WindEvent("eog", t0, 10.5, v_ref_m_s=50.0),), t0, t1
+    return (), (WindEvent("ramp", t0, 20.0, 12.0),), t0, duration_s  # overspeed: kept
+
+
+def _float_list(where: str, v: Any) -> tuple[float, ...]:
+    if not isinstance(v, (list, tuple)) or not v:
+        raise ValueError(f"CampaignSpec.{where} must be a non-empty list of numbers, got {v!r}")
+    out = []
+    for x in v:
+        if isinstance(x, bool) or not isinstance(x, (int, float)):
+            raise ValueError(f"CampaignSpec.{where}: {x!r} is not a number")
+        out.append(float(x))
+    return tuple(out)
+
+
+def _str_list(where: str, v: Any) -> tuple[str, ...]:
+    if not isinstance(v, (list, tuple)) or not v or \
+            not all(isinstance(x, str) and x for x in v):
+        raise ValueError(f"CampaignSpec.{where} must be a non-empty list of names, got {v!r}")
+    if len(set(v)) != len(v):
+        raise ValueError(f"CampaignSpec.{where} lists a name twice: {list(v)!r}")
+    return tuple(v)
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One run of a campaign (its grid coordinates and seed).
+
+    ``wind_speed_m_s`` / ``turbulence_intensity`` are NaN when the scenario's own
+    value is kept. ``seed`` (an integer drawn from the spawned ``SeedSequence``) seeds
+    the scenario's random processes.
+    """
+
+    run_id: str
+    index: int
+    controller: str
+    estimator: str
+    scenario: str
+    wind_speed_m_s: float
+    turbulence_intensity: float
+    seed_index: int
+    fault: str
+    duration_s: float
+    entropy: int
+    spawn_key: tuple[int, ...]
+    seed: int
+
+    def coordinates(self) -> dict[str, Any]:
+        """The row's identifying fields (JSON-ready)."""
+        d = asdict(self)
+        d["spawn_key"] = json.dumps(list(self.spawn_key))
+        return d
+
+
+@dataclass(frozen=True)
+class CampaignSpec:
+    """A grid of closed-loop runs (see the module docstring for the TOML layout).
+
+    Attributes
+    ----------
+    controllers, estimators : tuple of str
+        Names the ``stack_factory`` understands.
+    scenarios : tuple of str
+        Built-in scenario names or scenario TOML paths.
+    wind_speeds_m_s : tuple of float or None
+        Mean wind speeds of the profile, m/s, in (0, 60]; ``None`` = the scenario's.
+    turbulence_intensities : tuple of float or None
+        Turbulence intensities in [0, 1]; ``None`` = the scenario's.
+    seeds : int
+        Number of seeds (>= 1).
+    faults : tuple of str
+        Names of ``FAULT_CASES``.
+    duration_s : float
+        Simulated time of each run, s (> 0).
+    entropy : int or None
+        Entropy of the root ``SeedSequence`` (``None``: drawn when the campaign starts).
+    name : str
+        Label.
+    """
+
+    controllers: tuple[str, ...]
+    estimators: tuple[str, ...] = ("truth",)
+    scenarios: tuple[str, ...] = ("calm",)
+    wind_speeds_m_s: tuple[float, ...] | None = None
+    turbulence_intensities: tuple[float, ...] | None = None
+    seeds: int = 1
+    faults: tuple[str, ...] = ("none",)
+    duration_s: float = 600.0
+    entropy: int | None = None
+    name: str = "campaign"
+
+    def __post_init__(self) -> None:
+        for k in ("controllers", "estimators", "scenarios", "faults"):
+            object.__setattr__(self, k, _str_list(k, getattr(self, k)))
+        for k, lo, hi, lo_open in (("wind_speeds_m_s", 0.0, 60.0, True),
+                                   ("turbulence_intensities", 0.0, 1.0, False)):
+            v = getattr(self, k)
+            if v is not None:
+                vals = _float_list(k, v)
+                for x in vals:
+                    check_range("CampaignSpec", k, x, lo, hi, lo_open=lo_open)
+                object.__setattr__(self, k, vals)
+        if isinstance(self.seeds, bool) or not isinstance(self.seeds, int) or \
+                not 1 <= self.seeds <= 100_000:
+            raise ValueError(f"CampaignSpec.seeds must be a whole number in [1, 100000], got "
+                             f"{self.seeds!r}")
+        check_range("CampaignSpec", "duration_s", self.duration_s, 0.0, 1e6, lo_open=True)
+        if self.entropy is not None and (isinstance(self.entropy, bool) or
+                                         not isinstance(self.entropy, int) or self.entropy < 0):
+            raise ValueError(f"CampaignSpec.entropy must be a whole number >= 0, got "
+                             f"{self.entropy!r}")
+        if not isinstance(self.name, str) or not self.name:
+            raise ValueError(f"CampaignSpec.name must be a non-empty string, got {self.name!r}")
+        for f in self.faults:
+            fault_case(f, self.duration_s)  # unknown name or too short a run -> ValueError
+
+    # ----- TOML ------------------------------------------------------------------------------
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> CampaignSpec:
+        """Build from a TOML-shaped mapping; an unknown key is an error naming it."""
+        allowed = {f.name for f in fields(cls)}
+        bad = sorted(set(data) - allowed)
+        if bad:
+            raise ValueError(f"grid: unknown key(s) {', '.join(bad)}; allowed keys: "
+                             f"{', '.join(sorted(allowed))}")
+        if "controllers" not in data:
+            raise ValueError("grid: missing key controllers")
+        return cls(**data)
+
+    @classmethod
+    def from_toml(cls, source: str | Path) -> CampaignSpec:
+        """Load a grid TOML file (path) or TOML text."""
+        return cls.from_dict(load_toml_section(source))
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON/TOML-ready mapping that ``from_dict`` reads back to an equal spec."""
+        d = asdict(self)
+        return {k: list(v) if isinstance(v, tuple) else v for k, v in d.items()
+                if v is not None}
+
+    def with_entropy(self) -> CampaignSpec:
+        """This spec with ``entropy`` fixed (drawn from the OS if it is ``None``)."""
+        if self.entropy is not None:
+            return self
+        return replace(self, entropy=int(np.random.SeedSequence().entropy))
+
+    # ----- expansion -------------------------------------------------------------------------
+    @property
+    def n_runs(self) -> int:
+        """Number of runs of the grid."""
+        return (len(self.controllers) * len(self.estimators) * len(self.scenarios)
+                * len(self.wind_speeds_m_s or (0,)) * len(self.turbulence_intensities or (0,))
+                * self.seeds * len(self.faults))
+
+    def runs(self) -> list[RunSpec]:
+        """Every run of the grid, in a fixed order (needs ``entropy``; see ``with_entropy``)."""
+        if self.entropy is None:
+            raise ValueError("CampaignSpec.runs needs an entropy (use with_entropy())")
+        children = np.random.SeedSequence(self.entropy).spawn(self.seeds)
+        seeds = [(tuple(int(k) for k in c.spawn_key), int(c.generate_state(1, np.uint64)[0]))
+                 for c in children]
+        nan = math.nan
+        out: list[RunSpec] = []
+        for sc in self.scenarios:
+            for v in self.wind_speeds_m_s or (nan,):
+                for ti in self.turbulence_intensities or (nan,):
+                    for fault in self.faults:
+                        for j, (key, seed) in enumerate(seeds):
+                            for est in self.estimators:
+                                for ctrl in self.controllers:
+                                    coords = (ctrl, est, sc, v, ti, j, fault,
+                                              self.duration_s, self.entropy)
+                                    h = hashlib.sha256(repr(coords).encode()).hexdigest()[:10]
+                                    out.append(RunSpec(f"r{len(out):05d}-{h}", len(out), ctrl,
+                                                       est, sc, v, ti, j, fault,
+                                                       self.duration_s, self.entropy, key,
+                                                       seed))
+        return out
+
+
+def scenario_for(rs: RunSpec) -> Scenario:
+    """The scenario of one run: base scenario with the grid's wind, turbulence and fault."""
+    sc = load_scenario(rs.scenario)
+    wind = sc.wind
+    if math.isfinite(rs.wind_speed_m_s):
+        wind = replace(wind, profile=replace(wind.profile, speed_m_s=rs.wind_speed_m_s))
+    if math.isfinite(rs.turbulence_intensity):
+        wind = replace(wind, turbulence=replace(wind.turbulence,
+                                                intensity=rs.turbulence_intensity))
+    faults, events, _, _ = fault_case(rs.fault, rs.duration_s)
+    # scenario events and faults beyond the run are dropped with the shorter duration
+    keep_ev = tuple(e for e in wind.events if e.t_end_s <= rs.duration_s)
+    keep_f = tuple(f for f in sc.faults if f.start_s < rs.duration_s)
+    wind = replace(wind, events=keep_ev + events)
+    return sc.with_(wind=wind, faults=keep_f + faults, duration_s=rs.duration_s,
+                    name=f"{sc.name}")
+
+
+#: Columns of ``results.csv`` after the run coordinates.
+RESULT_COLUMNS: tuple[str, ...] = (
+    "status", "error", "average_power_W", "reference_average_power_W", "power_ratio",
+    "cycles", "terminated_early", "events", "hard_violations", "recover_s",
+    *(f"{k}_{w}" for k in ("altitude_min", "rope_speed_min", "rope_speed_max",
+                           "rope_force_abm_max", "winch_force_min", "omega_max",
+                           "rope_length_max") for w in ("s", "excess")),
+    "min_altitude_m", "max_rope_force_N", "max_omega", "fallbacks_shifted",
+    "fallbacks_baseline", "estimator_resets", "controller_step_ms_median",
+    "controller_step_ms_p99", "build_s", "sim_wall_s", "realtime_factor", "worker",
+)
+
+
+def _hard_violations(viol: dict[str, Any]) -> list[str]:
+    return [k for k, tol in HARD_LIMIT_TOLERANCES.items()
+            if k in viol and viol[k].worst_excess > tol]
+
+
+#: Recovery band: a faulted run has recovered once its rope length and rope speed stay
+#: within these distances of its no-fault twin (same seed, same wind realization).
+RECOVERY_BAND: dict[str, float] = {"l_r": 2.0, "v_r": 0.5}  # m, m/s
+TRACE_DT_S = 0.5
+
+
+def recovery_time(trace: dict[str, np.ndarray], twin: dict[str, np.ndarray],
+                  end_s: float) -> float:
+    """Time from ``end_s`` (s) until the run stays inside ``RECOVERY_BAND`` of its twin, s.
+
+    ``trace`` and ``twin`` hold ``t`` (s), ``l_r`` (m), ``v_r`` (m/s) on the same clock.
+    NaN when the run never settles back inside the band before its end (or ends early).
+    """
+    if not math.isfinite(end_s) or len(trace["t"]) < len(twin["t"]) or len(twin["t"]) < 2:
+        return math.nan
+    n = len(twin["t"])
+    t = np.asarray(twin["t"])
+    out = np.zeros(n, dtype=bool)
+    for k, tol in RECOVERY_BAND.items():
+        out |= np.abs(np.asarray(trace[k][:n]) - np.asarray(twin[k])) > tol
+    after = np.nonzero(t >= end_s)[0]
+    if after.size == 0:
+        return math.nan
+    bad = after[out[after]]
+    if bad.size == 0:
+        return 0.0
+    if bad[-1] + 1 >= n:
+        return math.nan  # still outside the band at the end of the run
+    return float(t[bad[-1] + 1] - end_s)
+
+
+def _trace(r: Any) -> dict[str, list[float]]:
+    step = max(1, round(TRACE_DT_S / float(r.t[1] - r.t[0]))) if len(r.t) > 1 else 1
+    return {"t": r.t[::step].tolist(), "l_r": r.outputs["l_r"][::step].tolist(),
+            "v_r": r.outputs["v_r"][::step].tolist()}
+
+
+def execute_run(rs: RunSpec, stack_factory: Callable[..., Any],
+                row_extras: Callable[[Any, Any], dict[str, Any]] | None = None,
+                return_run: bool = False) -> dict[str, Any] | tuple[dict[str, Any], Any]:
+    """Fly one run and return its table row; an exception becomes ``status = "error"``.
+
+    ``return_run=True`` also returns the ``Run`` (for ``--rerun``; not through a pool).
+    """
+    from sim.closed_loop import run as fly
+
+    row: dict[str, Any] = rs.coordinates()
+    row.update({k: "" for k in RESULT_COLUMNS})
+    row["worker"] = f"{os.uname().nodename}:{os.getpid()}"
+    r = None
+    tic = time.perf_counter()
+    try:
+        sc = scenario_for(rs)
+        stack = stack_factory(rs.controller, rs.estimator, sc)
+        row["build_s"] = time.perf_counter() - tic
+        r = fly(stack.controller, scenario=sc, estimator=stack.estimator, seed=rs.seed,
+                x0=stack.x0, meta={"controller": rs.controller, "estimator": rs.estimator,
+                                   "run_id": rs.run_id})
+        m = r.metrics
+        row["status"] = "terminated" if r.terminated_early else "ok"
+        row["average_power_W"] = m.average_power_W
+        ref = getattr(stack.reference, "average_power_W", None)
+        if ref is not None:
+            row["reference_average_power_W"] = float(ref)
+            row["power_ratio"] = m.average_power_W / float(ref)
+        row["cycles"] = m.cycles
+        row["terminated_early"] = r.terminated_early
+        row["events"] = ";".join(f"{e.t:.2f}:{e.kind}" for e in r.events)
+        hard = _hard_violations(m.violations)
+        row["hard_violations"] = ";".join(hard)
+        for k, v in m.violations.items():
+            if f"{k}_s" in row:
+                row[f"{k}_s"], row[f"{k}_excess"] = v.seconds_beyond, v.worst_excess
+        row["min_altitude_m"] = m.min_altitude_m
+        row["max_rope_force_N"] = m.max_rope_force_N
+        row["max_omega"] = m.max_omega
+        row["_trace"] = _trace(r)
+        counts = getattr(stack.controller, "counts", None)
+        if isinstance(counts, dict):
+            row["fallbacks_shifted"] = counts.get("shifted", "")
+            row["fallbacks_baseline"] = counts.get("baseline", "")
+        est_counts = getattr(stack.estimator, "counts", None)
+        if isinstance(est_counts, dict):
+            row["estimator_resets"] = sum(int(c.get("reset", 0)) for c in est_counts.values()
+                                          if isinstance(c, dict))
+        step_ms = np.asarray(r.control["step_s"]) * 1e3
+        row["controller_step_ms_median"] = float(np.median(step_ms))
+        row["controller_step_ms_p99"] = float(np.percentile(step_ms, 99))
+        row["sim_wall_s"] = r.wall_time_s
+        row["realtime_factor"] = r.realtime_factor
+        if row_extras is not None:
+            for k, v in row_extras(r, stack).items():
+                if isinstance(v, (str, int, float, bool)) or v is None:
+                    row[f"x_{k}"] = v
+    except Exception as exc:  # a crash of the stack is a result, not the campaign's end
+        row["status"] = "error"
+        tb = traceback.extract_tb(exc.__traceback__)
+        where = f" at {Path(tb[-1].filename).name}:{tb[-1].lineno}" if tb else ""
+        row["error"] = f"{type(exc).__name__}: {exc}{where}".replace("\n", " ")[:500]
+    if not row["build_s"]:
+        row["build_s"] = time.perf_counter() - tic
+    return (row, r) if return_run else row
+
+
+# ----- the table ---------------------------------------------------------------------------
+def _cell(v: Any) -> str:
+    if isinstance(v, float):
+        return "" if math.isnan(v) else repr(v)
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    return "" if v is None else str(v)
+
+
+def _write_table(path: Path, rows: Sequence[dict[str, Any]]) -> None:
+    cols: list[str] = []
+    for r in rows:
+        cols.extend(k for k in r if k not in cols)
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=cols, lineterminator="\n")
+    w.writeheader()
+    for r in rows:
+        w.writerow({k: _cell(r.get(k, "")) for k in cols})
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as fh:
+            fh.write(buf.getvalue())
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _parse(v: str) -> Any:
+    if v == "":
+        return math.nan
+    if v in ("true", "false"):
+        return v == "true"
+    try:
+        return int(v)
+    except ValueError:
+        pass
+    try:
+        return float(v)
+    except ValueError:
+        return v
+
+
+def load_results(path: str | Path) -> list[dict[str, Any]]:
+    """Rows of a ``results.csv`` (numbers parsed, empty cells NaN); [] if it does not exist."""
+    p = Path(path)
+    if p.is_dir():
+        p = p / RESULTS_FILE
+    if not p.exists():
+        return []
+    with p.open(newline="") as fh:
+        return [{k: (v if k in ("run_id", "error", "events", "hard_violations", "spawn_key",
+                                "worker", "status", "controller", "estimator", "scenario",
+                                "fault") else _parse(v)) for k, v in r.items()}
+                for r in csv.DictReader(fh)]
+
+
+@dataclass(frozen=True)
+class CampaignResult:
+    """What ``run_campaign`` did.
+
+    Attributes
+    ----------
+    spec : CampaignSpec
+        The spec with its entropy fixed.
+    rows : list of dict
+        Every finished row (this call's and earlier ones'), in run order.
+    ran : int
+        Runs executed by this call.
+    skipped : int
+        Runs already in the table.
+    wall_s : float
+        Wall time of this call, s.
+    """
+
+    spec: CampaignSpec
+    rows: list[dict[str, Any]]
+    ran: int
+    skipped: int
+    wall_s: float
+
+
+def _prepare(spec: CampaignSpec, out: Path) -> CampaignSpec:
+    out.mkdir(parents=True, exist_ok=True)
+    sp = out / SPEC_FILE
+    if sp.exists():
+        old = CampaignSpec.from_dict(json.loads(sp.read_text()))
+        if spec.entropy is None:
+            spec = replace(spec, entropy=old.entropy)
+        if old != spec:
+            raise ValueError(f"{out} holds a different campaign ({sp}); use another --out "
+                             "or the same grid")
+        return spec
+    spec = spec.with_entropy()
+    fd, tmp = tempfile.mkstemp(dir=out, prefix=f".{SPEC_FILE}.", suffix=".tmp")
+    with os.fdopen(fd, "w") as fh:
+        fh.write(json.dumps(spec.to_dict(), indent=2) + "\n")
+    os.replace(tmp, sp)
+    return spec
+
+
+def run_campaign(
+    spec: CampaignSpec,
+    out: str | Path,
+    stack_factory: Callable[..., Any],
+    *,
+    workers: int = 1,
+    scheduler: str | Any | None = None,
+    row_extras: Callable[[Any, Any], dict[str, Any]] | None = None,
+    progress: Callable[[str], None] | None = None,
+    only: Iterable[str] | None = None,
+) -> CampaignResult:
+    """Execute the runs of ``spec`` missing from ``out/results.csv``.
+
+    Parameters
+    ----------
+    out
+        Output folder (created): ``spec.json`` (with the entropy), ``results.csv``.
+    stack_factory
+        Picklable top-level ``(controller, estimator, scenario) -> Stack``.
+    workers
+        Local worker processes (>= 1; 1 runs in this process). Ignored with ``scheduler``.
+    scheduler
+        A dask.distributed scheduler address (or a ``Client``) to run on instead.
+    row_extras
+        Optional picklable ``(run, stack) -> dict`` of extra flat row values.
+    progress
+        Receives one line per finished run.
+    only
+        Restrict to these run ids.
+    """
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
+        raise ValueError(f"workers must be a whole number >= 1, got {workers!r}")
+    out = Path(out)
+    spec = _prepare(spec, out)
+    table = out / RESULTS_FILE
+    all_runs = spec.runs()
+    known = {r.run_id for r in all_runs}
+    done = {r["run_id"]: r for r in load_results(table) if r["run_id"] in known}
+    todo = [r for r in all_runs if r.run_id not in done]
+    if only is not None:
+        want = set(only)
+        todo = [r for r in todo if r.run_id in want]
+    order = {r.run_id: r.index for r in all_runs}
+    rows = dict(done)
+    tic = time.perf_counter()
+    n0 = len(done)
+
+    traces = out / "traces"
+    traces.mkdir(exist_ok=True)
+
+    def finish(row: dict[str, Any]) -> None:
+        tr = row.pop("_trace", None)
+        if tr is not None:
+            _save_trace(traces / f"{row['run_id']}.npz", tr)
+        rows[row["run_id"]] = row
+        _write_table(table, sorted(rows.values(), key=lambda r: order[r["run_id"]]))
+        if progress is not None:
+            p = row["average_power_W"]
+            ptxt = f"{p / 1e3:.2f} kW" if isinstance(p, float) and math.isfinite(p) else "n/a"
+            progress(f"[{len(rows)}/{len(all_runs)}] {row['run_id']} {row['controller']}+"
+                     f"{row['estimator']} {row['scenario']} v={row['wind_speed_m_s']} "
+                     f"ti={row['turbulence_intensity']} seed#{row['seed_index']} "
+                     f"{row['fault']}: {row['status']}, {ptxt}"
+                     + (f" ({row['error']})" if row["error"] else ""))
+
+    if todo:
+        if scheduler is not None:
+            _run_dask(todo, scheduler, stack_factory, row_extras, finish)
+        elif workers == 1:
+            for rs in todo:
+                finish(execute_run(rs, stack_factory, row_extras))  # type: ignore[arg-type]
+        else:
+            _run_pool(todo, workers, stack_factory, row_extras, finish)
+    if _fill_recovery(all_runs, rows, traces):
+        _write_table(table, sorted(rows.values(), key=lambda r: order[r["run_id"]]))
+    ordered = sorted(rows.values(), key=lambda r: order[r["run_id"]])
+    return CampaignResult(spec, ordered, len(rows) - n0, n0, time.perf_counter() - tic)
+
+
+def _save_trace(path: Path, tr: dict[str, list[float]]) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=".npz")
+    os.close(fd)
+    try:
+        np.savez(tmp, **{k: np.asarray(v) for k, v in tr.items()})
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _fill_recovery(all_runs: list[RunSpec], rows: dict[str, dict[str, Any]],
+                   traces: Path) -> bool:
+    """Set ``recover_s`` of faulted rows from their no-fault twins; whether any changed."""
+    twin_of = {}
+    for rs in all_runs:
+        if rs.fault == "none":
+            twin_of[(rs.controller, rs.estimator, rs.scenario, repr(rs.wind_speed_m_s),
+                     repr(rs.turbulence_intensity), rs.seed_index)] = rs.run_id
+    changed = False
+    for rs in all_runs:
+        row = rows.get(rs.run_id)
+        if rs.fault == "none" or row is None or row["status"] == "error":
+            continue
+        cur = row.get("recover_s")
+        if isinstance(cur, float) and math.isfinite(cur):
+            continue
+        tid = twin_of.get((rs.controller, rs.estimator, rs.scenario, repr(rs.wind_speed_m_s),
+                           repr(rs.turbulence_intensity), rs.seed_index))
+        p, q = traces / f"{rs.run_id}.npz", traces / f"{tid}.npz"
+        if tid is None or tid not in rows or not p.exists() or not q.exists():
+            continue
+        with np.load(p) as a, np.load(q) as b:
+            rec = recovery_time(dict(a), dict(b), fault_case(rs.fault, rs.duration_s)[3])
+        if rec != cur and not (math.isnan(rec) and isinstance(cur, float) and math.isnan(cur)):
+            row["recover_s"] = rec
+            changed = True
+    return changed
+
+
+def _run_pool(todo: list[RunSpec], workers: int, stack_factory: Callable[..., Any],
+              row_extras: Any, finish: Callable[[dict[str, Any]], None]) -> None:
+    import multiprocessing as mp
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+
+    ctx = mp.get_context("spawn")  # no fork of a process holding solver threads
+    with ProcessPoolExecutor(max_workers=min(workers, len(todo)), mp_context=ctx) as pool:
+        pending = {pool.submit(execute_run, rs, stack_factory, row_extras) for rs in todo}
+        try:
+            while pending:
+                fin, pending = wait(pending, return_when=FIRST_COMPLETED)
+                for f in fin:
+                    finish(f.result())
+        except BaseException:
+            for f in pending:
+                f.cancel()
+            raise
+
+
+def _run_dask(todo: list[RunSpec], scheduler: Any, stack_factory: Callable[..., Any],
+              row_extras: Any, finish: Callable[[dict[str, Any]], None]) -> None:
+    from dask.distributed import Client, as_completed
+
+    own = not isinstance(scheduler, Client)
+    client = Client(scheduler) if own else scheduler
+    try:
+        futs = client.map(execute_run, todo, stack_factory=stack_factory,
+                          row_extras=row_extras, pure=False,
+                          key=[f"campaign-{rs.run_id}" for rs in todo])
+        try:
+            for f in as_completed(futs):
+                finish(f.result())
+        except BaseException:
+            client.cancel(futs)
+            raise
+    finally:
+        if own:
+            client.close()
+
+
+# ----- summary and figures -----------------------------------------------------------------
+GROUP_KEYS = ("controller", "estimator", "scenario", "wind_speed_m_s", "turbulence_intensity",
+              "fault")
+
+
+def _num(v: Any) -> float:
+    return float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else math.nan
+
+
+def summarize(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """One row per grid point over seeds: count, power mean/std/min/max (W), failures."""
+    groups: dict[tuple, list[dict[str, Any]]] = {}
+    for r in rows:
+        key = tuple(_cell(r[k]) if isinstance(r[k], float) else r[k] for k in GROUP_KEYS)
+        groups.setdefault(key, []).append(r)
+    out = []
+    for rs in groups.values():
+        p = np.array([_num(r["average_power_W"]) for r in rs])
+        fin = p[np.isfinite(p)]
+        ratio = np.array([_num(r["power_ratio"]) for r in rs])
+        ratio = ratio[np.isfinite(ratio)]
+        ref = np.array([_num(r["reference_average_power_W"]) for r in rs])
+        ref = ref[np.isfinite(ref)]
+        rec = np.array([_num(r["recover_s"]) for r in rs])
+        out.append({
+            **{k: rs[0][k] for k in GROUP_KEYS},
+            "runs": len(rs),
+            "power_mean_W": float(fin.mean()) if fin.size else math.nan,
+            "power_std_W": float(fin.std(ddof=1)) if fin.size > 1 else math.nan,
+            "power_min_W": float(fin.min()) if fin.size else math.nan,
+            "power_max_W": float(fin.max()) if fin.size else math.nan,
+            "reference_power_W": float(ref.mean()) if ref.size else math.nan,
+            "ratio_mean": float(ratio.mean()) if ratio.size else math.nan,
+            "errors": sum(r["status"] == "error" for r in rs),
+            "terminated": sum(r["status"] == "terminated" for r in rs),
+            "hard_violation_runs": sum(bool(r["hard_violations"]) and
+                                       r["hard_violations"] == r["hard_violations"]
+                                       and isinstance(r["hard_violations"], str)
+                                       for r in rs),
+            "recover_s_max": float(np.nanmax(rec)) if np.isfinite(rec).any() else math.nan,
+        })
+    return out
+
+
+def write_summary(path: str | Path, rows: Sequence[dict[str, Any]]) -> Path:
+    """Write ``summarize(rows)`` as CSV atomically."""
+    p = Path(path)
+    _write_table(p, summarize(rows))
+    return p
+
+
+def plot_power_vs_wind(rows: Sequence[dict[str, Any]], path: str | Path,
+                       optimal: dict[float, float] | None = None) -> Path | None:
+    """Average power (kW) versus mean wind speed (m/s) per controller, mean and spread over
+    seeds (min-max bars); ``optimal`` adds an optimal-cycle curve. None without wind axis."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    summ = [s for s in summarize(rows) if math.isfinite(_num(s["wind_speed_m_s"]))]
+    if not summ:
+        return None
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    labels = sorted({(s["controller"], s["estimator"], s["fault"]) for s in summ})
+    for lab in labels:
+        ss = sorted((s for s in summ if (s["controller"], s["estimator"], s["fault"]) == lab),
+                    key=lambda s: s["wind_speed_m_s"])
+        v = np.array([s["wind_speed_m_s"] for s in ss])
+        m = np.array([s["power_mean_W"] for s in ss]) / 1e3
+        lo = m - np.array([s["power_min_W"] for s in ss]) / 1e3
+        hi = np.array([s["power_max_W"] for s in ss]) / 1e3 - m
+        name = f"{lab[0]} + {lab[1]}" + ("" if lab[2] == "none" else f" ({lab[2]})")
+        ax.errorbar(v, m, yerr=[lo, hi], marker="o", capsize=3, label=f"closed loop: {name}")
+    refs = sorted({(s["wind_speed_m_s"], s["reference_power_W"]) for s in summ
+                   if math.isfinite(s["reference_power_W"])})
+    if refs:
+        ax.plot([a for a, _ in refs], [b / 1e3 for _, b in refs], "k--",
+                label="tracking reference (optimal cycle, backed-off limits)")
+    if optimal:
+        vs = sorted(optimal)
+        ax.plot(vs, [optimal[v] / 1e3 for v in vs], "k:", label="optimal cycle (true limits)")
+    ax.set_xlabel("mean wind speed (m/s)")
+    ax.set_ylabel("average power over whole cycles (kW)")
+    ax.grid(True, alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    p = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=p.parent, prefix=f".{p.name}.", suffix=p.suffix)
+    os.close(fd)
+    fig.savefig(tmp, dpi=120)
+    plt.close(fig)
+    os.replace(tmp, p)
+    return p
+
+
+def hard_limits_of(limits: Limits | None = None) -> dict[str, float]:
+    """The hard limits' values (SI) the fault matrix checks, for reports."""
+    lim = limits or Limits()
+    return {"altitude_min": lim.z_min, "rope_force_abm_max": lim.F_r_max,
+            "rope_length_max": lim.l_r_max, "rope_speed_min": lim.v_r_min,
+            "rope_speed_max": lim.v_r_max}
