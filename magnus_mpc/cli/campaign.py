@@ -240,7 +240,7 @@ def _rerun(args: argparse.Namespace, spec: Any, out: Path) -> int:
             x0=stack.x0, logger=logger,
             meta={"controller": rs.controller, "estimator": rs.estimator, "run_id": rs.run_id})
     s = _clean(run_summary(r) | stack_summary(r, stack))
-    s["coordinates"] = rs.coordinates()
+    s["coordinates"] = _clean(rs.coordinates())
     if stored is not None:
         p0 = stored["average_power_W"]
         p1 = r.metrics.average_power_W

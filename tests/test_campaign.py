@@ -1,0 +1,250 @@
+"""sim.campaign: grid expansion, seeding, executors, resumability, CLI."""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from magnus_mpc.cli import main
+from magnus_mpc.cli.stack import build_stack
+from sim.campaign import (
+    CampaignSpec,
+    execute_run,
+    load_results,
+    recovery_time,
+    run_campaign,
+    scenario_for,
+    summarize,
+)
+
+SMALL = """\
+name = "small"
+entropy = 424242
+controllers = ["baseline"]
+estimators = ["truth"]
+scenarios = ["turbulent-10"]
+seeds = 2
+duration_s = 20.0
+"""
+
+# columns that depend on the machine, not on the run
+_VOLATILE = {"worker", "build_s", "sim_wall_s", "realtime_factor", "controller_step_ms_median",
+             "controller_step_ms_p99"}
+
+
+def _stable(row: dict) -> dict:
+    return {k: v for k, v in row.items() if k not in _VOLATILE}
+
+
+def _same(a: dict, b: dict) -> bool:
+    for k in _stable(a):
+        x, y = a[k], b[k]
+        if isinstance(x, float) and isinstance(y, float) and math.isnan(x) and math.isnan(y):
+            continue
+        if x != y:
+            return False
+    return True
+
+
+def test_grid_expansion_and_seeding() -> None:
+    spec = CampaignSpec.from_toml("""
+entropy = 99
+controllers = ["mpc", "baseline"]
+scenarios = ["calm", "turbulent-10"]
+wind_speeds_m_s = [6.0, 12.0]
+turbulence_intensities = [0.05]
+seeds = 3
+faults = ["none", "rope.snag"]
+duration_s = 60.0
+""")
+    runs = spec.runs()
+    assert spec.n_runs == len(runs) == 2 * 2 * 2 * 1 * 3 * 2
+    assert len({r.run_id for r in runs}) == len(runs)
+    assert [r.run_id for r in runs] == [r.run_id for r in spec.runs()]  # stable
+    kids = np.random.SeedSequence(99).spawn(3)
+    for r in runs:
+        kid = kids[r.seed_index]
+        assert r.entropy == 99 and r.spawn_key == kid.spawn_key
+        assert r.seed == int(kid.generate_state(1, np.uint64)[0])
+    # common random numbers: the controllers of one grid point share the seed
+    by_point: dict = {}
+    for r in runs:
+        by_point.setdefault((r.scenario, r.wind_speed_m_s, r.fault, r.seed_index),
+                            set()).add(r.seed)
+    assert all(len(s) == 1 for s in by_point.values())
+    assert len({r.seed for r in runs}) == 3
+    other = CampaignSpec.from_dict({**spec.to_dict(), "entropy": 100})
+    assert {r.seed for r in other.runs()}.isdisjoint({r.seed for r in runs})
+    assert CampaignSpec.from_dict(spec.to_dict()) == spec
+
+
+def test_scenario_for_applies_the_grid_coordinates() -> None:
+    spec = CampaignSpec(controllers=("baseline",), scenarios=("sensor-faults",),
+                        wind_speeds_m_s=(7.5,), turbulence_intensities=(0.2,),
+                        faults=("winch.force_cap",), duration_s=120.0, entropy=1)
+    (rs,) = spec.runs()
+    sc = scenario_for(rs)
+    assert sc.wind.profile.speed_m_s == 7.5
+    assert sc.wind.turbulence.intensity == 0.2
+    assert sc.duration_s == 120.0
+    # the scenario's own faults inside 120 s are kept (GNSS dropout at 100-110 s), the
+    # later ones dropped, and the grid's fault is added at 40 % of the run
+    kinds = [(f.component, f.kind, f.start_s) for f in sc.faults]
+    assert ("gnss_pos", "dropout", 100.0) in kinds
+    assert all(f.start_s < 120.0 for f in sc.faults)
+    assert ("winch", "force_cap", 48.0) in kinds
+
+
+@pytest.mark.parametrize("text, words", [
+    ("controllers = ['mpc']\nwind_speed = [3.0]\n", ["wind_speed", "unknown"]),
+    ("controllers = ['mpc']\nseeds = 0\n", ["seeds", "0"]),
+    ("controllers = ['mpc']\nwind_speeds_m_s = [70.0]\n", ["wind_speeds_m_s", "70"]),
+    ("controllers = ['mpc']\nfaults = ['meteor']\n", ["meteor"]),
+    ("controllers = ['mpc']\nfaults = ['eog50']\nduration_s = 15.0\n", ["eog50", "15"]),
+    ("estimators = ['ukf']\n", ["controllers"]),
+    ("controllers = []\n", ["controllers"]),
+])
+def test_bad_grid_is_a_value_error_naming_the_field(text: str, words: list[str]) -> None:
+    with pytest.raises(ValueError) as e:
+        CampaignSpec.from_toml(text)
+    assert all(w in str(e.value) for w in words), str(e.value)
+
+
+def test_recovery_time_against_a_hand_made_trace() -> None:
+    t = np.arange(0.0, 100.0, 0.5)
+    twin = {"t": t, "l_r": 100.0 + t, "v_r": np.ones_like(t)}
+    dev = np.where((t >= 40.0) & (t < 63.0), 10.0 * np.exp(-(t - 40.0) / 5.0), 0.0)
+    run = {"t": t, "l_r": twin["l_r"] + dev, "v_r": twin["v_r"]}
+    # |dev| > 2 m until 40 + 5 ln 5 = 48.05 s -> first sample inside the band is 48.5 s
+    assert recovery_time(run, twin, 45.0) == pytest.approx(3.5)
+    assert recovery_time(run, twin, 50.0) == 0.0
+    stuck = {"t": t, "l_r": twin["l_r"] + (t >= 40.0) * 5.0, "v_r": twin["v_r"]}
+    assert math.isnan(recovery_time(stuck, twin, 45.0))
+    short = {k: v[:100] for k, v in run.items()}  # ended early: never recovered
+    assert math.isnan(recovery_time(short, twin, 45.0))
+
+
+def _failing_factory(controller: str, estimator: str, scenario: object) -> object:
+    raise RuntimeError(f"no stack for {controller}")
+
+
+def test_a_crashing_stack_is_a_row_not_the_end(tmp_path: Path) -> None:
+    spec = CampaignSpec.from_toml(SMALL)
+    res = run_campaign(spec, tmp_path, _failing_factory)
+    assert len(res.rows) == 2
+    assert all(r["status"] == "error" and "RuntimeError: no stack for baseline" in r["error"]
+               for r in res.rows)
+
+
+@pytest.fixture(scope="module")
+def small_serial(tmp_path_factory: pytest.TempPathFactory) -> list[dict]:
+    out = tmp_path_factory.mktemp("serial")
+    res = run_campaign(CampaignSpec.from_toml(SMALL), out, build_stack)
+    assert res.ran == 2 and res.skipped == 0
+    return load_results(out)
+
+
+def test_serial_rows_are_real_runs(small_serial: list[dict]) -> None:
+    a, b = small_serial
+    for r in small_serial:
+        assert r["status"] == "ok" and r["error"] == ""
+        assert 1.0 < r["realtime_factor"]
+        assert r["min_altitude_m"] > 0.0
+    # two turbulence seeds: two different runs
+    assert a["max_rope_force_N"] != b["max_rope_force_N"]
+    # same spec again: same rows (reproducible), executed in this process
+    again = execute_run(CampaignSpec.from_toml(SMALL).runs()[1], build_stack)
+    again.pop("_trace")
+    assert again["max_rope_force_N"] == b["max_rope_force_N"]
+    assert again["rope_force_abm_max_excess"] == b["rope_force_abm_max_excess"]
+
+
+def test_process_pool_and_dask_give_the_serial_rows(tmp_path: Path,
+                                                     small_serial: list[dict]) -> None:
+    from dask.distributed import LocalCluster
+
+    spec = CampaignSpec.from_toml(SMALL)
+    run_campaign(spec, tmp_path / "pool", build_stack, workers=2)
+    pool = load_results(tmp_path / "pool")
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                      dashboard_address=None) as cluster:
+        run_campaign(spec, tmp_path / "dask", build_stack,
+                     scheduler=cluster.scheduler_address)
+    dask = load_results(tmp_path / "dask")
+    for rows in (pool, dask):
+        assert [r["run_id"] for r in rows] == [r["run_id"] for r in small_serial]
+        for x, y in zip(rows, small_serial, strict=True):
+            assert _same(x, y), (x, y)
+    assert {r["worker"] for r in dask}.isdisjoint({r["worker"] for r in small_serial})
+    # finished: a second call runs nothing
+    again = run_campaign(spec, tmp_path / "pool", build_stack, workers=2)
+    assert again.ran == 0 and again.skipped == 2
+
+
+def test_killed_campaign_resumes_without_loss_or_duplicates(tmp_path: Path) -> None:
+    grid = tmp_path / "grid.toml"
+    grid.write_text(SMALL.replace("seeds = 2", "seeds = 8").replace("20.0", "10.0"))
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "magnus_mpc", "campaign", "--grid", str(grid), "--out",
+           str(out), "--workers", "1", "--json", "--no-figures"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            start_new_session=True)
+    deadline = time.monotonic() + 120.0
+    first: list[dict] = []
+    try:
+        while time.monotonic() < deadline and proc.poll() is None:
+            first = load_results(out)
+            if len(first) >= 2:
+                break
+            time.sleep(0.05)
+    finally:
+        os.killpg(proc.pid, signal.SIGKILL)  # a crash: no clean-up of any kind
+        proc.wait()
+    first = load_results(out)
+    assert 2 <= len(first) < 8, "the campaign was not interrupted mid-way"
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    summary = json.loads(done.stdout.strip().splitlines()[-1])
+    assert summary["skipped"] == len(first) and summary["ran"] == 8 - len(first)
+    final = load_results(out)
+    ids = [r["run_id"] for r in final]
+    assert len(ids) == len(set(ids)) == 8
+    assert ids == [r.run_id for r in CampaignSpec.from_toml(grid).runs()]
+    by_id = {r["run_id"]: r for r in final}
+    for r in first:  # rows written before the kill survive unchanged
+        assert r == by_id[r["run_id"]] or _same(r, by_id[r["run_id"]])
+        assert r["worker"] == by_id[r["run_id"]]["worker"]
+
+
+def test_cli_json_summary_and_rerun(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    grid = tmp_path / "g.toml"
+    grid.write_text(SMALL.replace("seeds = 2", "seeds = 1").replace(
+        'scenarios = ["turbulent-10"]', 'scenarios = ["turbulent-10"]\n'
+        'wind_speeds_m_s = [8.0, 12.0]'))
+    out = tmp_path / "o"
+    assert main(["campaign", "--grid", str(grid), "--out", str(out), "--workers", "1",
+                 "--json"]) == 0
+    s = json.loads(capsys.readouterr().out.strip())
+    assert s["finished"] == s["runs"] == 2 and s["errors"] == 0
+    assert (out / "power_vs_wind.png").stat().st_size > 10_000
+    assert len(s["groups"]) == 2 and {g["wind_speed_m_s"] for g in s["groups"]} == {8.0, 12.0}
+    rows = load_results(out)
+    assert summarize(rows)[0]["runs"] == 1
+    assert main(["campaign", "--grid", str(grid), "--out", str(out), "--rerun",
+                 rows[1]["run_id"], "--json"]) == 0
+    r = json.loads(capsys.readouterr().out.strip())
+    assert r["max_rope_force_N"] == rows[1]["max_rope_force_N"]
+    assert r["coordinates"]["wind_speed_m_s"] == 12.0
+    # another grid in the same folder is refused
+    grid.write_text(grid.read_text().replace("[8.0, 12.0]", "[9.0]"))
+    assert main(["campaign", "--grid", str(grid), "--out", str(out)]) == 2
+    assert "different campaign" in capsys.readouterr().err
