@@ -241,6 +241,13 @@ class CampaignSpec:
             raise ValueError(f"CampaignSpec.name must be a non-empty string, got {self.name!r}")
         for f in self.faults:
             fault_case(f, self.duration_s)  # unknown name or too short a run -> ValueError
+        for sc in self.scenarios:
+            base = load_scenario(sc)  # unknown name or bad file -> ValueError
+            tis = self.turbulence_intensities or (base.wind.turbulence.intensity,)
+            if "eog50" in self.faults and min(tis) <= 0.0:
+                raise ValueError(f"CampaignSpec: fault eog50 takes its amplitude from the "
+                                 f"turbulence, but scenario {sc!r} runs with intensity "
+                                 f"{min(tis):g}; give turbulence_intensities > 0")
 
     # ----- TOML ------------------------------------------------------------------------------
     @classmethod
@@ -253,7 +260,13 @@ class CampaignSpec:
                              f"{', '.join(sorted(allowed))}")
         if "controllers" not in data:
             raise ValueError("grid: missing key controllers")
-        return cls(**data)
+        for k in ("seeds", "entropy"):
+            if isinstance(data.get(k), float):
+                raise ValueError(f"CampaignSpec.{k} must be a whole number, got {data[k]!r}")
+        try:
+            return cls(**data)
+        except TypeError as exc:  # a value of the wrong type deep in a check
+            raise ValueError(f"grid: {exc}") from None
 
     @classmethod
     def from_toml(cls, source: str | Path) -> CampaignSpec:

@@ -105,7 +105,11 @@ class Scenario:
                 self.seed < 0:
             raise ValueError(f"{o}: seed must be a whole number >= 0, got {self.seed!r}")
         object.__setattr__(self, "faults", tuple(self.faults))
-        x0 = tuple(float(v) for v in self.x0)
+        try:
+            x0 = tuple(float(v) for v in self.x0)
+        except (TypeError, ValueError):
+            raise ValueError(f"{o}: x0 must be 4 finite numbers with z > 0, got "
+                             f"{self.x0!r}") from None
         if len(x0) != 4 or not all(math.isfinite(v) for v in x0) or x0[1] <= 0.0:
             raise ValueError(f"{o}: x0 must be 4 finite numbers with z > 0, got {self.x0!r}")
         object.__setattr__(self, "x0", x0)

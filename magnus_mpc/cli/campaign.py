@@ -107,17 +107,23 @@ def _progress(msg: str) -> None:
 
 
 def _load_spec(args: argparse.Namespace) -> Any:
+    from magnus_mpc.cli.stack import CONTROLLERS, ESTIMATORS
     from sim.campaign import CampaignSpec
 
     if args.grid is not None:
         path = Path(args.grid)
         if not path.is_file():
             raise ValueError(f"--grid: no such file {args.grid!r}")
-        try:
-            return CampaignSpec.from_toml(path)
-        except TypeError as exc:
-            raise ValueError(f"{args.grid}: {exc}") from None
-    return CampaignSpec.from_toml(preset_path(args.preset))
+        spec = CampaignSpec.from_toml(path)
+    else:
+        spec = CampaignSpec.from_toml(preset_path(args.preset))
+    for field, names, known in (("controllers", spec.controllers, CONTROLLERS),
+                                ("estimators", spec.estimators, ESTIMATORS)):
+        bad = [n for n in names if n not in known]
+        if bad:
+            raise ValueError(f"grid {field}: {', '.join(map(repr, bad))} not one of "
+                             f"{', '.join(known)}")
+    return spec
 
 
 def _optimal_cycles(speeds: list[float]) -> dict[float, dict[str, float]]:
