@@ -37,9 +37,9 @@ GRID_OK = {"controllers": ["baseline"], "estimators": ["truth"], "scenarios": ["
            "seeds": 1, "duration_s": 30.0, "entropy": 1}
 
 
-def _one_line_value_error(fn, *args) -> str:  # noqa: ANN001
+def _one_line_value_error(fn: object, *args: object) -> str:
     try:
-        fn(*args)
+        fn(*args)  # type: ignore[operator]
     except ValueError as exc:
         msg = str(exc)
         assert msg and "\n" not in msg.strip(), msg
@@ -104,8 +104,8 @@ def test_scenario_unknown_key_is_named(key: str, table: str) -> None:
 
 
 @SETTINGS
-@given(field=st.sampled_from(sorted(GRID_OK) + ["wind_speeds_m_s", "turbulence_intensities",
-                                                "faults"]), value=BAD_VALUES)
+@given(field=st.sampled_from([*sorted(GRID_OK), "wind_speeds_m_s", "turbulence_intensities",
+                              "faults"]), value=BAD_VALUES)
 def test_grid_bad_values_give_one_line_errors(field: str, value: object) -> None:
     if field == "entropy" and isinstance(value, int) and not isinstance(value, bool):
         return

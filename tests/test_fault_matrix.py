@@ -1,0 +1,98 @@
+"""Fault matrix: every fault case of ``sim.campaign.FAULT_CASES`` x {mpc, baseline}, with UKF.
+
+The campaign is the shipped grid ``sim/data/grid_fault_matrix.toml`` (90 s runs on
+turbulent-10, fault onset at 36 s), the same table ``magnus-mpc campaign --preset
+fault-matrix`` writes. Each row is three tests:
+
+- ``no_crash``: no exception, no terminal plant event;
+- ``hard_limits``: every hard limit of ``HARD_LIMIT_TOLERANCES`` held within its stated
+  tolerance over the whole run;
+- ``fault_adds_no_violation``: the fault does not raise any hard limit's worst excess above
+  that of the no-fault twin (same seed, same wind realization) by more than the tolerance.
+
+Rows that fail are marked ``xfail(strict=True)`` with the measured figures in the reason
+(and reported to the lead): on main the nominal runs already exceed the rope-force and
+rope-speed limits, so every ``hard_limits`` row fails today. A row that starts passing
+turns its strict xfail into a failure, so the marks must be removed as the controllers
+improve.
+"""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from magnus_mpc.cli.campaign import preset_path
+from magnus_mpc.cli.stack import build_stack
+from sim.campaign import FAULT_CASES, HARD_LIMIT_TOLERANCES, CampaignSpec, run_campaign
+
+CONTROLLERS = ("mpc", "baseline")
+SPEC = CampaignSpec.from_toml(preset_path("fault-matrix"))
+
+# measured on main (worst excess over the limit; "nominal" = the no-fault run)
+_NOMINAL_MPC = "nominal MPC+UKF run already exceeds rope force by 5.7 kN and drum speed by 1.5 m/s"
+_NOMINAL_BASE = "nominal baseline run already exceeds rope force by 2.8 kN, drum speed by 1.2 m/s"
+HARD_FAILS = {(c, f): (_NOMINAL_MPC if c == "mpc" else _NOMINAL_BASE)
+              for c in CONTROLLERS for f in FAULT_CASES}
+ADDED_FAILS = {
+    ("mpc", "gnss.dropout"): "MPC: rope length +7.7 m past 800 m, rope force +1.0 kN over twin",
+    ("mpc", "load_cell.bias"): "MPC: rope force excess 7.0 kN vs 5.7 kN without the fault",
+    ("mpc", "tachometer.noise"): "MPC: rope length +7.7 m past 800 m (twin: within)",
+    ("mpc", "winch.force_cap"): "MPC: drum speed 4.8 m/s past v_r_max (twin 1.5 m/s)",
+    ("mpc", "rope.snag"): "MPC: rope force excess 11.8 kN vs 5.7 kN without the fault",
+    ("mpc", "eog50"): "MPC: rope length +7.6 m past 800 m (twin: within)",
+    ("baseline", "winch.force_cap"): "baseline: drum speed 2.1 m/s past v_r_max (twin 1.2)",
+    ("baseline", "spin_drive.failure"): "baseline: reel-in 1.5 m/s past v_r_min (twin: within)",
+    ("baseline", "overspeed"): "baseline: rope force excess 6.8 kN (twin 2.8 kN), drum speed "
+                               "2.8 m/s past v_r_max: no safe reel-in state",
+}
+
+
+@pytest.fixture(scope="module")
+def matrix(tmp_path_factory: pytest.TempPathFactory) -> dict[tuple[str, str], dict]:
+    out = tmp_path_factory.mktemp("fault_matrix")
+    res = run_campaign(SPEC, out, build_stack, workers=2)
+    return {(r["controller"], r["fault"]): r for r in res.rows}
+
+
+def _rows(marks: dict[tuple[str, str], str], with_none: bool = True) -> list:
+    return [pytest.param(c, f, id=f"{c}-{f}",
+                         marks=[pytest.mark.xfail(strict=True, reason=marks[(c, f)])]
+                         if (c, f) in marks else [])
+            for c in CONTROLLERS for f in FAULT_CASES if with_none or f != "none"]
+
+
+def test_the_matrix_covers_every_fault_kind() -> None:
+    from sim.faults import FAULT_KINDS
+
+    kinds = {k for ks in FAULT_KINDS.values() for k in ks}
+    covered = {name.split(".")[1] for name in FAULT_CASES if "." in name}
+    assert kinds == covered
+    assert set(SPEC.faults) == set(FAULT_CASES) and set(SPEC.controllers) == set(CONTROLLERS)
+    assert 60.0 <= SPEC.duration_s <= 120.0
+
+
+@pytest.mark.parametrize("controller, fault", _rows({}))
+def test_no_crash(matrix: dict, controller: str, fault: str) -> None:
+    r = matrix[(controller, fault)]
+    assert r["status"] == "ok", (r["status"], r["error"], r["events"])
+    assert r["terminated_early"] is False
+    assert math.isfinite(r["sim_wall_s"]) and r["min_altitude_m"] > 0.0
+
+
+@pytest.mark.parametrize("controller, fault", _rows(HARD_FAILS))
+def test_hard_limits(matrix: dict, controller: str, fault: str) -> None:
+    r = matrix[(controller, fault)]
+    over = {k: r[f"{k}_excess"] for k, tol in HARD_LIMIT_TOLERANCES.items()
+            if r[f"{k}_excess"] > tol}
+    assert not over, over
+
+
+@pytest.mark.parametrize("controller, fault", _rows(ADDED_FAILS, with_none=False))
+def test_fault_adds_no_violation(matrix: dict, controller: str, fault: str) -> None:
+    r, twin = matrix[(controller, fault)], matrix[(controller, "none")]
+    worse = {k: (r[f"{k}_excess"], twin[f"{k}_excess"])
+             for k, tol in HARD_LIMIT_TOLERANCES.items()
+             if r[f"{k}_excess"] > twin[f"{k}_excess"] + tol}
+    assert not worse, worse
