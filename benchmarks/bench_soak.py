@@ -120,8 +120,7 @@ def main() -> None:
                if m.any() else None,
                "rss_MB_end": last["rss"] / 1e6 if last else None}
         for k in ("fallback_shifted", "fallback_baseline", "fallback_hold"):
-            if k in c:
-                win[k] = int(np.nansum(c[k][m]))
+            win[k] = int(np.nansum(c[k][m])) if k in c else 0  # absent: never happened
         if last and first:
             win["estimator_resets"] = last["resets"] - first["resets"]
             if a.tracemalloc:
@@ -148,8 +147,8 @@ def main() -> None:
         "controller_step_ms_last_window": last_w["controller_step_ms"],
         "estimator_step_ms_first_window": first_w["estimator_step_ms"],
         "estimator_step_ms_last_window": last_w["estimator_step_ms"],
-        "fallbacks": {k: int(np.nansum(c[k])) for k in
-                      ("fallback_shifted", "fallback_baseline", "fallback_hold") if k in c},
+        "fallbacks": {k: int(np.nansum(c[k])) if k in c else 0 for k in
+                      ("fallback_shifted", "fallback_baseline", "fallback_hold")},
         "estimator_resets": smp[-1]["resets"] if smp else None,
         "estimator_divergences": smp[-1]["divergences"] if smp else None,
         "windows": windows,

@@ -248,3 +248,18 @@ def test_cli_json_summary_and_rerun(tmp_path: Path, capsys: pytest.CaptureFixtur
     grid.write_text(grid.read_text().replace("[8.0, 12.0]", "[9.0]"))
     assert main(["campaign", "--grid", str(grid), "--out", str(out)]) == 2
     assert "different campaign" in capsys.readouterr().err
+
+
+def test_reference_binding_sees_the_backed_off_rope_force_limit() -> None:
+    from magnus_mpc.cli.campaign import _reference_binding
+    from magnus_mpc.control.reference_cache import ReferenceBackoff, tracking_reference
+    from magnus_mpc.params import Limits
+
+    cyc = tracking_reference()  # the study's 10 m/s (cached after the first optimization)
+    b = _reference_binding(cyc)
+    lim, back = Limits(), ReferenceBackoff()
+    # at 10 m/s the reference rides its (backed-off) rope-force limit, not the speed ratio
+    assert b["ref_F_r_fraction"] == pytest.approx((lim.F_r_max - back.F_r) / lim.F_r_max,
+                                                  abs=2e-3)
+    assert b["ref_omega_fraction"] < (lim.omega_max - back.omega) / lim.omega_max - 0.05
+    assert b["ref_max_spin_rad_s"] > 0.0
