@@ -190,38 +190,50 @@ def test_process_pool_and_dask_give_the_serial_rows(tmp_path: Path,
     assert again.ran == 0 and again.skipped == 2
 
 
+def _interrupt_after(cmd: list[str], out: Path, n_rows: int, sig: int) -> tuple[int, list]:
+    """Start ``cmd``, wait for ``n_rows`` rows in ``out``, send ``sig`` to its group."""
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                            start_new_session=True, text=True)
+    deadline = time.monotonic() + 120.0
+    try:
+        while time.monotonic() < deadline and proc.poll() is None:
+            if len(load_results(out)) >= n_rows:
+                break
+            time.sleep(0.05)
+    finally:
+        os.killpg(proc.pid, sig)
+        try:
+            proc.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    return proc.returncode, load_results(out)
+
+
 def test_killed_campaign_resumes_without_loss_or_duplicates(tmp_path: Path) -> None:
     grid = tmp_path / "grid.toml"
     grid.write_text(SMALL.replace("seeds = 2", "seeds = 8").replace("20.0", "10.0"))
     out = tmp_path / "out"
     cmd = [sys.executable, "-m", "magnus_mpc", "campaign", "--grid", str(grid), "--out",
            str(out), "--workers", "1", "--json", "--no-figures"]
-    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                            start_new_session=True)
-    deadline = time.monotonic() + 120.0
-    first: list[dict] = []
-    try:
-        while time.monotonic() < deadline and proc.poll() is None:
-            first = load_results(out)
-            if len(first) >= 2:
-                break
-            time.sleep(0.05)
-    finally:
-        os.killpg(proc.pid, signal.SIGKILL)  # a crash: no clean-up of any kind
-        proc.wait()
-    first = load_results(out)
-    assert 2 <= len(first) < 8, "the campaign was not interrupted mid-way"
+    # a crash: SIGKILL to the whole process group, no clean-up of any kind
+    _, first = _interrupt_after(cmd, out, 2, signal.SIGKILL)
+    assert 2 <= len(first) < 7, "the campaign was not interrupted mid-way"
+    # Ctrl-C: SIGINT to the group -> exit 130, rows so far kept
+    rc, second = _interrupt_after(cmd, out, len(first) + 1, signal.SIGINT)
+    assert rc == 130
+    assert len(first) < len(second) < 8
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
     summary = json.loads(done.stdout.strip().splitlines()[-1])
-    assert summary["skipped"] == len(first) and summary["ran"] == 8 - len(first)
+    assert summary["skipped"] == len(second) and summary["ran"] == 8 - len(second)
     final = load_results(out)
     ids = [r["run_id"] for r in final]
     assert len(ids) == len(set(ids)) == 8
     assert ids == [r.run_id for r in CampaignSpec.from_toml(grid).runs()]
     by_id = {r["run_id"]: r for r in final}
-    for r in first:  # rows written before the kill survive unchanged
-        assert r == by_id[r["run_id"]] or _same(r, by_id[r["run_id"]])
+    for r in [*first, *second]:  # rows written before an interruption survive unchanged
+        assert _same(r, by_id[r["run_id"]])
         assert r["worker"] == by_id[r["run_id"]]["worker"]
 
 
