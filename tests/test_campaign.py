@@ -212,7 +212,8 @@ def _interrupt_after(cmd: list[str], out: Path, n_rows: int, sig: int) -> tuple[
 
 def test_killed_campaign_resumes_without_loss_or_duplicates(tmp_path: Path) -> None:
     grid = tmp_path / "grid.toml"
-    grid.write_text(SMALL.replace("seeds = 2", "seeds = 8").replace("20.0", "10.0"))
+    # 30 s runs take ~1 s each: long enough for the 50 ms poll to land mid-campaign
+    grid.write_text(SMALL.replace("seeds = 2", "seeds = 8").replace("20.0", "30.0"))
     out = tmp_path / "out"
     cmd = [sys.executable, "-m", "magnus_mpc", "campaign", "--grid", str(grid), "--out",
            str(out), "--workers", "1", "--json", "--no-figures"]
