@@ -756,10 +756,8 @@ def summarize(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
             "ratio_mean": float(ratio.mean()) if ratio.size else math.nan,
             "errors": sum(r["status"] == "error" for r in rs),
             "terminated": sum(r["status"] == "terminated" for r in rs),
-            "hard_violation_runs": sum(bool(r["hard_violations"]) and
-                                       r["hard_violations"] == r["hard_violations"]
-                                       and isinstance(r["hard_violations"], str)
-                                       for r in rs),
+            "hard_violation_runs": sum(isinstance(r["hard_violations"], str)
+                                       and bool(r["hard_violations"]) for r in rs),
             "recover_s_max": float(np.nanmax(rec)) if np.isfinite(rec).any() else math.nan,
         })
     return out

@@ -185,9 +185,8 @@ def _main(args: argparse.Namespace) -> int:
                "finished": len(res.rows), "ran": res.ran, "skipped": res.skipped,
                "errors": errors,
                "terminated": sum(r["status"] == "terminated" for r in res.rows),
-               "hard_violation_runs": sum(bool(r["hard_violations"]) and
-                                          isinstance(r["hard_violations"], str)
-                                          for r in res.rows),
+               "hard_violation_runs": sum(isinstance(r["hard_violations"], str)
+                                          and bool(r["hard_violations"]) for r in res.rows),
                "wall_s": res.wall_s,
                "runs_per_min": 60.0 * res.ran / res.wall_s if res.wall_s > 0 else None,
                "results": str(out / cp.RESULTS_FILE), "summary": str(out / cp.SUMMARY_FILE),
