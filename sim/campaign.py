@@ -705,7 +705,14 @@ def _run_dask(todo: list[RunSpec], scheduler: Any, stack_factory: Callable[..., 
     from dask.distributed import Client, as_completed
 
     own = not isinstance(scheduler, Client)
-    client = Client(scheduler) if own else scheduler
+    if own:
+        try:
+            client = Client(scheduler, timeout="20s")
+        except (OSError, TimeoutError, ValueError, TypeError) as exc:
+            raise ValueError(f"scheduler {scheduler!r}: cannot connect "
+                             f"({type(exc).__name__}: {exc})".replace("\n", " ")) from None
+    else:
+        client = scheduler
     try:
         futs = client.map(execute_run, todo, stack_factory=stack_factory,
                           row_extras=row_extras, pure=False,
