@@ -190,7 +190,8 @@ def test_process_pool_and_dask_give_the_serial_rows(tmp_path: Path,
     assert again.ran == 0 and again.skipped == 2
 
 
-def _interrupt_after(cmd: list[str], out: Path, n_rows: int, sig: int) -> tuple[int, list]:
+def _interrupt_after(cmd: list[str], out: Path, n_rows: int,
+                     sig: int) -> tuple[int, list, str]:
     """Start ``cmd``, wait for ``n_rows`` rows in ``out``, send ``sig`` to its group."""
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                             start_new_session=True, text=True)
@@ -207,30 +208,31 @@ def _interrupt_after(cmd: list[str], out: Path, n_rows: int, sig: int) -> tuple[
         except subprocess.TimeoutExpired:
             os.killpg(proc.pid, signal.SIGKILL)
             proc.wait()
-    return proc.returncode, load_results(out)
+    return proc.returncode, load_results(out), proc.stderr.read() if proc.stderr else ""
 
 
 def test_killed_campaign_resumes_without_loss_or_duplicates(tmp_path: Path) -> None:
     grid = tmp_path / "grid.toml"
-    # 30 s runs take ~1 s each: long enough for the 50 ms poll to land mid-campaign
-    grid.write_text(SMALL.replace("seeds = 2", "seeds = 8").replace("20.0", "30.0"))
+    # 30 s runs take ~0.3-1 s each: long enough for the 50 ms poll to land mid-campaign
+    n = 12
+    grid.write_text(SMALL.replace("seeds = 2", f"seeds = {n}").replace("20.0", "30.0"))
     out = tmp_path / "out"
     cmd = [sys.executable, "-m", "magnus_mpc", "campaign", "--grid", str(grid), "--out",
            str(out), "--workers", "1", "--json", "--no-figures"]
     # a crash: SIGKILL to the whole process group, no clean-up of any kind
-    _, first = _interrupt_after(cmd, out, 2, signal.SIGKILL)
-    assert 2 <= len(first) < 7, "the campaign was not interrupted mid-way"
+    _, first, _ = _interrupt_after(cmd, out, 2, signal.SIGKILL)
+    assert 2 <= len(first) <= n - 6, "the campaign was not interrupted mid-way"
     # Ctrl-C: SIGINT to the group -> exit 130, rows so far kept
-    rc, second = _interrupt_after(cmd, out, len(first) + 1, signal.SIGINT)
-    assert rc == 130
-    assert len(first) < len(second) < 8
+    rc, second, err = _interrupt_after(cmd, out, len(first) + 2, signal.SIGINT)
+    assert rc == 130, (rc, len(first), len(second), err[-500:])
+    assert len(first) < len(second) < n
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, done.stderr
     summary = json.loads(done.stdout.strip().splitlines()[-1])
-    assert summary["skipped"] == len(second) and summary["ran"] == 8 - len(second)
+    assert summary["skipped"] == len(second) and summary["ran"] == n - len(second)
     final = load_results(out)
     ids = [r["run_id"] for r in final]
-    assert len(ids) == len(set(ids)) == 8
+    assert len(ids) == len(set(ids)) == n
     assert ids == [r.run_id for r in CampaignSpec.from_toml(grid).runs()]
     by_id = {r["run_id"]: r for r in final}
     for r in [*first, *second]:  # rows written before an interruption survive unchanged
