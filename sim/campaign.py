@@ -627,18 +627,45 @@ def run_campaign(
                      f"{row['fault']}: {row['status']}, {ptxt}"
                      + (f" ({row['error']})" if row["error"] else ""))
 
-    if todo:
-        if scheduler is not None:
-            _run_dask(todo, scheduler, stack_factory, row_extras, finish)
-        elif workers == 1:
-            for rs in todo:
-                finish(execute_run(rs, stack_factory, row_extras))  # type: ignore[arg-type]
-        else:
-            _run_pool(todo, workers, stack_factory, row_extras, finish)
+    interrupted: list[int] = []
+
+    def on_sigint(signum: int, frame: Any) -> None:
+        interrupted.append(signum)
+        raise KeyboardInterrupt
+
+    def finish_checked(row: dict[str, Any]) -> None:
+        finish(row)
+        if interrupted:  # a Ctrl-C swallowed inside a run (e.g. by a solver): stop now
+            raise KeyboardInterrupt
+
+    import signal
+    import threading
+
+    main_thread = threading.current_thread() is threading.main_thread()
+    prev = signal.signal(signal.SIGINT, on_sigint) if main_thread and todo else None
+    try:
+        _execute(todo, scheduler, workers, stack_factory, row_extras, finish_checked)
+    finally:
+        if prev is not None:
+            signal.signal(signal.SIGINT, prev)
     if _fill_recovery(all_runs, rows, traces):
         _write_table(table, sorted(rows.values(), key=lambda r: order[r["run_id"]]))
     ordered = sorted(rows.values(), key=lambda r: order[r["run_id"]])
     return CampaignResult(spec, ordered, len(rows) - n0, n0, time.perf_counter() - tic)
+
+
+def _execute(todo: list[RunSpec], scheduler: Any, workers: int,
+             stack_factory: Callable[..., Any], row_extras: Any,
+             finish: Callable[[dict[str, Any]], None]) -> None:
+    if not todo:
+        return
+    if scheduler is not None:
+        _run_dask(todo, scheduler, stack_factory, row_extras, finish)
+    elif workers == 1:
+        for rs in todo:
+            finish(execute_run(rs, stack_factory, row_extras))  # type: ignore[arg-type]
+    else:
+        _run_pool(todo, workers, stack_factory, row_extras, finish)
 
 
 def _save_trace(path: Path, tr: dict[str, list[float]]) -> None:
