@@ -539,52 +539,46 @@ class MPCController:
         ix = lambda k: 4 * (k - 1)  # noqa: E731  (x_k, k = 1..N)
         iu = lambda k: nx + 2 * k  # noqa: E731  (u_k, k = 0..N-1)
         isl = lambda j: nx + nu + j  # noqa: E731
-        rows, cols, tags = [], [], []  # tags: ('const', value) or ('A'|'B'|'G', index)
+        rows: list[int] = []
+        cols: list[int] = []
+        tags: list[tuple[str, Any]] = []  # ("c", index into const_vals) or (block, key)
         const_vals: list[float] = []
+
+        def put(row: int, col: int, kind: str, key: Any) -> None:
+            rows.append(row)
+            cols.append(col)
+            tags.append((kind, key))
+
+        def const(row: int, col: int, value: float) -> None:
+            put(row, col, "c", len(const_vals))
+            const_vals.append(value)
+
         r = 0
         # dynamics: x_{k+1} - A_k x_k - B_k u_k = c_k
-        self._dyn_rows = np.arange(4 * N)
-        self._idxA, self._idxB = [], []
         for k in range(N):
             for i in range(4):
-                rows.append(r + i)
-                cols.append(ix(k + 1) + i)
-                tags.append(("c", len(const_vals)))
-                const_vals.append(1.0)
+                const(r + i, ix(k + 1) + i, 1.0)
             if k >= 1:
                 for i in range(4):
                     for j in range(4):
-                        rows.append(r + i)
-                        cols.append(ix(k) + j)
-                        tags.append(("A", (k, i, j)))
+                        put(r + i, ix(k) + j, "A", (k, i, j))
             for i in range(4):
                 for j in range(2):
-                    rows.append(r + i)
-                    cols.append(iu(k) + j)
-                    tags.append(("B", (k, i, j)))
+                    put(r + i, iu(k) + j, "B", (k, i, j))
             r += 4
         # input bounds
         self._row_ubox = r
         for k in range(N):
             for j in range(2):
-                rows.append(r)
-                cols.append(iu(k) + j)
-                tags.append(("c", len(const_vals)))
-                const_vals.append(1.0)
+                const(r, iu(k) + j, 1.0)
                 r += 1
         # input rates: u_k - u_{k-1}
         self._row_rate = r
         for k in range(N):
             for j in range(2):
-                rows.append(r)
-                cols.append(iu(k) + j)
-                tags.append(("c", len(const_vals)))
-                const_vals.append(1.0)
+                const(r, iu(k) + j, 1.0)
                 if k >= 1:
-                    rows.append(r)
-                    cols.append(iu(k - 1) + j)
-                    tags.append(("c", len(const_vals)))
-                    const_vals.append(-1.0)
+                    const(r, iu(k - 1) + j, -1.0)
                 r += 1
         # soft constraints: u-dependent ones from stage 0, state-only ones from stage
         # ``first_state_stage`` (the guard covers the first fraction of a second), stage N
@@ -599,27 +593,17 @@ class MPCController:
                     continue
                 if k >= 1:
                     for m in range(4):
-                        rows.append(r)
-                        cols.append(ix(k) + m)
-                        tags.append(("Gx", (len(self._soft_rows), m)))
+                        put(r, ix(k) + m, "Gx", (len(self._soft_rows), m))
                 if _SOFT_USES_U[j]:
                     for m in range(2):
-                        rows.append(r)
-                        cols.append(iu(k) + m)
-                        tags.append(("Gu", (len(self._soft_rows), m)))
-                rows.append(r)
-                cols.append(isl(j))
-                tags.append(("c", len(const_vals)))
-                const_vals.append(-float(_SOFT_SENSE[j]))
+                        put(r, iu(k) + m, "Gu", (len(self._soft_rows), m))
+                const(r, isl(j), -float(_SOFT_SENSE[j]))
                 self._soft_rows.append((r, k, j))
                 r += 1
         # slack bounds
         self._row_slack = r
         for j in range(ns):
-            rows.append(r)
-            cols.append(isl(j))
-            tags.append(("c", len(const_vals)))
-            const_vals.append(1.0)
+            const(r, isl(j), 1.0)
             r += 1
         self._m = r
         nnz = len(rows)
@@ -824,7 +808,7 @@ class MPCController:
         self.counts["solves"] += 1
         hint = None if self._tau is None else self._tau + (t - self._t_last)
         tau = self.table.sync(x0, hint, c.sync_behind_s, c.sync_ahead_s)
-        taus = tau + np.concatenate([[0.0], np.cumsum(self.dts)])
+        taus = tau + self._edges
         xr, ur = self.table.at(taus)
         ur = ur.copy()
         # linearization point
@@ -1001,7 +985,7 @@ class MPCController:
         """The accepted plan's input at time ``t`` (s), or None once it has run out."""
         if self._plan_u is None:
             return None
-        edges = self._plan_t + np.concatenate([[0.0], np.cumsum(self.dts)])
+        edges = self._plan_t + self._edges
         k = int(np.searchsorted(edges, t + 1e-9, side="right") - 1)
         if k >= self.N:
             return None
@@ -1010,8 +994,8 @@ class MPCController:
     def _shifted_plan(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """Previous plan resampled on the new stage grid (linearization along prediction)."""
         N = self.N
-        edges_old = self._plan_t + np.concatenate([[0.0], np.cumsum(self.dts)])
-        edges_new = t + np.concatenate([[0.0], np.cumsum(self.dts)])
+        edges_old = self._plan_t + self._edges
+        edges_new = t + self._edges
         xs = np.column_stack([np.interp(edges_new, edges_old, self._plan_x[:, i])
                               for i in range(4)])
         mids = edges_new[:N]
