@@ -29,6 +29,9 @@ from sim.truth import TRUTH_OUTPUTS
 
 __all__ = ["Run", "RunLogger", "WindSource", "run"]
 
+_V_D = TRUTH_OUTPUTS.index("v_d")
+_F_W = TRUTH_OUTPUTS.index("F_winch")
+
 #: Wind at the ABM: a constant vector (m/s) or ``f(t, position) -> [v_wx, v_wz]``.
 WindSource = Sequence[float] | np.ndarray | Callable[[float, np.ndarray], np.ndarray]
 
@@ -148,7 +151,9 @@ def run(
         Fed at every control sample with the command held since the last one and the
         measurements that arrived meanwhile; its ``Estimate`` goes to the controller.
         Needs a scenario (the sensors). Without one the controller gets the true state
-        and the true wind at the ABM (an ideal airborne wind measurement).
+        and the true wind at the ABM (an ideal airborne wind measurement), and on a
+        scenario's truth plant the drum's rope speed and the winch tension in
+        ``Estimate.extra`` (``v_d`` m/s, ``F_winch`` N), as the UKF passes its readings.
     seed
         Seed for building ``scenario`` (default: the scenario's own).
     """
@@ -226,6 +231,9 @@ def run(
             tic = time.perf_counter()
             est = estimator.step(t, c_u[k - 1] if k > 0 else np.zeros(2), tuple(inbox))
             c_est_dt[k] = time.perf_counter() - tic
+        elif world is not None and k > 0:  # perfect state, and the winch's own readings
+            est = Estimate(t, plant.x.copy(), w_now.copy(),
+                           extra={"v_d": float(ys[i, _V_D]), "F_winch": float(ys[i, _F_W])})
         else:
             est = Estimate(t, plant.x.copy(), w_now.copy())
         if inbox:

@@ -31,21 +31,20 @@ CONTROLLERS = ("mpc", "baseline")
 SPEC = CampaignSpec.from_toml(preset_path("fault-matrix"))
 
 # measured on main (worst excess over the limit; "nominal" = the no-fault run), after the
-# MPC learned the cylinder drive and the turbulence-scaled force cap
-_NOMINAL_MPC = ("nominal MPC+UKF run already exceeds rope force by 1.2 kN and drum speed by "
-                "0.72 m/s")
+# MPC learned the drum damping and the drum-speed guard (drum speed 0.72 -> 0.55 m/s over;
+# rope force 1.2 kN over, both in one gust with the force at its cap and a spin drive that
+# sheds only 5 rad/s^2)
+_NOMINAL_MPC = "nominal MPC+UKF run already exceeds rope force by 1.2 kN and drum speed by 0.55 m/s"
 _NOMINAL_BASE = "nominal baseline run already exceeds rope force by 2.8 kN, drum speed by 1.2 m/s"
 HARD_FAILS = {(c, f): (_NOMINAL_MPC if c == "mpc" else _NOMINAL_BASE)
               for c in CONTROLLERS for f in FAULT_CASES}
 ADDED_FAILS = {
-    ("mpc", "gnss.dropout"): "MPC: drum speed 0.90 m/s past v_r_max (twin 0.72)",
-    ("mpc", "tachometer.noise"): "MPC: drum speed 1.23 m/s past v_r_max (twin 0.72)",
-    ("mpc", "winch.force_cap"): "MPC: drum speed 9.4 m/s past v_r_max, rope length +65 m "
-                                "(twin 0.72 m/s, within)",
-    ("mpc", "spin_drive.failure"): "MPC: reel-in 1.5 m/s past v_r_min (twin 0.04)",
-    ("mpc", "rope.snag"): "MPC: rope force excess 4.5 kN vs 1.2 kN without the fault",
-    ("mpc", "eog50"): "MPC: drum speed 1.5 m/s past v_r_max (twin 0.72)",
-    ("mpc", "overspeed"): "MPC: drum speed 1.5 m/s past v_r_max (twin 0.72): no safe reel-in",
+    ("mpc", "gnss.dropout"): "MPC: rope force excess 3.7 kN (twin 1.2)",
+    ("mpc", "winch.force_cap"): "MPC: drum speed 11.3 m/s past v_r_max, rope length +66 m "
+                                "(twin 0.55 m/s, within)",
+    ("mpc", "spin_drive.failure"): "MPC: reel-in 1.5 m/s past v_r_min (twin 0.01)",
+    ("mpc", "rope.snag"): "MPC: rope force excess 4.0 kN vs 1.2 kN without the fault",
+    ("mpc", "eog50"): "MPC: reel-in 0.13 m/s past v_r_min (twin 0.01)",
     ("baseline", "winch.force_cap"): "baseline: drum speed 2.1 m/s past v_r_max (twin 1.2)",
     ("baseline", "spin_drive.failure"): "baseline: reel-in 1.5 m/s past v_r_min (twin: within)",
     ("baseline", "overspeed"): "baseline: rope force excess 6.8 kN (twin 2.8 kN), drum speed "

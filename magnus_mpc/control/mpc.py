@@ -45,8 +45,11 @@ Between solves (every ``dt_guard``, default 0.02 s)
 ---------------------------------------------------
 The planned input is held, and an inter-sample guard built on the same model
 (``magnus_mpc.control.winch``) raises or lowers the winch force just enough
-to keep ``v_r`` inside its limits, caps it at the rope strength, and caps the
-spin at the speed-ratio limit. The reference sits on several limits at once
+to keep ``v_r`` inside its limits (the ABM's estimated rope speed, or the drum's
+measured one when the estimate carries it and it is nearer a limit), caps it at
+the rope strength, and caps the spin at the speed-ratio limit; a damping term
+on the drum's speed relative to the ABM's (``MPCConfig.drum_damping``) keeps the
+elastic rope's mode from ringing. The reference sits on several limits at once
 (full rope force, full reel-out speed, maximum rope length); the back-offs keep
 the plan off them and the guard catches what happens between samples.
 
@@ -146,7 +149,10 @@ class MPCConfig:
     rd_force, rd_spin : float
         Input-rate weights, dimensionless (on scaled change squared per second).
     w_econ : float
-        Weight of the economic term, per 100 kW of power.
+        Weight of the economic term, per 100 kW of power. Measured with an (unclipped)
+        drum damping of 3000 on turbulent-10 (UKF, full plant, 400 s, seeds 0-4): 30 / 50 /
+        80 gave 0.881 / 0.890 / 0.898 of the reference's power, the worst seed 0.844 /
+        0.859 / 0.859; 120 with the clipped damping gave no more (0.882).
     econ_sigma_lo, econ_sigma_hi : float
         Turbulence schedule of the economic term, m/s: its weight is ``w_econ`` times
         ``clip((sigma - lo) / (hi - lo), 0, 1)`` with ``sigma`` the RMS deviation of the
@@ -231,6 +237,19 @@ class MPCConfig:
     spin_drive_margin : float
         Fraction of ``spin_drive_accel_max`` the plan may use (the rest is for the drive's
         first-order transients), dimensionless.
+    drum_damping : float
+        Damping of the drum-rope-ABM mode, N s/m: between solves the winch force gains
+        ``drum_damping * (v_d - v_ref)``, with ``v_d`` the drum's measured rope speed
+        (``Estimate.extra["v_d"]``) and ``v_ref`` the ABM's estimated rope speed clipped
+        to the guard's rope-speed band (so the damper never drags the drum past a limit
+        the ABM overshoots). The elastic rope and the drum's inertia form a lightly damped
+        mode (period ~0.5-0.9 s); a gust excites it, the tension surges past the motor's
+        force and the drum overspeeds. The term is added after the rope-strength cap
+        (zero on average, it must not be clipped one-sided); without a drum reading it is
+        off. Measured on turbulent-10 (UKF, full plant, 400 s, seeds 0-4): 0 / 3000 / 4500
+        gave 0.856 / 0.887 / 0.884 of the reference's power, drum speed [-7.35, 5.41] /
+        [-6.14, 4.67] / [-6.13, 4.52] m/s, peak ABM-side force 52.2 / 50.9 / 50.8 kN;
+        unclipped, 6000 and more destabilized the loop (the estimate's lag).
     first_state_stage : int
         First stage whose state-only constraints (altitude, rope speed, rope length) enter
         the QP. Within the first ``dt_fine`` seconds the fast aerodynamic mode makes the
@@ -249,7 +268,7 @@ class MPCConfig:
     r_spin: float = 0.1
     rd_force: float = 0.05
     rd_spin: float = 0.05
-    w_econ: float = 30.0
+    w_econ: float = 80.0
     econ_state_gradient: bool = True
     econ_sigma_lo: float = 0.25
     econ_sigma_hi: float = 0.75
@@ -286,6 +305,7 @@ class MPCConfig:
     spin_drive_tau_s: float = 0.0
     spin_drive_accel_max: float = 1.0e6
     spin_drive_margin: float = 0.9
+    drum_damping: float = 4500.0
 
     def __post_init__(self) -> None:
         o = "MPCConfig"
@@ -305,7 +325,7 @@ class MPCConfig:
                      "w_econ", "terminal_weight", "slack_quadratic", "slack_linear",
                      "backoff_z", "backoff_v_r", "backoff_F_r", "backoff_omega", "backoff_l_r",
                      "guard_margin", "time_limit_s", "sync_behind_s",
-                     "guard_margin_per_sigma", "force_margin_per_sigma"):
+                     "guard_margin_per_sigma", "force_margin_per_sigma", "drum_damping"):
             check_range(o, name, getattr(self, name), 0.0, 1e12)
         check_range(o, "r_force", self.r_force, 0.0, 1e12, lo_open=True)
         check_range(o, "r_spin", self.r_spin, 0.0, 1e12, lo_open=True)
@@ -1058,7 +1078,7 @@ class MPCController:
         return va + f * (vb - va), (vb - va) / h
 
     def _inner_loop(self, t: float, x: np.ndarray, u: np.ndarray, wind: np.ndarray,
-                    track: bool) -> tuple[float, float, bool]:
+                    track: bool, v_d: float | None = None) -> tuple[float, float, bool]:
         """The winch loop between solves (see module doc); returns ``(F_rw, w_cyl, acted)``.
 
         ``u[1]`` is the spin wanted over the interval; with a modelled spin drive the
@@ -1093,11 +1113,18 @@ class MPCController:
                 F = F0 - m * (a_p + c.speed_gain * (v_p - v_r))
         sigma = self.turbulence_m_s
         margin = c.guard_margin + c.guard_margin_per_sigma * sigma
-        a_up = c.guard_gain * (lim.v_r_max - margin - v_r)
-        a_dn = c.guard_gain * (lim.v_r_min + margin - v_r)
+        v_hi = v_lo = v_r
+        if v_d is not None:  # the judged speed is the drum's: guard whichever is nearer
+            v_hi, v_lo = max(v_r, v_d), min(v_r, v_d)
+        a_up = c.guard_gain * (lim.v_r_max - margin - v_hi)
+        a_dn = c.guard_gain * (lim.v_r_min + margin - v_lo)
         F_lo, F_hi = F0 - m * a_up, F0 - m * a_dn
         F_g = min(max(F, F_lo), F_hi)
         acted = F_g != F
+        # damp the drum-rope-ABM mode: brake the drum when it runs ahead of the ABM (added
+        # after the rope-strength cap: zero on average, it must not be clipped one-sided)
+        v_ref = min(max(v_r, lim.v_r_min + margin), lim.v_r_max - margin)
+        damp = c.drum_damping * (v_d - v_ref) if v_d is not None else 0.0
         cap = self._winch.force_cap(x, lim.F_r_max - c.force_margin_per_sigma * sigma,
                                     lim.F_rw_max, self.dt)
         if F_g > cap:
@@ -1106,7 +1133,7 @@ class MPCController:
             if F_lo > cap and w_eff > 0:  # holding the speed needs more than the rope may take
                 w_cut, _ = self._winch.spin_cut(x, w_eff, wind, a_up, cap)
                 w_cmd, _ = delivered(w_cut)
-        return max(F_g, lim.F_rw_min), w_cmd, acted
+        return max(F_g + damp, lim.F_rw_min), w_cmd, acted
 
     def step(self, t: float, estimate: Estimate) -> Command:
         """Inputs for the next ``dt_guard`` seconds (N, rad/s).
@@ -1160,8 +1187,11 @@ class MPCController:
             u = self._u_prev if self._u_prev is not None else self.table.at(0.0)[1]
             info["fallback_hold"] = 1.0
         if finite:
+            v_d = estimate.extra.get("v_d") if estimate.extra else None
+            v_d = float(v_d) if v_d is not None and math.isfinite(v_d) else None
             F, w, acted = self._inner_loop(t, x, u, wind,
-                                           track=(mode == "mpc" and self.config.speed_tracking))
+                                           track=(mode == "mpc" and self.config.speed_tracking),
+                                           v_d=v_d)
         else:
             F, w, acted = float(u[0]), float(u[1]), False
         info["guard_active"] = float(acted)

@@ -103,6 +103,9 @@ __all__ = [
 #: Channels used as measurement updates (load cell and tachometer are inputs).
 UPDATE_CHANNELS: tuple[str, ...] = (GNSS_POS, GNSS_VEL, WINCH_LENGTH, WINCH_SPEED, ANEMOMETER)
 _INPUT_CHANNELS = (LOAD_CELL, TACHOMETER)
+#: Winch readings passed through to ``Estimate.extra``: drum rope speed (m/s) and rope
+#: tension at the winch (N), as measured.
+_WINCH_READINGS = {WINCH_SPEED: "v_d", LOAD_CELL: "F_winch"}
 #: Noisy continuous channels: bit-identical repeats mean a frozen sensor (the winch
 #: encoder is quantized and may repeat honestly).
 _STUCK_CHANNELS = (GNSS_POS, GNSS_VEL, ANEMOMETER, LOAD_CELL, TACHOMETER, WINCH_SPEED)
@@ -181,6 +184,9 @@ class UKFConfig(_TomlMixin):
         Longest RK4 step of the process model, s; longer intervals are split.
     max_latency_s : float
         Older samples are rejected as stale (counted), s.
+    winch_reading_max_age_s : float
+        The latest drum-speed and load-cell readings are passed to the controller in
+        ``Estimate.extra`` (``v_d`` m/s, ``F_winch`` N) while younger than this, s.
     latency_model : {"rk4", "kinematic", "none"}
         How a late sample is compared with the state (see module doc): ``rk4``
         back-propagates through the model; ``kinematic`` moves the position back
@@ -229,6 +235,7 @@ class UKFConfig(_TomlMixin):
     sigma_kappa: float = 0.0
     max_step_s: float = 0.02
     max_latency_s: float = 1.0
+    winch_reading_max_age_s: float = 0.1
     latency_model: Literal["rk4", "kinematic", "none"] = "kinematic"
     input_source: Literal["measured", "commanded"] = "measured"
     input_max_age_s: float = 0.1
@@ -277,6 +284,7 @@ class UKFConfig(_TomlMixin):
         check_range(o, "sigma_kappa", self.sigma_kappa, -_DIM_X + 1e-6, 100.0)
         check_range(o, "max_step_s", self.max_step_s, 0.0, 1.0, lo_open=True)
         check_range(o, "max_latency_s", self.max_latency_s, 0.0, 60.0)
+        check_range(o, "winch_reading_max_age_s", self.winch_reading_max_age_s, 0.0, 60.0)
         if self.latency_model not in ("rk4", "kinematic", "none"):
             raise ValueError(f"{o}.latency_model = {self.latency_model!r} is not one of "
                              "rk4, kinematic, none")
@@ -576,6 +584,7 @@ class UnscentedKalmanEstimator:
         self._consecutive = dict.fromkeys(UPDATE_CHANNELS, 0)
         self._last_input: dict[str, tuple[float, float]] = {}
         self._last_value: dict[str, tuple[np.ndarray, int]] = {}
+        self._winch_reading: dict[str, tuple[float, float]] = {}
         self.last_nis: float | None = None
         self.last_nis_dof = 0
         #: Wall time of the last ``history_length`` steps, s.
@@ -626,6 +635,12 @@ class UnscentedKalmanEstimator:
             "w_mean_x": float(self.w_mean[0]),
             "w_mean_z": float(self.w_mean[1]),
         }
+        # the winch's own readings, raw, for the controller's drum-side loop (the state
+        # holds the ABM's rope speed; with an elastic rope the drum's differs)
+        for ch, key in _WINCH_READINGS.items():
+            got = self._winch_reading.get(ch)
+            if got is not None and self.t - got[0] <= self.config.winch_reading_max_age_s:
+                extra[key] = got[1]
         return Estimate(self.t, x[:4].copy(), x[4:].copy(), self.ukf.P.copy(), self.last_nis,
                         rej, extra)
 
@@ -735,10 +750,13 @@ class UnscentedKalmanEstimator:
             ch = m.sensor
             if ch not in self.counts:
                 continue
-            if ch in UPDATE_CHANNELS and not self._use[ch]:
-                continue
             v = np.asarray(m.value, dtype=float)
             tm = float(m.t)
+            if ch in _WINCH_READINGS and math.isfinite(tm) and tm <= t + _EPS_T and np.all(
+                    np.isfinite(v)):
+                self._winch_reading[ch] = (tm, float(v[0]))
+            if ch in UPDATE_CHANNELS and not self._use[ch]:
+                continue
             dof = int(v.size)
             if not (np.all(np.isfinite(v)) and math.isfinite(tm)):
                 self._record(t, tm, ch, math.nan, dof, "nonfinite")

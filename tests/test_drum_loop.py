@@ -1,0 +1,90 @@
+"""The drum side of the winch loop: the readings that reach the controller, the MPC's
+rope-mode damping and drum-speed guard, and what they do on the full plant."""
+
+import numpy as np
+import pytest
+
+from magnus_mpc.cli.stack import build_stack
+from magnus_mpc.control.mpc import MPCConfig, MPCController
+from magnus_mpc.control.reference_cache import tracking_reference
+from magnus_mpc.estimation.ukf import UnscentedKalmanEstimator
+from magnus_mpc.measurements import Measurement
+from sim.closed_loop import run
+from sim.scenarios import get_scenario
+
+
+@pytest.fixture(scope="module")
+def reference():
+    return tracking_reference()
+
+
+def test_ukf_passes_the_latest_winch_readings_and_drops_stale_ones():
+    est = UnscentedKalmanEstimator()
+    est.reset(np.array([300.0, 400.0, 2.0, 1.0]), np.array([10.0, 0.0]))
+    u = np.array([30_000.0, 15.0])
+    e = est.step(0.02, u, [Measurement("winch_speed", 0.02, np.array([3.21])),
+                           Measurement("load_cell", 0.02, np.array([31_234.0]))])
+    assert e.extra["v_d"] == 3.21 and e.extra["F_winch"] == 31_234.0
+    e = est.step(0.04, u, [Measurement("winch_speed", 0.04, np.array([3.25])),
+                           Measurement("winch_speed", 0.03, np.array([np.nan]))])
+    assert e.extra["v_d"] == 3.25  # the non-finite sample is not a reading
+    e = est.step(0.20, u, [])  # 0.16 s after the last samples: older than 0.1 s
+    assert "v_d" not in e.extra and "F_winch" not in e.extra
+
+
+def test_damping_adds_the_relative_drum_speed_after_the_rope_cap(reference):
+    b = 3000.0
+    mpc = MPCController(reference, config=MPCConfig(drum_damping=b))
+    x, u = reference.at(45.0)  # reel-out, off the rope-speed limits
+    wind = np.array([10.0, 0.0])
+    mpc._wind_mean, mpc._wind_var = wind.copy(), np.zeros(2)
+    v_r = float(x[:2] @ x[2:] / np.hypot(*x[:2]))
+    assert -5.5 < v_r < 3.5
+    F_hold = mpc._winch.force(x, u[1], wind, 0.0)  # holds the rope speed: no guard acts
+    for demand in (np.array([F_hold, u[1]]), np.array([80_000.0, u[1]])):  # free, capped
+        F0 = mpc._inner_loop(45.0, x, demand, wind, track=False)[0]
+        F1 = mpc._inner_loop(45.0, x, demand, wind, track=False, v_d=v_r + 0.2)[0]
+        assert F1 - F0 == pytest.approx(b * 0.2, rel=1e-9)
+
+
+def test_guard_holds_the_drum_speed_when_it_is_nearer_the_limit(reference):
+    mpc = MPCController(reference, config=MPCConfig(drum_damping=0.0))
+    x, u = reference.at(45.0)
+    wind = np.array([10.0, 0.0])
+    mpc._wind_mean, mpc._wind_var = wind.copy(), np.zeros(2)
+    demand = np.array([0.6 * u[0], u[1]])
+    v_r = float(x[:2] @ x[2:] / np.hypot(*x[:2]))
+    F_abm = mpc._inner_loop(45.0, x, demand, wind, track=False)[0]
+    assert mpc._inner_loop(45.0, x, demand, wind, track=False, v_d=v_r)[0] == F_abm
+    # a drum running 0.5 m/s past the reel-out limit: the guard brakes with
+    # m * gain * (v_d - (v_max - margin)) more than the force that holds the ABM's speed
+    c, lim = mpc.config, mpc.limits
+    F_hold = mpc._winch.force(x, demand[1], wind, 0.0)
+    over = mpc._inner_loop(45.0, x, demand, wind, track=False, v_d=lim.v_r_max + 0.5)[0]
+    expect = F_hold + mpc._winch.m * c.guard_gain * (0.5 + c.guard_margin)
+    cap = mpc._winch.force_cap(x, lim.F_r_max, lim.F_rw_max, mpc.dt)
+    assert over == pytest.approx(min(expect, cap), rel=1e-9)
+    assert over > F_abm
+
+
+def _ringing(run_) -> float:
+    """RMS of the drum's rope speed relative to the ABM's over the run, m/s."""
+    d = run_.outputs["v_d"] - run_.outputs["v_r_abm"]
+    return float(np.sqrt(np.mean(d * d)))
+
+
+def test_damping_calms_the_rope_mode_on_the_full_plant(reference):
+    """turbulent-10, full plant, perfect state plus the winch's readings, 60 s: the drum
+    damping lowers the RMS of the drum's speed relative to the ABM's (measured 0.58 ->
+    0.32 m/s) and the peak ABM-side rope force (51.6 -> 48.8 kN), and harvests no less
+    (measured +4 % energy)."""
+    sc = get_scenario("turbulent-10").with_(duration_s=60.0)
+    runs = {}
+    for b in (0.0, 3000.0):
+        st = build_stack("mpc", "truth", sc, mpc_config=MPCConfig(drum_damping=b))
+        runs[b] = run(st.controller, scenario=sc, x0=st.x0)
+        assert not runs[b].terminated_early
+    r0, r1 = runs[0.0], runs[3000.0]
+    assert _ringing(r1) <= 0.7 * _ringing(r0)
+    assert r1.metrics.max_rope_force_N <= r0.metrics.max_rope_force_N - 1000.0
+    assert r1.metrics.energy_J >= r0.metrics.energy_J
