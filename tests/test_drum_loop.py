@@ -88,3 +88,49 @@ def test_damping_calms_the_rope_mode_on_the_full_plant(reference):
     assert _ringing(r1) <= 0.7 * _ringing(r0)
     assert r1.metrics.max_rope_force_N <= r0.metrics.max_rope_force_N - 1000.0
     assert r1.metrics.energy_J >= r0.metrics.energy_J
+
+
+def _last_cycle_power(r) -> float:
+    """Mean winch power over the last whole cycle of a run, W."""
+    from sim.metrics import cycle_starts
+
+    st = cycle_starts(r.t, r.outputs["v_r"])
+    a, b = st[-2], st[-1]
+    return float(np.sum(r.outputs["P"][a:b] * np.diff(r.t[a:b + 1])) / (r.t[b] - r.t[a]))
+
+
+def test_reference_family_switches_to_the_cycle_for_the_wind_it_meets():
+    """Calm 9 m/s (full plant, perfect state), main reference made for 10 m/s: with the
+    family the MPC switches to the 0.9 member at the first cycle wrap; once it has
+    converged onto it (the switch costs the cycle after it: the new cycle starts ~35 m
+    away) it harvests more than the MPC that keeps the 10 m/s cycle (measured over the
+    last whole cycle of 400 s: 74.4 against 62.8 kW). Limits are not judged here: in this
+    wind both runs overspeed the drum at the top of the reel-out (4.6 / 5.0 m/s, an open
+    problem of the transition to reel-in)."""
+    import dataclasses
+
+    from magnus_mpc.site import WindProfile
+
+    base = get_scenario("calm")
+    sc = base.with_(wind=dataclasses.replace(base.wind, profile=WindProfile(9.0)),
+                    duration_s=400.0)
+    lone = build_stack("mpc", "truth", None)  # the 10 m/s reference, no family
+    fam = build_stack("mpc", "truth", None, reference_family=True)
+    assert len(fam.controller._family) == 5 and fam.controller.reference_scale == 1.0
+    runs = {}
+    for name, st in (("lone", lone), ("family", fam)):
+        runs[name] = run(st.controller, scenario=sc, x0=st.x0)
+        assert not runs[name].terminated_early
+    assert fam.controller.counts["reference_switches"] == 1
+    assert fam.controller.reference_scale == 0.9
+    p = {k: _last_cycle_power(r) for k, r in runs.items()}
+    assert p["family"] >= 1.1 * p["lone"]
+
+
+def test_bad_family_is_a_clear_error(reference):
+    with pytest.raises(ValueError, match="given twice"):
+        MPCController(reference, family=[(1.0, reference)])
+    with pytest.raises(ValueError, match="wind_scale"):
+        MPCController(reference, family=[(-0.5, reference)])
+    with pytest.raises(ValueError, match="reference_hysteresis"):
+        MPCConfig(reference_hysteresis=0.9)

@@ -4,7 +4,10 @@
 (``None`` = perfect state) and the initial state the run should start from.
 The MPC's reference is the tracking reference for the scenario's *mean*
 wind profile (``magnus_mpc.control.reference_cache``), optimized once and
-cached; the controller never sees the turbulence realization.
+cached (optionally with a family of references for that profile scaled by
+``REFERENCE_FAMILY_SCALES``, which the MPC switches between at cycle wraps as
+its estimate of the mean wind drifts); the controller never sees the
+turbulence realization.
 """
 
 from __future__ import annotations
@@ -25,6 +28,11 @@ __all__ = ["CONTROLLERS", "ESTIMATORS", "Stack", "build_stack"]
 
 CONTROLLERS: tuple[str, ...] = ("mpc", "baseline", "baseline-nospin")
 ESTIMATORS: tuple[str, ...] = ("ukf", "truth")
+#: Wind scales of the MPC's alternative references (the main one is 1). Off by default:
+#: on turbulent-10 (400 s, seeds 0-4) switching on the past minute's mean wind lost 3-4 %
+#: on the seeds where it switched (the turbulence's slow part does not persist over a
+#: ~90 s cycle); it pays where the mean wind itself shifts (see ``MPCController``).
+REFERENCE_FAMILY_SCALES: tuple[float, ...] = (0.8, 0.9, 1.1, 1.2)
 
 
 @dataclass
@@ -84,6 +92,7 @@ def build_stack(
     mpc_config: MPCConfig | None = None,
     ukf_config: Any = None,
     progress: Callable[[str], None] | None = None,
+    reference_family: bool = False,
 ) -> Stack:
     """Build ``controller`` (see ``CONTROLLERS``) with ``estimator`` (see ``ESTIMATORS``).
 
@@ -94,6 +103,9 @@ def build_stack(
         ``None`` for the study's 10 m/s uniform wind.
     cycle
         A reference ``Cycle`` to track instead of the cached tracking reference.
+    reference_family
+        Give the MPC the family of references over mean wind (``REFERENCE_FAMILY_SCALES``)
+        besides the main one; only without ``cycle``.
     mpc_config, ukf_config
         Settings (defaults when ``None``). The MPC's cylinder-drive model is taken from
         the scenario's plant unless ``mpc_config`` sets one (see ``_with_actuators``).
@@ -108,13 +120,18 @@ def build_stack(
     x0 = np.asarray(scenario.x0 if scenario is not None else (40.0, 40.0, 0.0, 0.0), float)
     reference = None
     if controller == "mpc":
+        family: list[tuple[float, Any]] = []
         if cycle is None:
             from magnus_mpc.control.reference_cache import tracking_reference
 
             cycle = tracking_reference(model.params, limits, profile, progress=progress)
+            if reference_family:
+                family = [(k, tracking_reference(
+                    model.params, limits, replace(profile, speed_m_s=k * profile.speed_m_s),
+                    progress=progress)) for k in REFERENCE_FAMILY_SCALES]
         reference = cycle
         ctrl: Any = MPCController(cycle, model, limits, _with_actuators(mpc_config, scenario),
-                                  wind_profile=profile)
+                                  wind_profile=profile, family=family)
         x0 = np.asarray(cycle.at(0.0)[0], float).ravel()  # start on the reference
     elif controller == "baseline":
         ctrl = BaselineController(model, limits)

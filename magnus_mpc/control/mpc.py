@@ -68,7 +68,8 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import asdict, dataclass, field, fields
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass, field, fields, replace
 from typing import Any, Self
 
 import casadi as ca
@@ -250,6 +251,12 @@ class MPCConfig:
         gave 0.856 / 0.887 / 0.884 of the reference's power, drum speed [-7.35, 5.41] /
         [-6.14, 4.67] / [-6.13, 4.52] m/s, peak ABM-side force 52.2 / 50.9 / 50.8 kN;
         unclipped, 6000 and more destabilized the loop (the estimate's lag).
+    reference_window_s : float
+        Time constant of the running mean wind scale that picks the reference from a
+        family (see ``MPCController``), s.
+    reference_hysteresis : float
+        A family member replaces the active one only if its wind scale is nearer the
+        running mean by this fraction of the gap between them, dimensionless.
     first_state_stage : int
         First stage whose state-only constraints (altitude, rope speed, rope length) enter
         the QP. Within the first ``dt_fine`` seconds the fast aerodynamic mode makes the
@@ -306,6 +313,8 @@ class MPCConfig:
     spin_drive_accel_max: float = 1.0e6
     spin_drive_margin: float = 0.9
     drum_damping: float = 4500.0
+    reference_window_s: float = 60.0
+    reference_hysteresis: float = 0.25
 
     def __post_init__(self) -> None:
         o = "MPCConfig"
@@ -327,6 +336,8 @@ class MPCConfig:
                      "guard_margin", "time_limit_s", "sync_behind_s",
                      "guard_margin_per_sigma", "force_margin_per_sigma", "drum_damping"):
             check_range(o, name, getattr(self, name), 0.0, 1e12)
+        check_range(o, "reference_window_s", self.reference_window_s, 0.0, 1e5, lo_open=True)
+        check_range(o, "reference_hysteresis", self.reference_hysteresis, 0.0, 0.5)
         check_range(o, "r_force", self.r_force, 0.0, 1e12, lo_open=True)
         check_range(o, "r_spin", self.r_spin, 0.0, 1e12, lo_open=True)
         check_range(o, "slack_max", self.slack_max, 0.0, 1e6, lo_open=True)
@@ -485,6 +496,14 @@ class MPCController:
     wind_profile
         Shape of the mean wind with altitude used to extrapolate the estimated
         wind along the predicted path (default: uniform).
+    family
+        Optional alternative references ``(wind_scale, cycle)``: cycles optimized for the
+        mean wind ``wind_scale`` times ``wind_profile``'s (``cycle`` itself is scale 1).
+        At each cycle wrap the controller switches to the member whose scale is nearest
+        the running mean of ``|estimated wind| / profile speed at the ABM``
+        (``MPCConfig.reference_window_s``, with ``reference_hysteresis``): a cycle made for
+        10 m/s flown in a steady 9 or 11 m/s wind harvests ~20 % less than the cycle
+        made for that wind (measured on the full plant, perfect state).
     """
 
     def __init__(
@@ -494,6 +513,7 @@ class MPCController:
         limits: Limits | None = None,
         config: MPCConfig | None = None,
         wind_profile: WindProfile | None = None,
+        family: Sequence[tuple[float, Any]] = (),
     ) -> None:
         self.model = model if model is not None else Model(getattr(cycle, "params", None))
         cyc_params = getattr(cycle, "params", None)
@@ -528,8 +548,10 @@ class MPCController:
         self._fallback = BaselineController(self.model, self.limits)
         self._build_qp()
         self._terminal = self._periodic_riccati() if c.terminal_weight > 0 else None
+        self._family = self._build_family(cycle, family)
+        self._i_ref = next(i for i, m in enumerate(self._family) if m[0] == 1.0)
         self.counts = {"solves": 0, "accepted": 0, "degraded": 0, "rejected": 0,
-                       "shifted": 0, "baseline": 0}
+                       "shifted": 0, "baseline": 0, "reference_switches": 0}
         self.status_counts: dict[str, int] = {}
         self.reset()
 
@@ -723,7 +745,8 @@ class MPCController:
                            check_termination=5,
                            **({"time_limit": c.time_limit_s} if c.time_limit_s > 0 else {}))
 
-    def _periodic_riccati(self) -> tuple[np.ndarray, np.ndarray]:
+    def _periodic_riccati(self, profile: WindProfile | None = None
+                          ) -> tuple[np.ndarray, np.ndarray]:
         """Terminal cost matrices along the cycle (scaled state), periodic Riccati recursion."""
         c = self.config
         dt = c.dt_coarse
@@ -731,7 +754,7 @@ class MPCController:
         M = max(round(T / dt), 4)
         taus = np.arange(M) * (T / M)
         xs, us = self.table.at(taus)
-        w0 = self._nominal_wind(xs)
+        w0 = self._nominal_wind(xs, profile)
         fn = _stage_function(self.model, T / M, max(1, math.ceil(T / M / 0.05)), M)
         flat = fn(xs.T, us.T, w0.T, np.tile(self._p[:, None], (1, M)))
         _, A, B, _, _, _ = fn.split(flat)
@@ -760,8 +783,75 @@ class MPCController:
                 break
         return taus, Ps
 
-    def _nominal_wind(self, xs: np.ndarray) -> np.ndarray:
+    def _build_family(self, cycle: Any, family: Sequence[tuple[float, Any]]
+                      ) -> list[tuple[float, Any, ReferenceTable, Any]]:
+        """``[(scale, cycle, table, terminal)]`` sorted by scale, the main cycle at 1."""
+        members = [(1.0, cycle, self.table, self._terminal)]
+        main_table, main_terminal = self.table, self._terminal
+        for scale, cyc in family:
+            scale = float(scale)
+            check_range("MPCController", "family wind_scale", scale, 0.0, 10.0, lo_open=True)
+            if any(abs(scale - m[0]) < 1e-9 for m in members):
+                raise ValueError(f"MPCController: family wind_scale {scale:g} given twice "
+                                 "(1 is the main cycle's)")
+            cp = getattr(cyc, "params", None)
+            if isinstance(cp, SystemParams) and cp != self.model.params:
+                raise ValueError(f"MPCController: the family cycle for wind_scale {scale:g} "
+                                 "was made for other params")
+            if self.config.horizon_s > cyc.cycle_time_s:
+                raise ValueError(f"MPCConfig.horizon_s = {self.config.horizon_s} s is longer "
+                                 f"than the family cycle for wind_scale {scale:g} "
+                                 f"({cyc.cycle_time_s:.2f} s)")
+            self.table = ReferenceTable(cyc)  # the Riccati recursion reads self.table
+            prof = self.wind_profile if self.wind_profile is not None else WindProfile()
+            term = (self._periodic_riccati(replace(prof, speed_m_s=prof.speed_m_s * scale))
+                    if self.config.terminal_weight > 0 else None)
+            members.append((scale, cyc, self.table, term))
+        self.table, self._terminal = main_table, main_terminal
+        return sorted(members, key=lambda m: m[0])
+
+    @property
+    def reference_scale(self) -> float:
+        """Wind scale of the reference being tracked (1 = the main cycle)."""
+        return self._family[self._i_ref][0]
+
+    def _observe_scale(self, x: np.ndarray, wind: np.ndarray) -> None:
+        """Running mean of the estimated wind speed over the profile's at the ABM."""
         prof = self.wind_profile if self.wind_profile is not None else WindProfile()
+        nominal = float(prof.speed(max(float(x[1]), prof.z_floor_m)))
+        if not nominal > 0.0:
+            return
+        k = math.hypot(wind[0], wind[1]) / nominal
+        if self._scale_mean is None:
+            self._scale_mean = k
+        else:
+            a = min(1.0, self.dt / self.config.reference_window_s)
+            self._scale_mean += a * (k - self._scale_mean)
+
+    def _pick_reference(self) -> bool:
+        """At a cycle wrap: switch to the family member nearest the mean scale."""
+        if len(self._family) == 1 or self._scale_mean is None:
+            return False
+        scales = np.array([m[0] for m in self._family])
+        j = int(np.argmin(np.abs(scales - self._scale_mean)))
+        i = self._i_ref
+        if j == i:
+            return False
+        gap = abs(scales[j] - scales[i])
+        if abs(scales[i] - self._scale_mean) - abs(scales[j] - self._scale_mean) < (
+                self.config.reference_hysteresis * gap):
+            return False
+        self._set_reference(j)
+        self.counts["reference_switches"] += 1
+        return True
+
+    def _set_reference(self, i: int) -> None:
+        self._i_ref = i
+        _, self.cycle, self.table, self._terminal = self._family[i]
+
+    def _nominal_wind(self, xs: np.ndarray, profile: WindProfile | None = None) -> np.ndarray:
+        prof = profile if profile is not None else (
+            self.wind_profile if self.wind_profile is not None else WindProfile())
         return prof.velocity(xs[:, 1])
 
     # ----- run time ------------------------------------------------------------------------
@@ -777,6 +867,9 @@ class MPCController:
         self._w_act: float | None = None
         self._wind_mean: np.ndarray | None = None
         self._wind_var: np.ndarray | None = None
+        self._scale_mean: float | None = None
+        if hasattr(self, "_family"):
+            self._set_reference(next(i for i, m in enumerate(self._family) if m[0] == 1.0))
         self._k = 0
         self._shifted_in_row = 0
         self._u_hold = np.zeros(2)
@@ -828,6 +921,10 @@ class MPCController:
         self.counts["solves"] += 1
         hint = None if self._tau is None else self._tau + (t - self._t_last)
         tau = self.table.sync(x0, hint, c.sync_behind_s, c.sync_ahead_s)
+        if (self._tau is not None and tau < self._tau - 0.5 * self.table.T
+                and self._pick_reference()):  # the cycle wrapped: its reference may change
+            # the new cycle's start need not be where the old one's was: search it whole
+            tau = self.table.sync(x0, None)
         taus = tau + self._edges
         xr, ur = self.table.at(taus)
         ur = ur.copy()
@@ -1154,12 +1251,14 @@ class MPCController:
         sol = None
         if finite:
             self._observe_wind(wind)
+            self._observe_scale(x, wind)
         if finite and (self._k % self._solve_every == 0 or self._plan_u is None):
             sol = self.solve(t, x, wind)
             info.update({"solve_ms": sol.solve_time_s * 1e3, "qp_iterations": sol.iterations,
                          "slack_max": sol.slack_max, "tau_s": sol.tau,
                          "qp_accepted": float(sol.action != REJECTED),
-                         "econ_weight": self.econ_weight})
+                         "econ_weight": self.econ_weight,
+                         "reference_scale": self.reference_scale})
             if sol.action == REJECTED:
                 self._shifted_in_row += 1
         elif not finite:
