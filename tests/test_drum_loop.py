@@ -104,9 +104,8 @@ def test_reference_family_switches_to_the_cycle_for_the_wind_it_meets():
     family the MPC switches to the 0.9 member at the first cycle wrap; once it has
     converged onto it (the switch costs the cycle after it: the new cycle starts ~35 m
     away) it harvests more than the MPC that keeps the 10 m/s cycle (measured over the
-    last whole cycle of 400 s: 74.4 against 62.8 kW). Limits are not judged here: in this
-    wind both runs overspeed the drum at the top of the reel-out (4.6 / 5.0 m/s, an open
-    problem of the transition to reel-in)."""
+    last whole cycle of 400 s: 76.4 against 62.9 kW), with every limit held (drum speed
+    within [-6.07, 3.97] m/s, rope force <= 49.1 kN)."""
     import dataclasses
 
     from magnus_mpc.site import WindProfile
@@ -114,8 +113,9 @@ def test_reference_family_switches_to_the_cycle_for_the_wind_it_meets():
     base = get_scenario("calm")
     sc = base.with_(wind=dataclasses.replace(base.wind, profile=WindProfile(9.0)),
                     duration_s=400.0)
-    lone = build_stack("mpc", "truth", None)  # the 10 m/s reference, no family
-    fam = build_stack("mpc", "truth", None, reference_family=True)
+    # built for the calm 10 m/s scenario (its reference, its actuators), flown in 9 m/s
+    lone = build_stack("mpc", "truth", base)
+    fam = build_stack("mpc", "truth", base, reference_family=True)
     assert len(fam.controller._family) == 5 and fam.controller.reference_scale == 1.0
     runs = {}
     for name, st in (("lone", lone), ("family", fam)):
@@ -125,6 +125,10 @@ def test_reference_family_switches_to_the_cycle_for_the_wind_it_meets():
     assert fam.controller.reference_scale == 0.9
     p = {k: _last_cycle_power(r) for k, r in runs.items()}
     assert p["family"] >= 1.1 * p["lone"]
+    for r in runs.values():  # every limit held at the plant's rate, switch included
+        lo, hi = r.metrics.rope_speed_range_m_s
+        assert lo >= -6.1 and hi <= 4.1
+        assert r.metrics.max_rope_force_N <= 50_500.0
 
 
 def test_bad_family_is_a_clear_error(reference):
