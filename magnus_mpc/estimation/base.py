@@ -32,6 +32,11 @@ class Estimate:
         Normalized innovation squared of the last accepted update (dimensionless).
     rejected : int
         Measurements rejected by the innovation gate so far.
+    extra : dict of str to float
+        Anything else, by name. For the controllers: ``v_d`` (the drum's measured rope
+        speed, m/s; the MPC's drum loop reads it) and ``F_winch`` (the winch load cell's
+        tension, N), present while the reading is fresh; ``w_cyl`` (the cylinder's spin,
+        rad/s) when an estimator tracks it. Estimators add their counters.
     """
 
     t: float
