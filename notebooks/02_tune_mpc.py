@@ -5,6 +5,8 @@
 #     text_representation:
 #       extension: .py
 #       format_name: percent
+#       format_version: '1.3'
+#       jupytext_version: 1.19.7
 #   kernelspec:
 #     display_name: Python 3
 #     language: python
@@ -133,11 +135,15 @@ def tradeoff_plot(rows: list[dict], x: list[float], xlabel: str, name: str) -> N
 #
 # The economic weight `w_econ` (per 100 kW) pulls the plan toward more power than the
 # reference promises; the tracking weights `q_position = q_velocity` pull it back onto
-# the reference.
+# the reference. By default the economic term is scheduled by the estimated turbulence
+# and is off in steady wind (`econ_sigma_lo`, `econ_sigma_hi`), so this sweep switches
+# the schedule off (`econ_sigma_hi = 0`: the full weight always) to show what the term
+# does here.
 
 # %%
 W_ECON = [0.0, 1.0] if FAST_MODE else [0.0, 0.25, 0.5, 1.0, 2.0]
-econ_rows = [evaluate(replace(BASE, w_econ=v), f"w_econ={v:g}") for v in W_ECON]
+econ_rows = [evaluate(replace(BASE, w_econ=v, econ_sigma_hi=0.0), f"w_econ={v:g} (always)")
+             for v in W_ECON]
 show_table(econ_rows)
 tradeoff_plot(econ_rows, W_ECON, "w_econ [per 100 kW]", "sweep_w_econ")
 
@@ -194,7 +200,7 @@ plt.close(fig)
 # The swept knobs are written explicitly; every other field keeps its default.
 
 # %%
-TUNED_KEYS = ("w_econ", "q_position", "q_velocity", "horizon_s")
+TUNED_KEYS = ("w_econ", "econ_sigma_hi", "q_position", "q_velocity", "horizon_s")
 cfg = chosen["cfg"]
 toml_path = out / "mpc_tuned.toml"
 doc = {"mpc": {k: getattr(cfg, k) for k in TUNED_KEYS}}

@@ -76,5 +76,6 @@ def test_notebook_runs_in_fast_mode(script: Path, venv_kernel: str, tmp_path: Pa
         # the saved tuning loads, and holds exactly the knobs the notebook swept
         path = out / script.stem / "mpc_tuned.toml"
         MPCConfig.from_toml(path)
-        assert set(load_toml_section(path, "mpc")) == {"w_econ", "q_position", "q_velocity",
+        assert set(load_toml_section(path, "mpc")) == {"w_econ", "econ_sigma_hi",
+                                                        "q_position", "q_velocity",
                                                         "horizon_s"}
