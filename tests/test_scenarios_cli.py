@@ -51,6 +51,8 @@ def test_wind_of_a_calm_scenario_has_no_turbulence(capsys):
     (["wind", "--scenario", "gusty", "--duration", "100"], "wind event 0 (eog)"),
     (["simulate", "--scenario", "calm", "--wind-speed", "12"], "--wind-speed"),
     (["simulate", "--seed", "3"], "--seed needs --scenario"),
+    (["simulate", "--controller", "baseline", "--reference-family"],
+     "--reference-family needs --controller mpc"),
 ])
 def test_bad_input_exits_2_with_one_line(args, needle, capsys):
     assert main(args) == 2

@@ -34,6 +34,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="reference cycle (.npz from 'magnus-mpc optimize --out') for the MPC; "
                    "default: the tracking reference for the scenario's mean wind, optimized "
                    "once and cached")
+    p.add_argument("--reference-family", action="store_true",
+                   help="also give the MPC tracking references for 0.8-1.2 x the mean wind, "
+                   "switched at cycle wraps on the estimated mean wind (not with --cycle)")
     p.add_argument("--config", metavar="FILE.toml",
                    help="controller and estimator settings: tables [mpc] and [ukf]")
     p.add_argument("--plant", choices=("scenario", "model"), default="scenario",
@@ -170,6 +173,7 @@ def stack_summary(run: Any, stack: Any) -> dict[str, Any]:
                             "baseline": ctrl.counts["baseline"]}
         out["qp_status_counts"] = dict(ctrl.status_counts)
         out["qp_solves"] = ctrl.counts["solves"]
+        out["reference_switches"] = ctrl.counts.get("reference_switches", 0)
     out["controller_step_ms"] = _percentiles_ms(np.asarray(run.control["step_s"]) * 1e3)
     if est is not None:
         from scipy.stats import chi2
@@ -256,7 +260,10 @@ def _main(args: argparse.Namespace) -> int:
         if estimator == "ukf":
             raise ValueError("--estimator ukf needs --scenario (the sensors are part of the "
                              "world)")
+    if args.reference_family and (args.controller != "mpc" or cycle is not None):
+        raise ValueError("--reference-family needs --controller mpc and no --cycle")
     stack = build_stack(args.controller, estimator, sc, cycle=cycle, mpc_config=mpc_cfg,
+                        reference_family=args.reference_family,
                         ukf_config=ukf_cfg, progress=None if args.json else _progress)
     if sc is not None:
         logger = rerun_logger_from_arg(args.rerun)
