@@ -292,11 +292,7 @@ def summarize(name: str, r: Any, ref_power: float, T_ref: float) -> dict[str, An
         "realtime_factor": r.realtime_factor,
         "wall_time_s": r.wall_time_s,
         "terminated_early": r.terminated_early,
-        "limits_seen": {"min_altitude_m": m.min_altitude_m,
-                        "max_rope_force_N": m.max_rope_force_N,
-                        "rope_speed_range_m_s": list(m.rope_speed_range_m_s),
-                        "max_rope_length_m": m.max_rope_length_m,
-                        "max_omega": m.max_omega},
+        "limits_seen": m.limits_seen(),
         "violations": viol,
     }
 

@@ -76,6 +76,13 @@ class Metrics:
         d = asdict(self)
         return clean(d)
 
+    def limits_seen(self) -> dict[str, Any]:
+        """The extremes the run reached next to the limits: altitude (m), ABM-side rope force
+        (N), rope-speed range (m/s), rope length (m), speed ratio."""
+        return {"min_altitude_m": self.min_altitude_m, "max_rope_force_N": self.max_rope_force_N,
+                "rope_speed_range_m_s": list(self.rope_speed_range_m_s),
+                "max_rope_length_m": self.max_rope_length_m, "max_omega": self.max_omega}
+
 
 def cycle_starts(
     t: np.ndarray, v_r: np.ndarray, threshold: float = 0.5, min_phase_s: float = 2.0

@@ -528,6 +528,7 @@ class MPCController:
             raise ValueError(f"MPCConfig.horizon_s = {c.horizon_s} s is longer than the "
                              f"reference cycle ({cycle.cycle_time_s:.2f} s)")
         self.wind_profile = wind_profile
+        self._mean_profile = wind_profile if wind_profile is not None else WindProfile()
         self.dt = c.dt_guard
         self._solve_every = round(c.dt_fine / c.dt_guard)
         self.table = ReferenceTable(cycle)
@@ -547,9 +548,10 @@ class MPCController:
         self._winch = RopeForceSolver(self.model)
         self._fallback = BaselineController(self.model, self.limits)
         self._build_qp()
-        self._terminal = self._periodic_riccati() if c.terminal_weight > 0 else None
+        self._terminal = (self._periodic_riccati(self.table, self._mean_profile)
+                          if c.terminal_weight > 0 else None)
         self._family = self._build_family(cycle, family)
-        self._i_ref = next(i for i, m in enumerate(self._family) if m[0] == 1.0)
+        self._i_main = next(i for i, m in enumerate(self._family) if m[0] == 1.0)
         self.counts = {"solves": 0, "accepted": 0, "degraded": 0, "rejected": 0,
                        "shifted": 0, "baseline": 0, "reference_switches": 0}
         self.status_counts: dict[str, int] = {}
@@ -745,16 +747,17 @@ class MPCController:
                            check_termination=5,
                            **({"time_limit": c.time_limit_s} if c.time_limit_s > 0 else {}))
 
-    def _periodic_riccati(self, profile: WindProfile | None = None
+    def _periodic_riccati(self, table: ReferenceTable, profile: WindProfile
                           ) -> tuple[np.ndarray, np.ndarray]:
-        """Terminal cost matrices along the cycle (scaled state), periodic Riccati recursion."""
+        """Terminal cost matrices along ``table``'s cycle (scaled state) in the mean wind
+        ``profile``, periodic Riccati recursion."""
         c = self.config
         dt = c.dt_coarse
-        T = self.table.T
+        T = table.T
         M = max(round(T / dt), 4)
         taus = np.arange(M) * (T / M)
-        xs, us = self.table.at(taus)
-        w0 = self._nominal_wind(xs, profile)
+        xs, us = table.at(taus)
+        w0 = profile.velocity(xs[:, 1])
         fn = _stage_function(self.model, T / M, max(1, math.ceil(T / M / 0.05)), M)
         flat = fn(xs.T, us.T, w0.T, np.tile(self._p[:, None], (1, M)))
         _, A, B, _, _, _ = fn.split(flat)
@@ -787,7 +790,7 @@ class MPCController:
                       ) -> list[tuple[float, Any, ReferenceTable, Any]]:
         """``[(scale, cycle, table, terminal)]`` sorted by scale, the main cycle at 1."""
         members = [(1.0, cycle, self.table, self._terminal)]
-        main_table, main_terminal = self.table, self._terminal
+        prof = self._mean_profile
         for scale, cyc in family:
             scale = float(scale)
             check_range("MPCController", "family wind_scale", scale, 0.0, 10.0, lo_open=True)
@@ -802,12 +805,10 @@ class MPCController:
                 raise ValueError(f"MPCConfig.horizon_s = {self.config.horizon_s} s is longer "
                                  f"than the family cycle for wind_scale {scale:g} "
                                  f"({cyc.cycle_time_s:.2f} s)")
-            self.table = ReferenceTable(cyc)  # the Riccati recursion reads self.table
-            prof = self.wind_profile if self.wind_profile is not None else WindProfile()
-            term = (self._periodic_riccati(replace(prof, speed_m_s=prof.speed_m_s * scale))
+            table = ReferenceTable(cyc)
+            term = (self._periodic_riccati(table, replace(prof, speed_m_s=prof.speed_m_s * scale))
                     if self.config.terminal_weight > 0 else None)
-            members.append((scale, cyc, self.table, term))
-        self.table, self._terminal = main_table, main_terminal
+            members.append((scale, cyc, table, term))
         return sorted(members, key=lambda m: m[0])
 
     @property
@@ -817,7 +818,7 @@ class MPCController:
 
     def _observe_scale(self, x: np.ndarray, wind: np.ndarray) -> None:
         """Running mean of the estimated wind speed over the profile's at the ABM."""
-        prof = self.wind_profile if self.wind_profile is not None else WindProfile()
+        prof = self._mean_profile
         nominal = float(prof.speed(max(float(x[1]), prof.z_floor_m)))
         if not nominal > 0.0:
             return
@@ -830,7 +831,7 @@ class MPCController:
 
     def _pick_reference(self) -> bool:
         """At a cycle wrap: switch to the family member nearest the mean scale."""
-        if len(self._family) == 1 or self._scale_mean is None:
+        if self._scale_mean is None:  # no family, or nothing observed yet
             return False
         scales = np.array([m[0] for m in self._family])
         j = int(np.argmin(np.abs(scales - self._scale_mean)))
@@ -849,11 +850,6 @@ class MPCController:
         self._i_ref = i
         _, self.cycle, self.table, self._terminal = self._family[i]
 
-    def _nominal_wind(self, xs: np.ndarray, profile: WindProfile | None = None) -> np.ndarray:
-        prof = profile if profile is not None else (
-            self.wind_profile if self.wind_profile is not None else WindProfile())
-        return prof.velocity(xs[:, 1])
-
     # ----- run time ------------------------------------------------------------------------
     def reset(self) -> None:
         """Forget the plan, the synchronization and the counters."""
@@ -868,8 +864,7 @@ class MPCController:
         self._wind_mean: np.ndarray | None = None
         self._wind_var: np.ndarray | None = None
         self._scale_mean: float | None = None
-        if hasattr(self, "_family"):
-            self._set_reference(next(i for i, m in enumerate(self._family) if m[0] == 1.0))
+        self._set_reference(self._i_main)
         self._k = 0
         self._shifted_in_row = 0
         self._u_hold = np.zeros(2)
@@ -1251,7 +1246,8 @@ class MPCController:
         sol = None
         if finite:
             self._observe_wind(wind)
-            self._observe_scale(x, wind)
+            if len(self._family) > 1:
+                self._observe_scale(x, wind)
         if finite and (self._k % self._solve_every == 0 or self._plan_u is None):
             sol = self.solve(t, x, wind)
             info.update({"solve_ms": sol.solve_time_s * 1e3, "qp_iterations": sol.iterations,

@@ -752,13 +752,13 @@ class UnscentedKalmanEstimator:
                 continue
             v = np.asarray(m.value, dtype=float)
             tm = float(m.t)
-            if ch in _WINCH_READINGS and math.isfinite(tm) and tm <= t + _EPS_T and np.all(
-                    np.isfinite(v)):
+            finite = bool(np.isfinite(v).all()) and math.isfinite(tm)
+            if ch in _WINCH_READINGS and finite and tm <= t + _EPS_T:
                 self._winch_reading[ch] = (tm, float(v[0]))
             if ch in UPDATE_CHANNELS and not self._use[ch]:
                 continue
             dof = int(v.size)
-            if not (np.all(np.isfinite(v)) and math.isfinite(tm)):
+            if not finite:
                 self._record(t, tm, ch, math.nan, dof, "nonfinite")
                 continue
             if tm > t + _EPS_T:
