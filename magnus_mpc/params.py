@@ -12,12 +12,14 @@ import math
 import tomllib
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
-from typing import Any, Self
+from typing import Any, Self, TypeVar
 
 import numpy as np
 import tomli_w
 
-__all__ = ["Limits", "SystemParams", "check_range", "load_toml_section"]
+__all__ = ["Limits", "SystemParams", "check_range", "from_mapping", "load_toml_section"]
+
+T = TypeVar("T")
 
 
 def check_range(
@@ -49,6 +51,19 @@ def check_range(
         raise ValueError(f"{owner}.{name} = {v!r} is outside the allowed range {rng}")
 
 
+def from_mapping(cls: type[T], data: dict[str, Any]) -> T:
+    """``cls(**data)`` for a dataclass ``cls``; an unknown key is an error naming it and
+    the allowed keys."""
+    known = {f.name for f in fields(cls)}  # type: ignore[arg-type]
+    unknown = sorted(set(data) - known)
+    if unknown:
+        raise ValueError(
+            f"{cls.__name__}: unknown key(s) {', '.join(unknown)}; "
+            f"allowed keys: {', '.join(sorted(known))}"
+        )
+    return cls(**data)
+
+
 class _TomlMixin:
     """TOML round-trip for flat dataclasses of floats."""
 
@@ -59,14 +74,7 @@ class _TomlMixin:
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> Self:
         """Build from a mapping; an unknown key is an error naming it."""
-        known = {f.name for f in fields(cls)}  # type: ignore[arg-type]
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ValueError(
-                f"{cls.__name__}: unknown key(s) {', '.join(unknown)}; "
-                f"allowed keys: {', '.join(sorted(known))}"
-            )
-        return cls(**data)
+        return from_mapping(cls, data)
 
     def to_toml(self, path: str | Path | None = None, section: str | None = None) -> str:
         """Serialize to TOML text (under ``[section]`` if given) and optionally write ``path``."""

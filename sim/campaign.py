@@ -80,7 +80,8 @@ FAULT_CASES: dict[str, str] = {
     "rope.snag": "a 5 kN force step pulls the ABM along the rope for 5 s",
     "eog50": "IEC extreme operating gust, class I (V_ref 50 m/s: V_e1 = 0.8 x 1.4 V_ref), "
              "amplitude from the turbulence's sigma, 10.5 s",
-    "overspeed": "wind beyond the operating envelope: +12 m/s ramp over 20 s, kept",
+    "overspeed": "wind beyond the operating envelope: +16 m/s ramp over 20 s, kept (26 m/s "
+                 "on turbulent-10, past the supervisor's 25 m/s cut-out)",
 }
 
 #: Hard limits the fault matrix checks and the excess it tolerates (SI units of the limit).
@@ -127,7 +128,7 @@ def fault_case(name: str, duration_s: float) -> tuple[tuple[Fault, ...], tuple[W
             (), t0, t1
     if name == "eog50":
         return (), (WindEvent("eog", t0, 10.5, v_ref_m_s=50.0),), t0, t1
-    return (), (WindEvent("ramp", t0, 20.0, 12.0),), t0, duration_s  # overspeed: kept
+    return (), (WindEvent("ramp", t0, 20.0, 16.0),), t0, duration_s  # overspeed: kept
 
 
 def _float_list(where: str, v: Any) -> tuple[float, ...]:
@@ -345,7 +346,8 @@ RESULT_COLUMNS: tuple[str, ...] = (
                            "rope_force_abm_max", "winch_force_min", "omega_max",
                            "rope_length_max") for w in ("s", "excess")),
     "min_altitude_m", "max_rope_force_N", "max_omega", "fallbacks_shifted",
-    "fallbacks_baseline", "estimator_resets", "controller_step_ms_median",
+    "fallbacks_baseline", "envelope_trips", "safe_time_s", "estimator_resets",
+    "controller_step_ms_median",
     "controller_step_ms_p99", "build_s", "sim_wall_s", "realtime_factor", "worker",
 )
 
@@ -436,6 +438,10 @@ def execute_run(rs: RunSpec, stack_factory: Callable[..., Any],
         if isinstance(counts, dict):
             row["fallbacks_shifted"] = counts.get("shifted", "")
             row["fallbacks_baseline"] = counts.get("baseline", "")
+        trips = getattr(stack.controller, "trips", None)
+        if isinstance(trips, int):
+            row["envelope_trips"] = trips
+            row["safe_time_s"] = float(stack.controller.safe_time_s)
         est_counts = getattr(stack.estimator, "counts", None)
         if isinstance(est_counts, dict):
             row["estimator_resets"] = sum(int(c.get("reset", 0)) for c in est_counts.values()

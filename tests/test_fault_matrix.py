@@ -47,8 +47,9 @@ ADDED_FAILS = {
     ("mpc", "eog50"): "MPC: reel-in 0.13 m/s past v_r_min (twin 0.01)",
     ("baseline", "winch.force_cap"): "baseline: drum speed 2.1 m/s past v_r_max (twin 1.2)",
     ("baseline", "spin_drive.failure"): "baseline: reel-in 1.5 m/s past v_r_min (twin: within)",
-    ("baseline", "overspeed"): "baseline: rope force excess 6.8 kN (twin 2.8 kN), drum speed "
-                               "2.8 m/s past v_r_max: no safe reel-in state",
+    ("baseline", "overspeed"): "baseline: rope force excess 6.4 kN (twin 2.8 kN), drum speed "
+                               "2.1 m/s past v_r_max, in the ramp to 26 m/s before the "
+                               "envelope's 25 m/s cut-out trips (safe reel-in from 68.7 s)",
 }
 
 

@@ -126,3 +126,31 @@ def test_force_cap_backs_off_with_the_estimated_turbulence(reference):
                  max_winch_force(np.r_[x_end, x[2:]], lim.F_r_max - 2000.0, w_rope))
     assert F_turb == pytest.approx(expect, rel=1e-9)
     assert F_calm - F_turb == pytest.approx(2000.0, abs=100.0)
+
+
+def test_light_wind_reference_is_within_the_drives_reach():
+    """At 6 m/s the free optimum dives with negative lift and reverses the spin at the
+    bottom (below -20 rad/s to above +20); on the full plant (5 rad/s^2 drive) the stack
+    re-optimizes it with the spin acceleration bounded at 0.8 x 5 rad/s^2 and 12 m more
+    altitude margin, and the MPC then holds the 32 m altitude limit (perfect state, 200 s;
+    with the free optimum it sank to 13 m). At 10 m/s (spin stays positive) the reference
+    is the free one."""
+    from magnus_mpc.cli.stack import REFERENCE_SPIN_RATE_FRACTION
+    from magnus_mpc.site import WindProfile
+
+    base = get_scenario("calm")
+    sc6 = base.with_(duration_s=200.0, wind=replace(base.wind, profile=WindProfile(6.0)))
+    free = tracking_reference(wind=WindProfile(6.0))
+    w = np.asarray(free.u)[:, 1]
+    assert w.min() < -20.0 and w.max() > 20.0
+    st = build_stack("mpc", "truth", sc6)
+    t = np.linspace(0.0, st.reference.cycle_time_s, 4001)
+    ws = st.reference.at(t)[1][:, 1]
+    rate = np.abs(np.diff(ws)) / np.diff(t)
+    assert rate.max() <= REFERENCE_SPIN_RATE_FRACTION * 5.0 * 1.02
+    assert np.asarray(st.reference.x)[:, 1].min() >= 32.0 + 12.0 - 0.5
+    r = run(st.controller, scenario=sc6, x0=st.x0)
+    assert r.metrics.min_altitude_m >= 32.0
+    assert r.metrics.cycles >= 1
+    st10 = build_stack("mpc", "truth", base)
+    assert np.array_equal(np.asarray(st10.reference.x), np.asarray(tracking_reference().x))

@@ -38,7 +38,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="also give the MPC tracking references for 0.8-1.2 x the mean wind, "
                    "switched at cycle wraps on the estimated mean wind (not with --cycle)")
     p.add_argument("--config", metavar="FILE.toml",
-                   help="controller and estimator settings: tables [mpc] and [ukf]")
+                   help="controller and estimator settings: tables [mpc], [ukf] and "
+                        "[envelope]")
     p.add_argument("--plant", choices=("scenario", "model"), default="scenario",
                    help="with --scenario: the scenario's truth plant, or the bare model "
                    "(every plant effect off); default scenario")
@@ -174,6 +175,9 @@ def stack_summary(run: Any, stack: Any) -> dict[str, Any]:
         out["qp_status_counts"] = dict(ctrl.status_counts)
         out["qp_solves"] = ctrl.counts["solves"]
         out["reference_switches"] = ctrl.counts.get("reference_switches", 0)
+    if hasattr(ctrl, "trips"):  # the envelope supervisor
+        out["envelope_trips"] = ctrl.trips
+        out["safe_time_s"] = ctrl.safe_time_s
     out["controller_step_ms"] = _percentiles_ms(np.asarray(run.control["step_s"]) * 1e3)
     if est is not None:
         from scipy.stats import chi2
@@ -201,20 +205,24 @@ def stack_summary(run: Any, stack: Any) -> dict[str, Any]:
     return out
 
 
-def _load_configs(path: str | None) -> tuple[Any, Any]:
+def _load_configs(path: str | None) -> tuple[Any, Any, Any]:
+    from magnus_mpc.control.supervisor import EnvelopeConfig
+
     if path is None:
-        return None, None
+        return None, None, EnvelopeConfig()
     from magnus_mpc.control.mpc import MPCConfig
     from magnus_mpc.estimation.ukf import UKFConfig
     from magnus_mpc.params import load_toml_section
 
     doc = load_toml_section(path)
-    unknown = sorted(set(doc) - {"mpc", "ukf"})
+    unknown = sorted(set(doc) - {"mpc", "ukf", "envelope"})
     if unknown:
-        raise ValueError(f"{path}: unknown table(s) {', '.join(unknown)}; allowed: mpc, ukf")
+        raise ValueError(f"{path}: unknown table(s) {', '.join(unknown)}; allowed: mpc, ukf, "
+                         f"envelope")
     mpc = MPCConfig.from_dict(doc["mpc"]) if "mpc" in doc else None
     ukf = UKFConfig.from_dict(doc["ukf"]) if "ukf" in doc else None
-    return mpc, ukf
+    env = EnvelopeConfig.from_dict(doc["envelope"]) if "envelope" in doc else EnvelopeConfig()
+    return mpc, ukf, env
 
 
 def _progress(msg: str) -> None:
@@ -229,7 +237,7 @@ def _main(args: argparse.Namespace) -> int:
 
     if args.seed is not None and args.seed < 0:
         raise ValueError(f"--seed must be >= 0, got {args.seed}")
-    mpc_cfg, ukf_cfg = _load_configs(args.config)
+    mpc_cfg, ukf_cfg, env_cfg = _load_configs(args.config)
     cycle = None
     if args.cycle is not None:
         from magnus_mpc.cycle import Cycle
@@ -263,7 +271,7 @@ def _main(args: argparse.Namespace) -> int:
     if args.reference_family and (args.controller != "mpc" or cycle is not None):
         raise ValueError("--reference-family needs --controller mpc and no --cycle")
     stack = build_stack(args.controller, estimator, sc, cycle=cycle, mpc_config=mpc_cfg,
-                        reference_family=args.reference_family,
+                        reference_family=args.reference_family, envelope=env_cfg,
                         ukf_config=ukf_cfg, progress=None if args.json else _progress)
     if sc is not None:
         logger = rerun_logger_from_arg(args.rerun)

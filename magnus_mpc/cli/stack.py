@@ -7,7 +7,8 @@ wind profile (``magnus_mpc.control.reference_cache``), optimized once and
 cached (optionally with a family of references for that profile scaled by
 ``REFERENCE_FAMILY_SCALES``, which the MPC switches between at cycle wraps as
 its estimate of the mean wind drifts); the controller never sees the
-turbulence realization.
+turbulence realization. Every controller is wrapped in the operating-envelope
+supervisor (``magnus_mpc.control.supervisor``) unless ``envelope=None``.
 """
 
 from __future__ import annotations
@@ -20,6 +21,7 @@ import numpy as np
 
 from magnus_mpc.control.baseline import BaselineController
 from magnus_mpc.control.mpc import MPCConfig, MPCController
+from magnus_mpc.control.supervisor import EnvelopeConfig, EnvelopeSupervisor
 from magnus_mpc.model import Model
 from magnus_mpc.params import Limits, SystemParams
 from magnus_mpc.site import WindProfile
@@ -33,6 +35,11 @@ ESTIMATORS: tuple[str, ...] = ("ukf", "truth")
 #: on the seeds where it switched (the turbulence's slow part does not persist over a
 #: ~90 s cycle); it pays where the mean wind itself shifts (see ``MPCController``).
 REFERENCE_FAMILY_SCALES: tuple[float, ...] = (0.8, 0.9, 1.1, 1.2)
+#: Fraction of the cylinder drive's acceleration a spin-reversing reference may use (see
+#: ``_drive_feasible_reference``; at 0.9 the MPC sank to 31.9 m at 6 m/s, at 0.8 to 33.9 m).
+REFERENCE_SPIN_RATE_FRACTION = 0.8
+#: The operating envelope every stack flies in unless told otherwise (frozen).
+DEFAULT_ENVELOPE = EnvelopeConfig()
 
 
 @dataclass
@@ -81,6 +88,33 @@ def _with_actuators(config: MPCConfig | None, scenario: Any) -> MPCConfig:
     return cfg
 
 
+def _drive_feasible_reference(params: SystemParams, limits: Limits, profile: WindProfile,
+                              config: MPCConfig, progress: Callable[[str], None] | None
+                              ) -> Any:
+    """The tracking reference for ``profile``, re-optimized within the cylinder drive's
+    reach when the free optimum reverses the spin.
+
+    Below about 10 m/s the optimal cycle dives with negative lift and reverses the spin at
+    the bottom (4, 6 and 8 m/s: from -20 to -28 rad/s up to +18 to +28 rad/s); a drive of
+    5 rad/s^2 needs ~10 s for that, and the MPC, whose plan does reverse it, sank to 16.9 /
+    13.0 m at 4 / 6 m/s (limit 32 m; calm, perfect state, 600 s). Such a cycle is
+    re-optimized with the spin acceleration bounded at ``REFERENCE_SPIN_RATE_FRACTION`` of
+    the drive's, the winch-force rate at the MPC's ``F_rate_max`` and 12 m of altitude margin
+    (measured: 39.1 / 33.9 / 39.7 m at 4 / 6 / 8 m/s, 17.3 / 48.1 / 77.8 kW against 15.7 /
+    47.2 / 79.9 kW). Cycles that keep their spin positive (10 m/s and up) are left as they
+    are: bounding their spin rate lowered calm tracking at 10 m/s from 99.6 % to 90.9 %.
+    """
+    from magnus_mpc.control.reference_cache import ReferenceBackoff, tracking_reference
+
+    cycle = tracking_reference(params, limits, profile, progress=progress)
+    w = np.asarray(cycle.u, float)[:, 1]
+    if not config.has_spin_drive or w.min() >= -0.25 * w.max():
+        return cycle
+    bo = replace(ReferenceBackoff(), z=12.0, F_rate_max=config.F_rate_max,
+                 spin_rate_max=REFERENCE_SPIN_RATE_FRACTION * config.spin_drive_accel_max)
+    return tracking_reference(params, limits, profile, backoff=bo, progress=progress)
+
+
 def build_stack(
     controller: str,
     estimator: str,
@@ -93,6 +127,7 @@ def build_stack(
     ukf_config: Any = None,
     progress: Callable[[str], None] | None = None,
     reference_family: bool = False,
+    envelope: EnvelopeConfig | None = DEFAULT_ENVELOPE,
 ) -> Stack:
     """Build ``controller`` (see ``CONTROLLERS``) with ``estimator`` (see ``ESTIMATORS``).
 
@@ -109,6 +144,9 @@ def build_stack(
     mpc_config, ukf_config
         Settings (defaults when ``None``). The MPC's cylinder-drive model is taken from
         the scenario's plant unless ``mpc_config`` sets one (see ``_with_actuators``).
+    envelope
+        The operating envelope: the controller is wrapped in an ``EnvelopeSupervisor``
+        that reels the machine in safely beyond it; ``None`` flies the bare controller.
     """
     if controller not in CONTROLLERS:
         raise ValueError(f"controller {controller!r} is not one of {', '.join(CONTROLLERS)}")
@@ -121,17 +159,16 @@ def build_stack(
     reference = None
     if controller == "mpc":
         family: list[tuple[float, Any]] = []
+        cfg = _with_actuators(mpc_config, scenario)
         if cycle is None:
-            from magnus_mpc.control.reference_cache import tracking_reference
-
-            cycle = tracking_reference(model.params, limits, profile, progress=progress)
+            cycle = _drive_feasible_reference(model.params, limits, profile, cfg, progress)
             if reference_family:
-                family = [(k, tracking_reference(
+                family = [(k, _drive_feasible_reference(
                     model.params, limits, replace(profile, speed_m_s=k * profile.speed_m_s),
-                    progress=progress)) for k in REFERENCE_FAMILY_SCALES]
+                    cfg, progress)) for k in REFERENCE_FAMILY_SCALES]
         reference = cycle
-        ctrl: Any = MPCController(cycle, model, limits, _with_actuators(mpc_config, scenario),
-                                  wind_profile=profile, family=family)
+        ctrl: Any = MPCController(cycle, model, limits, cfg, wind_profile=profile,
+                                  family=family)
         x0 = np.asarray(cycle.at(0.0)[0], float).ravel()  # start on the reference
     elif controller == "baseline":
         ctrl = BaselineController(model, limits)
@@ -139,6 +176,14 @@ def build_stack(
         from magnus_mpc.control.baseline import BaselineConfig
 
         ctrl = BaselineController(model, limits, BaselineConfig(K_cyl=0.0))
+    if envelope is not None:
+        if reference is not None and envelope.l_resume_m is None:  # resume next to the cycle
+            xs = np.asarray(reference.x, float)
+            k = int(np.argmin(np.hypot(xs[:, 0], xs[:, 1])))
+            envelope = replace(envelope, l_resume_m=float(np.hypot(xs[k, 0], xs[k, 1])),
+                               resume_elevation_deg=float(np.degrees(np.arctan2(xs[k, 1],
+                                                                                xs[k, 0]))))
+        ctrl = EnvelopeSupervisor(ctrl, model, limits, envelope)
     est = None
     if estimator == "ukf":
         from magnus_mpc.estimation.ukf import UKFConfig, UnscentedKalmanEstimator

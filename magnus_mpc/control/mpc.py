@@ -69,7 +69,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field, fields, replace
+from dataclasses import asdict, dataclass, field, replace
 from typing import Any, Self
 
 import casadi as ca
@@ -86,7 +86,13 @@ from magnus_mpc.estimation.base import Estimate
 from magnus_mpc.integrators import rk4_function
 from magnus_mpc.model import Model, model_terms
 from magnus_mpc.packed import PackedFunction
-from magnus_mpc.params import Limits, SystemParams, check_range, load_toml_section
+from magnus_mpc.params import (
+    Limits,
+    SystemParams,
+    check_range,
+    from_mapping,
+    load_toml_section,
+)
 from magnus_mpc.site import WindProfile
 
 __all__ = [
@@ -394,12 +400,7 @@ class MPCConfig:
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> Self:
         """Build from a mapping; an unknown key is an error naming it."""
-        known = {f.name for f in fields(cls)}
-        unknown = sorted(set(data) - known)
-        if unknown:
-            raise ValueError(f"MPCConfig: unknown key(s) {', '.join(unknown)}; allowed keys: "
-                             f"{', '.join(sorted(known))}")
-        return cls(**data)
+        return from_mapping(cls, data)
 
     @classmethod
     def from_toml(cls, source: Any, section: str | None = "mpc") -> Self:
@@ -853,6 +854,19 @@ class MPCController:
     # ----- run time ------------------------------------------------------------------------
     def reset(self) -> None:
         """Forget the plan, the synchronization and the counters."""
+        self.restart()
+        for key in self.counts:
+            self.counts[key] = 0
+        self.status_counts.clear()
+
+    def restart(self, u_last: np.ndarray | None = None, w_actual: float | None = None) -> None:
+        """Forget the plan, the synchronization and the actuator model, keep the counters
+        (another law flew meanwhile, e.g. the envelope supervisor's safe reel-in).
+
+        ``u_last`` (N, rad/s), the input last applied, seeds the input-rate limits of the
+        first solve (else they start from the reference's input, and the force may jump);
+        ``w_actual`` (rad/s) seeds the spin-drive model.
+        """
         self._tau: float | None = None
         self._t_last: float | None = None
         self._plan_u: np.ndarray | None = None
@@ -870,9 +884,10 @@ class MPCController:
         self._u_hold = np.zeros(2)
         self._last: MpcSolution | None = None
         self._fallback.reset()
-        for key in self.counts:
-            self.counts[key] = 0
-        self.status_counts.clear()
+        if u_last is not None:
+            self._u_prev = np.asarray(u_last, dtype=float).copy()
+        if w_actual is not None:
+            self._w_act = float(w_actual)
 
     @property
     def turbulence_m_s(self) -> float:

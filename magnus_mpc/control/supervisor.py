@@ -1,0 +1,302 @@
+"""Operating-envelope supervisor: a safe reel-in when the wind leaves the envelope.
+
+``EnvelopeSupervisor`` wraps any controller. It keeps a running mean of the estimated wind
+speed at the ABM (first-order filter, time constant ``EnvelopeConfig.window_s``). While the
+mean stays at or below ``cut_out_m_s`` the wrapped controller flies; once it exceeds it the
+supervisor takes over with a safe reel-in law and keeps it until the mean has stayed below
+``resume_m_s`` for ``resume_hold_s`` seconds. It then reels back out (``safe-return``: rope
+speed ``v_return``, the speed ratio steering the rope's elevation to
+``resume_elevation_deg``) to ``l_resume_m`` and hands back. The MPC's stack sets both to
+its reference's state at its shortest rope (the start of the reel-out), so the MPC resumes
+next to its cycle instead of chasing it from the parking state. On handing back the
+wrapped controller is restarted from the last applied input (its plan and reference
+synchronization are stale; its counters are kept). Wind rising past the cut-out again
+during the return starts a new safe reel-in.
+
+The safe law holds a low speed ratio (at most ``omega_safe``, and less where the pull
+would pass ``force_fraction`` of the rope's strength: the cylinder's lift and drag both
+scale with the relative wind squared; in 26 m/s the force bound settles the speed ratio
+near 0.35 and the rope's elevation near 50 degrees), reels in at ``v_reel_in`` down to
+``l_park_m`` and then holds the rope still. The winch force is the model's pull along the
+rope (the same inversion as the heuristic's winch loop, ``magnus_mpc.control.winch``) plus
+a stiff proportional-integral rope-speed loop in force units on the drum's measured speed
+(``Estimate.extra["v_d"]``, else the estimated rope speed): beyond the envelope the wind
+estimate lags and a few kN of model error must not become metres per second of rope speed
+(a loop on the ABM's 150 kg alone gives only ~300 N per m/s). The pull is evaluated at the
+spin the cylinder has, not the one commanded: the drive needs seconds to shed the flight
+spin, and a force sized for the commanded spin would drag the ABM in past the reel-in
+limit while the spin is still rising, or let it run out while it is still falling. That
+spin is followed as a rate-limited response (``spin_accel_rad_s2``) starting from the
+wrapped controller's last (or assumed, ``Command.info["w_cyl_assumed"]``) spin. When the
+force it needs would break the rope's strength, the spin command is cut to zero. Close to
+the altitude limit it stops reeling in. Everything is judged on the estimate; the
+supervisor never sees the world.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from magnus_mpc.control.base import Command, Controller
+from magnus_mpc.control.winch import RopeForceSolver
+from magnus_mpc.estimation.base import Estimate
+from magnus_mpc.model import Model
+from magnus_mpc.params import Limits, check_range, from_mapping
+
+__all__ = ["SAFE_MODES", "EnvelopeConfig", "EnvelopeSupervisor"]
+
+#: Command modes of the safe law.
+SAFE_MODES: tuple[str, ...] = ("safe-reel-in", "safe-park", "safe-return")
+
+
+@dataclass(frozen=True)
+class EnvelopeConfig:
+    """Where the operating envelope ends and how the machine is made safe beyond it.
+
+    Attributes
+    ----------
+    cut_out_m_s : float
+        Running-mean wind speed at the ABM above which the safe law takes over, m/s. The
+        power-curve campaign flies every hard limit from 8 to 20 m/s; 25 m/s leaves
+        turbulent-18 (sigma 2.3 m/s) its gusts.
+    resume_m_s : float
+        The running mean must fall below this to hand back, m/s (< ``cut_out_m_s``).
+    window_s : float
+        Time constant of the running mean, s.
+    resume_hold_s : float
+        How long the mean must stay below ``resume_m_s`` before handing back, s.
+    v_reel_in : float
+        Rope-speed command of the safe reel-in, m/s (< 0).
+    l_park_m : float
+        Rope length at which the reel-in stops and the rope is held, m.
+    omega_safe : float
+        Largest speed ratio of the safe law, dimensionless.
+    force_fraction : float
+        The safe law's spin is cut so that the pull along the rope stays below this
+        fraction of the rope-strength cap, dimensionless (its reserve for gusts).
+    v_return : float
+        Rope-speed command of the return to flight, m/s (> 0).
+    omega_return : float
+        Speed ratio of the return at the target elevation, dimensionless.
+    elevation_gain : float
+        Change of the return's speed ratio per degree of elevation below the target,
+        1/deg (the speed ratio stays within [0, 2 ``omega_return``]).
+    resume_elevation_deg : float or None
+        Rope elevation the return steers to, deg; ``None``: none (the speed ratio is
+        ``omega_return``). ``build_stack`` sets it with ``l_resume_m``.
+    l_resume_m : float or None
+        Rope length at which the return hands back to the wrapped controller, m; ``None``:
+        the parking length (``build_stack`` sets the MPC reference's shortest rope).
+    z_margin_m : float
+        The reel-in stops when the ABM is this close to ``Limits.z_min``, m.
+    speed_gain_N_s_m : float
+        Proportional gain of the rope-speed loop, N s/m.
+    speed_integral_N_m : float
+        Integral gain of the rope-speed loop, N/m (its term is capped at
+        ``integral_max_N``).
+    integral_max_N : float
+        Largest magnitude of the integral term, N.
+    spin_accel_rad_s2 : float
+        Spin acceleration the safe law assumes of the cylinder's drive, rad/s^2.
+    """
+
+    cut_out_m_s: float = 25.0
+    resume_m_s: float = 20.0
+    window_s: float = 5.0
+    resume_hold_s: float = 60.0
+    v_reel_in: float = -3.0
+    l_park_m: float = 400.0
+    omega_safe: float = 0.5
+    force_fraction: float = 0.6
+    v_return: float = 2.0
+    omega_return: float = 2.0
+    l_resume_m: float | None = None
+    elevation_gain: float = 0.1
+    resume_elevation_deg: float | None = None
+    z_margin_m: float = 20.0
+    speed_gain_N_s_m: float = 5000.0
+    speed_integral_N_m: float = 2000.0
+    integral_max_N: float = 10_000.0
+    spin_accel_rad_s2: float = 5.0
+
+    def __post_init__(self) -> None:
+        o = "EnvelopeConfig"
+        check_range(o, "cut_out_m_s", self.cut_out_m_s, 0.0, 100.0, lo_open=True)
+        check_range(o, "resume_m_s", self.resume_m_s, 0.0, self.cut_out_m_s, hi_open=True)
+        check_range(o, "window_s", self.window_s, 0.0, 3600.0, lo_open=True)
+        check_range(o, "resume_hold_s", self.resume_hold_s, 0.0, 86400.0)
+        check_range(o, "v_reel_in", self.v_reel_in, -50.0, 0.0, hi_open=True)
+        check_range(o, "l_park_m", self.l_park_m, 0.0, 1e5, lo_open=True)
+        check_range(o, "omega_safe", self.omega_safe, 0.0, 7.0)
+        check_range(o, "force_fraction", self.force_fraction, 0.0, 1.0, lo_open=True)
+        check_range(o, "v_return", self.v_return, 0.0, 50.0, lo_open=True)
+        check_range(o, "omega_return", self.omega_return, 0.0, 7.0)
+        check_range(o, "elevation_gain", self.elevation_gain, 0.0, 10.0)
+        if self.resume_elevation_deg is not None:
+            check_range(o, "resume_elevation_deg", self.resume_elevation_deg, 0.0, 90.0)
+        if self.l_resume_m is not None:
+            check_range(o, "l_resume_m", self.l_resume_m, 0.0, 1e5, lo_open=True)
+        check_range(o, "z_margin_m", self.z_margin_m, 0.0, 1e4)
+        check_range(o, "speed_gain_N_s_m", self.speed_gain_N_s_m, 0.0, 1e6)
+        check_range(o, "speed_integral_N_m", self.speed_integral_N_m, 0.0, 1e6)
+        check_range(o, "integral_max_N", self.integral_max_N, 0.0, 1e6)
+        check_range(o, "spin_accel_rad_s2", self.spin_accel_rad_s2, 0.0, 1e6, lo_open=True)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> EnvelopeConfig:
+        """Build from a mapping (a TOML table); an unknown key is an error naming it."""
+        return from_mapping(cls, data)
+
+
+class EnvelopeSupervisor:
+    """Fly ``inner`` inside the envelope, the safe reel-in law beyond it.
+
+    Parameters
+    ----------
+    inner
+        The controller that flies inside the envelope (``Controller`` protocol). Attributes
+        the supervisor does not have (``counts``, ``config``, ...) are read from it.
+    model, limits
+        The controller's model and limits (the safe law's winch loop and caps).
+    config
+        Envelope settings.
+
+    Attributes
+    ----------
+    trips : int
+        Times the safe law took over in this run.
+    safe_time_s : float
+        Time spent under the safe law in this run, s.
+    """
+
+    def __init__(self, inner: Controller, model: Model, limits: Limits,
+                 config: EnvelopeConfig | None = None) -> None:
+        self.inner = inner
+        self.model = model
+        self.limits = limits
+        self.envelope = config if config is not None else EnvelopeConfig()
+        if not limits.v_r_min <= self.envelope.v_reel_in < 0.0:
+            raise ValueError(f"EnvelopeConfig.v_reel_in = {self.envelope.v_reel_in} m/s must "
+                             f"lie within [{limits.v_r_min}, 0) m/s (Limits.v_r_min)")
+        if not 0.0 < self.envelope.v_return <= limits.v_r_max:
+            raise ValueError(f"EnvelopeConfig.v_return = {self.envelope.v_return} m/s must "
+                             f"lie within (0, {limits.v_r_max}] m/s (Limits.v_r_max)")
+        self.l_resume_m = (self.envelope.l_resume_m if self.envelope.l_resume_m is not None
+                           else self.envelope.l_park_m)
+        if self.l_resume_m > limits.l_r_max:
+            raise ValueError(f"EnvelopeConfig.l_resume_m = {self.envelope.l_resume_m} m must "
+                             f"not exceed Limits.l_r_max = {limits.l_r_max} m")
+        self.dt = float(inner.dt)
+        self._winch = RopeForceSolver(model)
+        self.reset()
+
+    def __getattr__(self, name: str) -> Any:
+        # only called for names the supervisor lacks: the wrapped controller's figures
+        if name == "inner":
+            raise AttributeError(name)
+        return getattr(self.inner, name)
+
+    def reset(self) -> None:
+        """Start a run inside the envelope with the wrapped controller reset."""
+        self.inner.reset()
+        self.safe = False
+        self.returning = False
+        self.trips = 0
+        self.safe_time_s = 0.0
+        self.wind_mean_m_s: float | None = None
+        self._calm_since: float | None = None
+        self._w_last = 0.0  # spin the cylinder is assumed to have, rad/s
+        self._integral = 0.0  # integral term of the rope-speed loop, N
+        self._u_last: np.ndarray | None = None  # the safe law's last command (N, rad/s)
+        self._parked = False
+
+    def _update_mean(self, t: float, wind: np.ndarray) -> float:
+        speed = float(np.hypot(wind[0], wind[1]))
+        if not math.isfinite(speed):
+            return self.wind_mean_m_s if self.wind_mean_m_s is not None else 0.0
+        if self.wind_mean_m_s is None:
+            self.wind_mean_m_s = speed
+        else:
+            a = min(1.0, self.dt / self.envelope.window_s)
+            self.wind_mean_m_s += a * (speed - self.wind_mean_m_s)
+        return self.wind_mean_m_s
+
+    def step(self, t: float, estimate: Estimate) -> Command:
+        """Set-points for the next interval (N, rad/s): the wrapped controller's, or the
+        safe law's beyond the envelope."""
+        c = self.envelope
+        mean = self._update_mean(t, np.asarray(estimate.wind, float))
+        if mean > c.cut_out_m_s and (not self.safe or self.returning):
+            self.trips += 1
+            self.safe, self.returning, self._calm_since = True, False, None
+            self._integral, self._parked = 0.0, False
+        elif self.safe and not self.returning:
+            if mean >= c.resume_m_s:
+                self._calm_since = None
+            elif self._calm_since is None:
+                self._calm_since = t
+            if self._calm_since is not None and t - self._calm_since >= c.resume_hold_s:
+                self.returning, self._integral = True, 0.0
+        if self.returning and math.hypot(estimate.x[0], estimate.x[1]) >= self.l_resume_m:
+            self.safe = self.returning = False
+            restart = getattr(self.inner, "restart", None)
+            if callable(restart):
+                restart(u_last=self._u_last, w_actual=self._w_last)
+            else:
+                self.inner.reset()
+        if not self.safe:
+            cmd = self.inner.step(t, estimate)
+            w = cmd.info.get("w_cyl_assumed", cmd.w_cyl)
+            self._w_last = float(w) if math.isfinite(w) else self._w_last
+            return cmd
+        self.safe_time_s += self.dt
+        return self._safe_command(estimate, mean)
+
+    def _safe_command(self, estimate: Estimate, mean: float) -> Command:
+        c, lim = self.envelope, self.limits
+        x = np.asarray(estimate.x, float)
+        wind = np.asarray(estimate.wind, float)
+        l_r = math.hypot(x[0], x[1])
+        v_r = float(x[:2] @ x[2:]) / l_r
+        if self.returning:
+            mode, v_cmd, omega = SAFE_MODES[2], c.v_return, c.omega_return
+            if c.resume_elevation_deg is not None:
+                elev = math.degrees(math.atan2(x[1], x[0]))
+                omega = float(np.clip(omega + c.elevation_gain * (c.resume_elevation_deg - elev),
+                                      0.0, 2.0 * c.omega_return))
+        elif not self._parked and l_r > c.l_park_m and x[1] > lim.z_min + c.z_margin_m:
+            mode, v_cmd, omega = SAFE_MODES[0], c.v_reel_in, c.omega_safe
+        else:  # parked: latched until the return (no chatter at the parking length)
+            self._parked = True
+            mode, v_cmd, omega = SAFE_MODES[1], 0.0, c.omega_safe
+        v_d = estimate.extra.get("v_d") if estimate.extra else None
+        v_meas = float(v_d) if v_d is not None and math.isfinite(v_d) else v_r
+        err = v_meas - v_cmd  # > 0: reeling out faster than asked, pull harder
+        vrel = math.hypot(wind[0] - x[2], wind[1] - x[3])
+        w_cmd = min(omega * vrel / self.model.params.r_cyl, lim.w_cyl_max)
+        F_cap = self._winch.force_cap(x, lim.F_r_max, lim.F_rw_max, self.dt)
+        if self._winch.force(x, w_cmd, wind, 0.0) > c.force_fraction * F_cap:
+            w_cmd = self._winch.spin_cut(x, w_cmd, wind, 0.0, c.force_fraction * F_cap)[0]
+        # the spin over this interval: the drive's rate-limited response to the command
+        step = c.spin_accel_rad_s2 * self.dt
+        w_now = self._w_last + float(np.clip(w_cmd - self._w_last, -step, step))
+        loop = c.speed_gain_N_s_m * err + self._integral
+        F_req = self._winch.force(x, w_now, wind, 0.0) + loop
+        if F_req > F_cap:  # shed lift as fast as the drive can
+            w_cmd = 0.0
+            w_now = self._w_last + float(np.clip(-self._w_last, -step, step))
+            F_req = self._winch.force(x, w_now, wind, 0.0) + loop
+        self._w_last = w_now
+        F_cmd = min(max(F_req, lim.F_rw_min), F_cap)
+        if F_cmd == F_req:  # conditional integration: no wind-up against the caps
+            self._integral = float(np.clip(
+                self._integral + c.speed_integral_N_m * err * self.dt,
+                -c.integral_max_N, c.integral_max_N))
+        self._u_last = np.array([F_cmd, w_cmd])
+        return Command(F_cmd, w_cmd, mode,
+                       {"v_r_cmd": v_cmd, "wind_mean": mean, "F_rw_required": F_req,
+                        "w_cyl_assumed": w_now})

@@ -1,0 +1,116 @@
+"""The operating-envelope supervisor: safe reel-in beyond the cut-out, a clean hand-back."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from magnus_mpc.cli.stack import build_stack
+from magnus_mpc.control.baseline import BaselineController
+from magnus_mpc.control.supervisor import EnvelopeConfig, EnvelopeSupervisor
+from magnus_mpc.model import Model
+from magnus_mpc.params import Limits
+from sim.closed_loop import run
+from sim.scenarios import get_scenario
+from sim.wind import WindEvent
+
+
+def test_bad_envelope_settings_name_the_field() -> None:
+    with pytest.raises(ValueError, match=r"resume_m_s.*30"):
+        EnvelopeConfig(resume_m_s=30.0)
+    with pytest.raises(ValueError, match=r"cut_out_m_s"):
+        EnvelopeConfig(cut_out_m_s=-1.0)
+    model, lim = Model(), Limits()
+    with pytest.raises(ValueError, match=r"v_reel_in = -8.*-6"):
+        EnvelopeSupervisor(BaselineController(model, lim), model, lim,
+                           EnvelopeConfig(v_reel_in=-8.0))
+    with pytest.raises(ValueError, match=r"l_resume_m = 900.*800"):
+        EnvelopeSupervisor(BaselineController(model, lim), model, lim,
+                           EnvelopeConfig(l_resume_m=900.0))
+
+
+def test_inside_the_envelope_the_supervisor_changes_nothing() -> None:
+    """On turbulent-10 (UKF, full plant) the supervised MPC flies bit for bit as the bare one."""
+    sc = get_scenario("turbulent-10").with_(duration_s=20.0)
+    runs = {}
+    for name, env in (("supervised", EnvelopeConfig()), ("bare", None)):
+        st = build_stack("mpc", "ukf", sc, envelope=env)
+        runs[name] = (run(st.controller, scenario=sc, estimator=st.estimator, x0=st.x0), st)
+    (a, sa), (b, _) = runs["supervised"], runs["bare"]
+    assert sa.controller.trips == 0 and sa.controller.safe_time_s == 0.0
+    assert np.array_equal(a.u, b.u) and np.array_equal(a.x, b.x)
+
+
+def test_storm_reel_in_park_and_hand_back() -> None:
+    """Calm 10 m/s, a ramp to 26 m/s (past the 25 m/s cut-out) from 5 to 25 s, back to
+    10 m/s from 150 to 170 s: MPC (perfect state, full plant) -> safe reel-in at -3 m/s ->
+    park at 400 m -> after 60 s below 20 m/s, return to the reference's shortest rope ->
+    MPC. Measured: trip at 31.8 s, reel-in -3.09 to -2.9 m/s, rope force <= 35.1 kN under
+    the safe law, park at 398.7-400 m, hand-back at 322 s, then 80.1 kW mean from 60 s after
+    the hand-back to the end (the reference: 89.6 kW) with no limit broken."""
+    base = get_scenario("calm")
+    sc = base.with_(duration_s=480.0, wind=replace(base.wind, events=(
+        WindEvent("ramp", 5.0, 20.0, 16.0), WindEvent("ramp", 150.0, 20.0, -16.0))))
+    st = build_stack("mpc", "truth", sc)
+    sup = st.controller
+    assert sup.l_resume_m == pytest.approx(598.0, abs=1.0)  # the reference's shortest rope
+    r = run(sup, scenario=sc, x0=st.x0)
+    modes = np.array(r.modes)
+    tc = np.asarray(r.control["t"])
+    o = r.outputs
+    kp = np.rint(tc / 0.01).astype(int)  # plant samples at the control instants
+    assert sup.trips == 1
+    safe = np.char.startswith(modes.astype(str), "safe")
+    first, last = int(np.argmax(safe)), len(safe) - 1 - int(np.argmax(safe[::-1]))
+    assert np.all(safe[first:last + 1])  # one safe episode
+    seq = [m for i, m in enumerate(modes[first:last + 2]) if i == 0 or m != modes[first + i - 1]]
+    assert seq == ["safe-reel-in", "safe-park", "safe-return", "mpc"]
+    t_trip, t_back = tc[first], tc[last + 1]
+    assert 25.0 < t_trip < 45.0  # the 5 s running mean passes 25 m/s after the ramp's end
+    # reel-in: the drum's speed holds the command once the flight spin is shed
+    reel = (modes == "safe-reel-in") & (tc > t_trip + 3.0) & (o["l_r"][kp] > 410.0)
+    assert np.all(np.abs(o["v_d"][kp[reel]] + 3.0) < 0.25)
+    assert np.max(o["F_r_abm"][kp[safe]]) < 0.75 * Limits().F_r_max
+    park = modes == "safe-park"
+    assert np.all(np.abs(o["l_r"][kp[park]] - 400.0) < 3.0)
+    assert np.min(r.x[kp[safe], 1]) > Limits().z_min + 100.0
+    # 60 s below 20 m/s (from ~168 s) then the return's ~95 s at 2 m/s
+    assert 250.0 < t_back < 360.0
+    # from the trip to the end: no limit broken (the ramp inside the envelope is the MPC's)
+    after = r.t >= t_trip
+    vd, F = o["v_d"][: len(r.t)][after], o["F_r_abm"][: len(r.t)][after]
+    assert -6.1 <= vd.min() and vd.max() <= 4.1 and F.max() <= 50.5e3
+    assert np.max(o["l_r"][: len(r.t)][after]) <= 802.0
+    # and the MPC is back on its cycle: reel-out power near the reference's
+    P = o["P"][: len(r.t)]
+    p_after = float(np.mean(P[r.t >= t_back + 60.0]))
+    assert p_after > 0.8 * st.reference.average_power_W
+
+
+def test_cli_envelope_table(tmp_path) -> None:
+    """``--config`` takes an ``[envelope]`` table: a 5 m/s cut-out trips in the calm 10 m/s
+    wind within the first seconds; a misspelt key is a one-line error naming it."""
+    import json
+    import subprocess
+    import sys
+
+    def cli(*args: str) -> subprocess.CompletedProcess:
+        return subprocess.run([sys.executable, "-m", "magnus_mpc", *args],
+                              capture_output=True, text=True, timeout=300)
+
+    good = tmp_path / "env.toml"
+    good.write_text("[envelope]\ncut_out_m_s = 5.0\nresume_m_s = 4.0\n")
+    p = cli("simulate", "--controller", "baseline", "--scenario", "calm", "--estimator",
+            "truth", "--duration", "20", "--config", str(good), "--json")
+    assert p.returncode == 0, p.stderr
+    s = json.loads(p.stdout.strip().splitlines()[-1])
+    assert s["envelope_trips"] == 1 and 15.0 < s["safe_time_s"] <= 20.0
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[envelope]\ncut_out = 5.0\n")
+    p = cli("simulate", "--controller", "baseline", "--scenario", "calm", "--duration", "5",
+            "--config", str(bad))
+    assert p.returncode != 0
+    err = [ln for ln in p.stderr.splitlines() if ln.strip()]
+    assert len(err) == 1 and "EnvelopeConfig" in err[0] and "cut_out" in err[0]
