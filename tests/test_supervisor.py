@@ -47,9 +47,9 @@ def test_storm_reel_in_park_and_hand_back() -> None:
     """Calm 10 m/s, a ramp to 26 m/s (past the 25 m/s cut-out) from 5 to 25 s, back to
     10 m/s from 150 to 170 s: MPC (perfect state, full plant) -> safe reel-in at -3 m/s ->
     park at 400 m -> after 60 s below 20 m/s, return to the reference's shortest rope ->
-    MPC. Measured: trip at 31.8 s, reel-in -3.09 to -2.9 m/s, rope force <= 35.1 kN under
-    the safe law, park at 398.7-400 m, hand-back at 322 s, then 80.1 kW mean from 60 s after
-    the hand-back to the end (the reference: 89.6 kW) with no limit broken."""
+    MPC. Measured: trip at 31.8 s, reel-in -3.09 to -2.90 m/s, rope force <= 35.1 kN under
+    the safe law, park at 399.0-400.0 m, hand-back at 321.9 s, then 80.5 kW mean from 60 s
+    after the hand-back to the end (the reference: 89.6 kW) with no limit broken."""
     base = get_scenario("calm")
     sc = base.with_(duration_s=480.0, wind=replace(base.wind, events=(
         WindEvent("ramp", 5.0, 20.0, 16.0), WindEvent("ramp", 150.0, 20.0, -16.0))))
