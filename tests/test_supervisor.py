@@ -10,11 +10,22 @@ import pytest
 from magnus_mpc.cli.stack import build_stack
 from magnus_mpc.control.baseline import BaselineController
 from magnus_mpc.control.supervisor import EnvelopeConfig, EnvelopeSupervisor
+from magnus_mpc.estimation.base import Estimate
 from magnus_mpc.model import Model
 from magnus_mpc.params import Limits
 from sim.closed_loop import run
 from sim.scenarios import get_scenario
 from sim.wind import WindEvent
+
+
+def _supervised(**env) -> EnvelopeSupervisor:
+    model, lim = Model(), Limits()
+    return EnvelopeSupervisor(BaselineController(model, lim), model, lim,
+                              EnvelopeConfig(window_s=0.02, **env))
+
+
+def _est(t: float, wind: float, x=(500.0, 300.0, 0.0, 0.0)) -> Estimate:
+    return Estimate(t, np.asarray(x, float), np.array([wind, 0.0]))
 
 
 def test_bad_envelope_settings_name_the_field() -> None:
@@ -29,6 +40,37 @@ def test_bad_envelope_settings_name_the_field() -> None:
     with pytest.raises(ValueError, match=r"l_resume_m = 900.*800"):
         EnvelopeSupervisor(BaselineController(model, lim), model, lim,
                            EnvelopeConfig(l_resume_m=900.0))
+    with pytest.raises(ValueError, match=r"l_park_m = 850.*800"):
+        EnvelopeSupervisor(BaselineController(model, lim), model, lim,
+                           EnvelopeConfig(l_park_m=850.0))
+    with pytest.raises(ValueError, match=r"omega_return = 7.5.*7"):
+        EnvelopeConfig(omega_return=7.5)
+
+
+def test_state_machine_hold_retrip_and_altitude_hold() -> None:
+    """Synthetic estimates (window 0.02 s: the mean is the last sample)."""
+    sup = _supervised(cut_out_m_s=20.0, resume_m_s=15.0, resume_hold_s=0.0, l_park_m=300.0,
+                      l_resume_m=700.0)
+    assert sup.step(0.0, _est(0.0, 10.0)).mode == "reel-out"  # the baseline flies
+    cmd = sup.step(0.02, _est(0.02, 30.0))
+    assert cmd.mode == "safe-reel-in" and sup.trips == 1 and np.isfinite(cmd.F_rw)
+    # a non-finite estimate holds the last command and leaves the law's state alone
+    held = sup.step(0.04, Estimate(0.04, np.full(4, np.nan), np.array([30.0, 0.0])))
+    assert held.mode == "safe-hold" and (held.F_rw, held.w_cyl) == (cmd.F_rw, cmd.w_cyl)
+    again = sup.step(0.06, _est(0.06, 30.0))
+    assert again.mode == "safe-reel-in" and np.isfinite(again.F_rw) and np.isfinite(again.w_cyl)
+    # near the altitude limit: held, not latched
+    low = (500.0, Limits().z_min + 5.0, 0.0, 0.0)
+    assert sup.step(0.08, _est(0.08, 30.0, low)).mode == "safe-park"
+    assert sup.step(0.10, _est(0.10, 30.0)).mode == "safe-reel-in"
+    # calm: the return starts; wind past the cut-out again: a new reel-in, a new trip
+    assert sup.step(0.12, _est(0.12, 10.0)).mode == "safe-return"
+    assert sup.step(0.14, _est(0.14, 30.0)).mode == "safe-reel-in" and sup.trips == 2
+    # at the parking length: latched
+    assert sup.step(0.16, _est(0.16, 30.0, (250.0, 150.0, 0.0, 0.0))).mode == "safe-park"
+    assert sup.step(0.18, _est(0.18, 30.0)).mode == "safe-park"
+    sup.reset()
+    assert (sup.trips, sup.safe_time_s, sup.safe) == (0, 0.0, False)
 
 
 def test_inside_the_envelope_the_supervisor_changes_nothing() -> None:
@@ -78,7 +120,8 @@ def test_storm_reel_in_park_and_hand_back() -> None:
     assert np.min(r.x[kp[safe], 1]) > Limits().z_min + 100.0
     # 60 s below 20 m/s (from ~168 s) then the return's ~95 s at 2 m/s
     assert 250.0 < t_back < 360.0
-    # from the trip to the end: no limit broken (the ramp inside the envelope is the MPC's)
+    # from the trip to the end: every limit held within the fault matrix's tolerances (the
+    # ramp before the trip, inside the envelope, is the MPC's)
     after = r.t >= t_trip
     vd, F = o["v_d"][: len(r.t)][after], o["F_r_abm"][: len(r.t)][after]
     assert -6.1 <= vd.min() and vd.max() <= 4.1 and F.max() <= 50.5e3
@@ -107,10 +150,14 @@ def test_cli_envelope_table(tmp_path) -> None:
     assert p.returncode == 0, p.stderr
     s = json.loads(p.stdout.strip().splitlines()[-1])
     assert s["envelope_trips"] == 1 and 15.0 < s["safe_time_s"] <= 20.0
+    p = cli("simulate", "--controller", "baseline", "--scenario", "calm", "--estimator",
+            "truth", "--duration", "20", "--config", str(good), "--no-envelope", "--json")
+    assert p.returncode == 0, p.stderr
+    assert "envelope_trips" not in json.loads(p.stdout.strip().splitlines()[-1])
     bad = tmp_path / "bad.toml"
     bad.write_text("[envelope]\ncut_out = 5.0\n")
     p = cli("simulate", "--controller", "baseline", "--scenario", "calm", "--duration", "5",
             "--config", str(bad))
     assert p.returncode != 0
     err = [ln for ln in p.stderr.splitlines() if ln.strip()]
-    assert len(err) == 1 and "EnvelopeConfig" in err[0] and "cut_out" in err[0]
+    assert len(err) == 1 and "EnvelopeConfig: unknown key(s) cut_out;" in err[0]

@@ -37,6 +37,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--reference-family", action="store_true",
                    help="also give the MPC tracking references for 0.8-1.2 x the mean wind, "
                    "switched at cycle wraps on the estimated mean wind (not with --cycle)")
+    p.add_argument("--no-envelope", action="store_true",
+                   help="fly the bare controller, without the operating-envelope supervisor "
+                   "(safe reel-in beyond the cut-out wind)")
     p.add_argument("--config", metavar="FILE.toml",
                    help="controller and estimator settings: tables [mpc], [ukf] and "
                         "[envelope]")
@@ -238,6 +241,8 @@ def _main(args: argparse.Namespace) -> int:
     if args.seed is not None and args.seed < 0:
         raise ValueError(f"--seed must be >= 0, got {args.seed}")
     mpc_cfg, ukf_cfg, env_cfg = _load_configs(args.config)
+    if args.no_envelope:
+        env_cfg = None
     cycle = None
     if args.cycle is not None:
         from magnus_mpc.cycle import Cycle

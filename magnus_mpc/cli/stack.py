@@ -100,7 +100,7 @@ def _drive_feasible_reference(params: SystemParams, limits: Limits, profile: Win
     13.0 m at 4 / 6 m/s (limit 32 m; calm, perfect state, 600 s). Such a cycle is
     re-optimized with the spin acceleration bounded at ``REFERENCE_SPIN_RATE_FRACTION`` of
     the drive's, the winch-force rate at the MPC's ``F_rate_max`` and 12 m of altitude margin
-    (measured: 39.1 / 33.9 / 39.7 m at 4 / 6 / 8 m/s, 17.3 / 48.1 / 77.8 kW against 15.7 /
+    (measured: 39.1 / 33.9 / 39.7 m at 4 / 6 / 8 m/s, 17.25 / 48.1 / 77.8 kW against 15.7 /
     47.2 / 79.9 kW). Cycles that keep their spin positive (10 m/s and up) are left as they
     are: bounding their spin rate lowered calm tracking at 10 m/s from 99.6 % to 90.9 %.
     """
@@ -180,9 +180,13 @@ def build_stack(
         if reference is not None and envelope.l_resume_m is None:  # resume next to the cycle
             xs = np.asarray(reference.x, float)
             k = int(np.argmin(np.hypot(xs[:, 0], xs[:, 1])))
+            elev = envelope.resume_elevation_deg
             envelope = replace(envelope, l_resume_m=float(np.hypot(xs[k, 0], xs[k, 1])),
-                               resume_elevation_deg=float(np.degrees(np.arctan2(xs[k, 1],
-                                                                                xs[k, 0]))))
+                               resume_elevation_deg=elev if elev is not None else float(
+                                   np.degrees(np.arctan2(xs[k, 1], xs[k, 0]))))
+        drive = _with_actuators(MPCConfig(), scenario)  # the scenario's cylinder drive
+        if envelope.spin_accel_rad_s2 is None and drive.has_spin_drive:
+            envelope = replace(envelope, spin_accel_rad_s2=drive.spin_drive_accel_max)
         ctrl = EnvelopeSupervisor(ctrl, model, limits, envelope)
     est = None
     if estimator == "ukf":

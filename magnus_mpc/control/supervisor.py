@@ -29,8 +29,9 @@ limit while the spin is still rising, or let it run out while it is still fallin
 spin is followed as a rate-limited response (``spin_accel_rad_s2``) starting from the
 wrapped controller's last (or assumed, ``Command.info["w_cyl_assumed"]``) spin. When the
 force it needs would break the rope's strength, the spin command is cut to zero. Close to
-the altitude limit it stops reeling in. Everything is judged on the estimate; the
-supervisor never sees the world.
+the altitude limit it stops reeling in (a hold, not latched); with no usable estimate
+(non-finite, or the rope shorter than 1 m) it holds its last command (``safe-hold``).
+Everything is judged on the estimate; the supervisor never sees the world.
 """
 
 from __future__ import annotations
@@ -50,7 +51,7 @@ from magnus_mpc.params import Limits, check_range, from_mapping
 __all__ = ["SAFE_MODES", "EnvelopeConfig", "EnvelopeSupervisor"]
 
 #: Command modes of the safe law.
-SAFE_MODES: tuple[str, ...] = ("safe-reel-in", "safe-park", "safe-return")
+SAFE_MODES: tuple[str, ...] = ("safe-reel-in", "safe-park", "safe-return", "safe-hold")
 
 
 @dataclass(frozen=True)
@@ -76,8 +77,10 @@ class EnvelopeConfig:
     omega_safe : float
         Largest speed ratio of the safe law, dimensionless.
     force_fraction : float
-        The safe law's spin is cut so that the pull along the rope stays below this
-        fraction of the rope-strength cap, dimensionless (its reserve for gusts).
+        The safe law's spin is cut so that the model's steady pull along the rope (before
+        the speed loop's correction) stays below this fraction of the rope-strength cap,
+        dimensionless (its reserve for gusts). In the storm test (26 m/s) the ABM-side
+        force peaked at 35.1 kN, 70 % of the strength.
     v_return : float
         Rope-speed command of the return to flight, m/s (> 0).
     omega_return : float
@@ -100,8 +103,11 @@ class EnvelopeConfig:
         ``integral_max_N``).
     integral_max_N : float
         Largest magnitude of the integral term, N.
-    spin_accel_rad_s2 : float
-        Spin acceleration the safe law assumes of the cylinder's drive, rad/s^2.
+    spin_accel_rad_s2 : float or None
+        Spin acceleration the safe law assumes of the cylinder's drive, rad/s^2; ``None``:
+        an ideal drive (the spin is the command), unless ``build_stack`` fills in the
+        scenario's drive. The measured spin (``Estimate.extra["w_cyl"]``) replaces the
+        assumption when an estimator gives it.
     """
 
     cut_out_m_s: float = 25.0
@@ -121,12 +127,13 @@ class EnvelopeConfig:
     speed_gain_N_s_m: float = 5000.0
     speed_integral_N_m: float = 2000.0
     integral_max_N: float = 10_000.0
-    spin_accel_rad_s2: float = 5.0
+    spin_accel_rad_s2: float | None = None
 
     def __post_init__(self) -> None:
         o = "EnvelopeConfig"
         check_range(o, "cut_out_m_s", self.cut_out_m_s, 0.0, 100.0, lo_open=True)
-        check_range(o, "resume_m_s", self.resume_m_s, 0.0, self.cut_out_m_s, hi_open=True)
+        check_range(o, "resume_m_s", self.resume_m_s, 0.0, self.cut_out_m_s, lo_open=True,
+                    hi_open=True)
         check_range(o, "window_s", self.window_s, 0.0, 3600.0, lo_open=True)
         check_range(o, "resume_hold_s", self.resume_hold_s, 0.0, 86400.0)
         check_range(o, "v_reel_in", self.v_reel_in, -50.0, 0.0, hi_open=True)
@@ -144,7 +151,8 @@ class EnvelopeConfig:
         check_range(o, "speed_gain_N_s_m", self.speed_gain_N_s_m, 0.0, 1e6)
         check_range(o, "speed_integral_N_m", self.speed_integral_N_m, 0.0, 1e6)
         check_range(o, "integral_max_N", self.integral_max_N, 0.0, 1e6)
-        check_range(o, "spin_accel_rad_s2", self.spin_accel_rad_s2, 0.0, 1e6, lo_open=True)
+        if self.spin_accel_rad_s2 is not None:
+            check_range(o, "spin_accel_rad_s2", self.spin_accel_rad_s2, 0.0, 1e6, lo_open=True)
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> EnvelopeConfig:
@@ -168,7 +176,7 @@ class EnvelopeSupervisor:
     Attributes
     ----------
     trips : int
-        Times the safe law took over in this run.
+        Times the safe reel-in started in this run (a new trip during the return counts).
     safe_time_s : float
         Time spent under the safe law in this run, s.
     """
@@ -185,11 +193,18 @@ class EnvelopeSupervisor:
         if not 0.0 < self.envelope.v_return <= limits.v_r_max:
             raise ValueError(f"EnvelopeConfig.v_return = {self.envelope.v_return} m/s must "
                              f"lie within (0, {limits.v_r_max}] m/s (Limits.v_r_max)")
-        self.l_resume_m = (self.envelope.l_resume_m if self.envelope.l_resume_m is not None
-                           else self.envelope.l_park_m)
-        if self.l_resume_m > limits.l_r_max:
-            raise ValueError(f"EnvelopeConfig.l_resume_m = {self.envelope.l_resume_m} m must "
-                             f"not exceed Limits.l_r_max = {limits.l_r_max} m")
+        env = self.envelope
+        if env.l_park_m >= limits.l_r_max:
+            raise ValueError(f"EnvelopeConfig.l_park_m = {env.l_park_m} m must be below "
+                             f"Limits.l_r_max = {limits.l_r_max} m")
+        self.l_resume_m = env.l_resume_m if env.l_resume_m is not None else env.l_park_m
+        if not env.l_park_m <= self.l_resume_m <= limits.l_r_max:
+            raise ValueError(f"EnvelopeConfig.l_resume_m = {env.l_resume_m} m must lie within "
+                             f"[l_park_m = {env.l_park_m}, Limits.l_r_max = {limits.l_r_max}] m")
+        for name in ("omega_safe", "omega_return"):
+            if getattr(env, name) > limits.omega_max:
+                raise ValueError(f"EnvelopeConfig.{name} = {getattr(env, name)} must not exceed "
+                                 f"Limits.omega_max = {limits.omega_max}")
         self.dt = float(inner.dt)
         self._winch = RopeForceSolver(model)
         self.reset()
@@ -261,18 +276,25 @@ class EnvelopeSupervisor:
         x = np.asarray(estimate.x, float)
         wind = np.asarray(estimate.wind, float)
         l_r = math.hypot(x[0], x[1])
+        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(wind)) and l_r > 1.0):
+            # no usable estimate: hold the last command, touch no state
+            u = self._u_last if self._u_last is not None else np.array([lim.F_rw_min, 0.0])
+            return Command(float(u[0]), float(u[1]), "safe-hold", {"wind_mean": mean})
         v_r = float(x[:2] @ x[2:]) / l_r
         if self.returning:
             mode, v_cmd, omega = SAFE_MODES[2], c.v_return, c.omega_return
             if c.resume_elevation_deg is not None:
                 elev = math.degrees(math.atan2(x[1], x[0]))
                 omega = float(np.clip(omega + c.elevation_gain * (c.resume_elevation_deg - elev),
-                                      0.0, 2.0 * c.omega_return))
-        elif not self._parked and l_r > c.l_park_m and x[1] > lim.z_min + c.z_margin_m:
-            mode, v_cmd, omega = SAFE_MODES[0], c.v_reel_in, c.omega_safe
-        else:  # parked: latched until the return (no chatter at the parking length)
-            self._parked = True
-            mode, v_cmd, omega = SAFE_MODES[1], 0.0, c.omega_safe
+                                      0.0, min(2.0 * c.omega_return, lim.omega_max)))
+        else:
+            # parked at the parking length: latched until the return (no chatter there);
+            # close to the altitude limit: held, not latched
+            self._parked = self._parked or l_r <= c.l_park_m
+            if self._parked or x[1] <= lim.z_min + c.z_margin_m:
+                mode, v_cmd, omega = SAFE_MODES[1], 0.0, c.omega_safe
+            else:
+                mode, v_cmd, omega = SAFE_MODES[0], c.v_reel_in, c.omega_safe
         v_d = estimate.extra.get("v_d") if estimate.extra else None
         v_meas = float(v_d) if v_d is not None and math.isfinite(v_d) else v_r
         err = v_meas - v_cmd  # > 0: reeling out faster than asked, pull harder
@@ -281,8 +303,12 @@ class EnvelopeSupervisor:
         F_cap = self._winch.force_cap(x, lim.F_r_max, lim.F_rw_max, self.dt)
         if self._winch.force(x, w_cmd, wind, 0.0) > c.force_fraction * F_cap:
             w_cmd = self._winch.spin_cut(x, w_cmd, wind, 0.0, c.force_fraction * F_cap)[0]
-        # the spin over this interval: the drive's rate-limited response to the command
-        step = c.spin_accel_rad_s2 * self.dt
+        # the spin over this interval: the drive's rate-limited response to the command,
+        # from the measured spin when the estimator passes one
+        w_meas = estimate.extra.get("w_cyl") if estimate.extra else None
+        if w_meas is not None and math.isfinite(w_meas):
+            self._w_last = float(w_meas)
+        step = math.inf if c.spin_accel_rad_s2 is None else c.spin_accel_rad_s2 * self.dt
         w_now = self._w_last + float(np.clip(w_cmd - self._w_last, -step, step))
         loop = c.speed_gain_N_s_m * err + self._integral
         F_req = self._winch.force(x, w_now, wind, 0.0) + loop
