@@ -40,8 +40,10 @@ HARD_FAILS = {(c, f): (_NOMINAL_MPC if c == "mpc" else _NOMINAL_BASE)
               for c in CONTROLLERS for f in FAULT_CASES}
 ADDED_FAILS = {
     ("mpc", "gnss.dropout"): "MPC: rope force excess 3.7 kN (twin 1.2)",
-    ("mpc", "winch.force_cap"): "MPC: drum speed 11.3 m/s past v_r_max, rope length +66 m "
-                                "(twin 0.55 m/s, within)",
+    ("mpc", "winch.force_cap"): "MPC: drum speed 11.3 m/s past v_r_max within 0.3 s of the "
+                                "onset (the motor drops from 47 to 20 kN under full tension; "
+                                "nothing is left to brake the drum), rope length +23 m "
+                                "(+68 m before the winch watch; twin within)",
     ("mpc", "spin_drive.failure"): "MPC: reel-in 1.5 m/s past v_r_min (twin 0.01)",
     ("mpc", "rope.snag"): "MPC: rope force excess 4.0 kN vs 1.2 kN without the fault",
     ("mpc", "eog50"): "MPC: reel-in 0.13 m/s past v_r_min (twin 0.01)",
@@ -100,3 +102,15 @@ def test_fault_adds_no_violation(matrix: dict, controller: str, fault: str) -> N
              for k, tol in HARD_LIMIT_TOLERANCES.items()
              if r[f"{k}_excess"] > twin[f"{k}_excess"] + tol}
     assert not worse, worse
+
+
+def test_mpc_sheds_spin_when_the_winch_cannot_deliver(matrix: dict) -> None:
+    """The MPC's winch watch (``MPCConfig.winch_shortfall_N``) sees the load cell trail the
+    command under the 20 kN force cap and sheds spin: the rope overran 800 m by 67.7 m
+    without it, 23.1 m with it; the no-fault twin never trips the watch (its excesses are
+    those measured before the watch existed)."""
+    r, twin = matrix[("mpc", "winch.force_cap")], matrix[("mpc", "none")]
+    assert r["rope_length_max_excess"] < 30.0
+    assert twin["rope_length_max_excess"] == 0.0
+    assert abs(twin["rope_force_abm_max_excess"] - 1225.6) < 1.0
+

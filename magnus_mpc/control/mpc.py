@@ -257,6 +257,24 @@ class MPCConfig:
         gave 0.856 / 0.887 / 0.884 of the reference's power, drum speed [-7.35, 5.41] /
         [-6.14, 4.67] / [-6.13, 4.52] m/s, peak ABM-side force 52.2 / 50.9 / 50.8 kN;
         unclipped, 6000 and more destabilized the loop (the estimate's lag).
+    winch_shortfall_N, winch_shortfall_s : float
+        Winch-capability watch, N and s: when the load cell (``Estimate.extra["F_winch"]``)
+        reads more than ``winch_shortfall_N`` below the commanded force for
+        ``winch_shortfall_s``, the winch cannot deliver what it is asked (a drive fault, a
+        force cap); the inner loop then caps its force at what the load cell reads and
+        sheds spin so that the pull fits (the rope-speed guard's spin cut), instead of
+        letting the ABM run out. The drive's lag and the drum's inertia make the tension
+        trail a force ramp by ~3 kN for a fraction of a second, hence the margin and the
+        delay. ``winch_shortfall_N = 0`` turns the watch off. Measured on the fault
+        matrix's ``winch.force_cap`` row (20 kN for 20 s): the rope overran 800 m by 23.1 m
+        instead of 67.7 m; the drum's 11.3 m/s overspeed in the first 0.3 s after the
+        motor drops from 47 to 20 kN is the drum's own (no force is left to brake it). A
+        plan bounded at the watched force instead overran by 99.9 m (the plan then keeps
+        its spin and the inner loop has nothing to cut). On turbulent-10 (UKF, 600 s,
+        seed 3) it never triggers.
+    winch_recovery_N_s : float
+        Rate at which the watched cap rises again once the load cell follows the command,
+        N/s (it is dropped when it passes the rope-strength cap).
     reference_window_s : float
         Time constant of the running mean wind scale that picks the reference from a
         family (see ``MPCController``), s.
@@ -319,6 +337,9 @@ class MPCConfig:
     spin_drive_accel_max: float = 1.0e6
     spin_drive_margin: float = 0.9
     drum_damping: float = 4500.0
+    winch_shortfall_N: float = 8000.0
+    winch_shortfall_s: float = 0.5
+    winch_recovery_N_s: float = 2000.0
     reference_window_s: float = 60.0
     reference_hysteresis: float = 0.25
 
@@ -340,7 +361,8 @@ class MPCConfig:
                      "w_econ", "terminal_weight", "slack_quadratic", "slack_linear",
                      "backoff_z", "backoff_v_r", "backoff_F_r", "backoff_omega", "backoff_l_r",
                      "guard_margin", "time_limit_s", "sync_behind_s",
-                     "guard_margin_per_sigma", "force_margin_per_sigma", "drum_damping"):
+                     "guard_margin_per_sigma", "force_margin_per_sigma", "drum_damping",
+                     "winch_shortfall_N", "winch_shortfall_s", "winch_recovery_N_s"):
             check_range(o, name, getattr(self, name), 0.0, 1e12)
         check_range(o, "reference_window_s", self.reference_window_s, 0.0, 1e5, lo_open=True)
         check_range(o, "reference_hysteresis", self.reference_hysteresis, 0.0, 0.5)
@@ -884,6 +906,8 @@ class MPCController:
         self._u_hold = np.zeros(2)
         self._last: MpcSolution | None = None
         self._fallback.reset()
+        self._F_avail: float | None = None  # what the winch is seen to deliver, N
+        self._short_s = 0.0
         if u_last is not None:
             self._u_prev = np.asarray(u_last, dtype=float).copy()
         if w_actual is not None:
@@ -1184,6 +1208,28 @@ class MPCController:
         f = (t - edges[k]) / h
         return va + f * (vb - va), (vb - va) / h
 
+    def _watch_winch(self, F_meas: float | None) -> None:
+        """Update what the winch is seen to deliver from the load cell (see
+        ``MPCConfig.winch_shortfall_N``)."""
+        c = self.config
+        if c.winch_shortfall_N <= 0 or self._u_prev is None or F_meas is None \
+                or not math.isfinite(F_meas):
+            return
+        gap = self._u_prev[0] - F_meas
+        if self._F_avail is None:
+            self._short_s = self._short_s + self.dt if gap > c.winch_shortfall_N else 0.0
+            if self._short_s >= c.winch_shortfall_s:
+                self._F_avail = max(float(F_meas), self.limits.F_rw_min)
+            return
+        # watched: the cap probes upward while the winch follows, and drops back to what
+        # it delivers as soon as it does not (within a tenth of the detection margin)
+        if gap > 0.1 * c.winch_shortfall_N:
+            self._F_avail = max(min(self._F_avail, float(F_meas)), self.limits.F_rw_min)
+        else:
+            self._F_avail += c.winch_recovery_N_s * self.dt
+            if self._F_avail >= self.limits.F_r_max:
+                self._F_avail, self._short_s = None, 0.0
+
     def _inner_loop(self, t: float, x: np.ndarray, u: np.ndarray, wind: np.ndarray,
                     track: bool, v_d: float | None = None) -> tuple[float, float, bool]:
         """The winch loop between solves (see module doc); returns ``(F_rw, w_cyl, acted)``.
@@ -1234,12 +1280,20 @@ class MPCController:
         damp = c.drum_damping * (v_d - v_ref) if v_d is not None else 0.0
         cap = self._winch.force_cap(x, lim.F_r_max - c.force_margin_per_sigma * sigma,
                                     lim.F_rw_max, self.dt)
+        if self._F_avail is not None:  # the winch delivers less than asked: ask no more
+            cap = min(cap, self._F_avail)
         if F_g > cap:
-            F_g = cap
             acted = True
             if F_lo > cap and w_eff > 0:  # holding the speed needs more than the rope may take
                 w_cut, _ = self._winch.spin_cut(x, w_eff, wind, a_up, cap)
                 w_cmd, _ = delivered(w_cut)
+            elif self._F_avail is not None and w_eff > 0:
+                # the winch cannot deliver the plan's force: shed spin so that the plan's
+                # rope acceleration fits under what it delivers (else the ABM runs out
+                # past the rope length)
+                w_cut, _ = self._winch.spin_cut(x, w_eff, wind, (F0 - F_g) / m, cap)
+                w_cmd, _ = delivered(w_cut)
+            F_g = cap
         return max(F_g + damp, lim.F_rw_min), w_cmd, acted
 
     def step(self, t: float, estimate: Estimate) -> Command:
@@ -1299,6 +1353,9 @@ class MPCController:
         if finite:
             v_d = estimate.extra.get("v_d") if estimate.extra else None
             v_d = float(v_d) if v_d is not None and math.isfinite(v_d) else None
+            self._watch_winch(estimate.extra.get("F_winch") if estimate.extra else None)
+            if self._F_avail is not None:
+                info["F_winch_available"] = self._F_avail
             F, w, acted = self._inner_loop(t, x, u, wind,
                                            track=(mode == "mpc" and self.config.speed_tracking),
                                            v_d=v_d)
