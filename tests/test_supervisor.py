@@ -40,6 +40,11 @@ def test_bad_envelope_settings_name_the_field() -> None:
     with pytest.raises(ValueError, match=r"l_resume_m = 900.*800"):
         EnvelopeSupervisor(BaselineController(model, lim), model, lim,
                            EnvelopeConfig(l_resume_m=900.0))
+    # a resume length below the parking length is allowed (turbulent-18's reference
+    # reaches down to 382 m): the hand-back comes right after the calm hold
+    short = EnvelopeSupervisor(BaselineController(model, lim), model, lim,
+                               EnvelopeConfig(l_resume_m=382.0))
+    assert short.l_resume_m == 382.0
     with pytest.raises(ValueError, match=r"l_park_m = 850.*800"):
         EnvelopeSupervisor(BaselineController(model, lim), model, lim,
                            EnvelopeConfig(l_park_m=850.0))
@@ -161,3 +166,14 @@ def test_cli_envelope_table(tmp_path) -> None:
     assert p.returncode != 0
     err = [ln for ln in p.stderr.splitlines() if ln.strip()]
     assert len(err) == 1 and "EnvelopeConfig: unknown key(s) cut_out;" in err[0]
+
+
+def test_every_builtin_scenario_builds_a_supervised_mpc_stack() -> None:
+    """The resume point comes from each scenario's reference (turbulent-18's reaches down to
+    382 m, below the 400 m park: that once failed validation); each stack must build."""
+    from sim.scenarios import BUILTIN
+
+    for name in BUILTIN:
+        st = build_stack("mpc", "ukf", get_scenario(name))
+        xs = np.asarray(st.reference.x)
+        assert st.controller.l_resume_m == pytest.approx(np.hypot(xs[:, 0], xs[:, 1]).min())

@@ -93,7 +93,8 @@ class EnvelopeConfig:
         ``omega_return``). ``build_stack`` sets it with ``l_resume_m``.
     l_resume_m : float or None
         Rope length at which the return hands back to the wrapped controller, m; ``None``:
-        the parking length (``build_stack`` sets the MPC reference's shortest rope).
+        the parking length (``build_stack`` sets the MPC reference's shortest rope). At or
+        below the parking length the hand-back comes as soon as the calm hold ends.
     z_margin_m : float
         The reel-in stops when the ABM is this close to ``Limits.z_min``, m.
     speed_gain_N_s_m : float
@@ -197,10 +198,12 @@ class EnvelopeSupervisor:
         if env.l_park_m >= limits.l_r_max:
             raise ValueError(f"EnvelopeConfig.l_park_m = {env.l_park_m} m must be below "
                              f"Limits.l_r_max = {limits.l_r_max} m")
+        # a resume length at or below the parking length hands back as soon as the calm
+        # hold ends (the turbulent-18 reference's shortest rope is 382 m, below the park)
         self.l_resume_m = env.l_resume_m if env.l_resume_m is not None else env.l_park_m
-        if not env.l_park_m <= self.l_resume_m <= limits.l_r_max:
-            raise ValueError(f"EnvelopeConfig.l_resume_m = {env.l_resume_m} m must lie within "
-                             f"[l_park_m = {env.l_park_m}, Limits.l_r_max = {limits.l_r_max}] m")
+        if self.l_resume_m > limits.l_r_max:
+            raise ValueError(f"EnvelopeConfig.l_resume_m = {env.l_resume_m} m must not "
+                             f"exceed Limits.l_r_max = {limits.l_r_max} m")
         for name in ("omega_safe", "omega_return"):
             if getattr(env, name) > limits.omega_max:
                 raise ValueError(f"EnvelopeConfig.{name} = {getattr(env, name)} must not exceed "
