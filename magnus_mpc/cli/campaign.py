@@ -15,7 +15,7 @@ __all__ = ["PRESETS", "add_parser", "campaign_row_extras", "preset_path"]
 
 
 #: Named grids (``--preset``): shipped grid files ``sim/data/grid_<name>.toml``.
-PRESETS: tuple[str, ...] = ("power-curve", "fault-matrix")
+PRESETS: tuple[str, ...] = ("power-curve", "fault-matrix", "campaign-200")
 
 
 def preset_path(name: str) -> Path:
