@@ -278,3 +278,13 @@ def test_reference_binding_sees_the_backed_off_rope_force_limit() -> None:
                                                   abs=2e-3)
     assert b["ref_omega_fraction"] < (lim.omega_max - back.omega) / lim.omega_max - 0.05
     assert b["ref_max_spin_rad_s"] > 0.0
+
+
+def test_every_preset_grid_parses_and_the_200_run_grid_has_the_issues_shape() -> None:
+    from magnus_mpc.cli.campaign import PRESETS, preset_path
+
+    sizes = {p: len(list(CampaignSpec.from_toml(preset_path(p)).runs())) for p in PRESETS}
+    assert sizes["campaign-200"] == 200
+    spec = CampaignSpec.from_toml(preset_path("campaign-200"))
+    assert (len(spec.wind_speeds_m_s), len(spec.turbulence_intensities), spec.seeds) == (5, 4, 10)
+    assert spec.duration_s == 600.0 and spec.controllers == ("mpc",) and spec.estimators == ("ukf",)
