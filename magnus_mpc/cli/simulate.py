@@ -209,10 +209,11 @@ def stack_summary(run: Any, stack: Any) -> dict[str, Any]:
 
 
 def _load_configs(path: str | None) -> tuple[Any, Any, Any]:
+    from magnus_mpc.cli.stack import DEFAULT_ENVELOPE
     from magnus_mpc.control.supervisor import EnvelopeConfig
 
     if path is None:
-        return None, None, EnvelopeConfig()
+        return None, None, DEFAULT_ENVELOPE
     from magnus_mpc.control.mpc import MPCConfig
     from magnus_mpc.estimation.ukf import UKFConfig
     from magnus_mpc.params import load_toml_section
@@ -224,7 +225,7 @@ def _load_configs(path: str | None) -> tuple[Any, Any, Any]:
                          f"envelope")
     mpc = MPCConfig.from_dict(doc["mpc"]) if "mpc" in doc else None
     ukf = UKFConfig.from_dict(doc["ukf"]) if "ukf" in doc else None
-    env = EnvelopeConfig.from_dict(doc["envelope"]) if "envelope" in doc else EnvelopeConfig()
+    env = EnvelopeConfig.from_dict(doc["envelope"]) if "envelope" in doc else DEFAULT_ENVELOPE
     return mpc, ukf, env
 
 

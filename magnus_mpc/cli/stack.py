@@ -102,7 +102,8 @@ def _drive_feasible_reference(params: SystemParams, limits: Limits, profile: Win
     the drive's, the winch-force rate at the MPC's ``F_rate_max`` and 12 m of altitude margin
     (measured: 39.1 / 33.9 / 39.7 m at 4 / 6 / 8 m/s, 17.25 / 48.1 / 77.8 kW against 15.7 /
     47.2 / 79.9 kW). Cycles that keep their spin positive (10 m/s and up) are left as they
-    are: bounding their spin rate lowered calm tracking at 10 m/s from 99.6 % to 90.9 %.
+    are: the same back-off (with the spin rate at 4 rad/s^2) lowered calm tracking at
+    10 m/s from 99.6 % to 90.9 % of the reference.
     """
     from magnus_mpc.control.reference_cache import ReferenceBackoff, tracking_reference
 

@@ -9,7 +9,7 @@ import numpy as np
 
 from magnus_mpc.estimation.base import Estimate
 
-__all__ = ["Command", "Controller"]
+__all__ = ["Command", "Controller", "running_mean"]
 
 
 @dataclass(frozen=True)
@@ -52,3 +52,11 @@ class Controller(Protocol):
     def step(self, t: float, estimate: Estimate) -> Command:
         """Decide the input for the interval starting at ``t`` (s)."""
         ...
+
+
+def running_mean(mean: float | None, x: float, dt: float, tau: float) -> float:
+    """One step of a first-order running mean: ``x`` itself first, then ``mean`` moved
+    toward ``x`` by ``min(1, dt / tau)`` (``dt``, ``tau`` in s)."""
+    if mean is None:
+        return x
+    return mean + min(1.0, dt / tau) * (x - mean)

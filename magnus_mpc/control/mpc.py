@@ -78,7 +78,7 @@ import numpy as np
 import osqp
 import scipy.sparse as sp
 
-from magnus_mpc.control.base import Command
+from magnus_mpc.control.base import Command, running_mean
 from magnus_mpc.control.baseline import BaselineController
 from magnus_mpc.control.tracking import ReferenceTable
 from magnus_mpc.control.winch import RopeForceSolver
@@ -266,12 +266,12 @@ class MPCConfig:
         letting the ABM run out. The drive's lag and the drum's inertia make the tension
         trail a force ramp by ~3 kN for a fraction of a second, hence the margin and the
         delay. ``winch_shortfall_N = 0`` turns the watch off. Measured on the fault
-        matrix's ``winch.force_cap`` row (20 kN for 20 s): the rope overran 800 m by 23.1 m
+        matrix's ``winch.force_cap`` row (20 kN for 20 s): the rope overran 800 m by 22.7 m
         instead of 67.7 m; the drum's 11.3 m/s overspeed in the first 0.3 s after the
         motor drops from 47 to 20 kN is the drum's own (no force is left to brake it). A
         plan bounded at the watched force instead overran by 99.9 m (the plan then keeps
         its spin and the inner loop has nothing to cut). On turbulent-10 (UKF, 600 s,
-        seed 3) it never triggers.
+        seeds 0-4) it never triggers.
     winch_recovery_N_s : float
         Rate at which the watched cap rises again once the load cell follows the command,
         N/s (it is dropped when it passes the rope-strength cap).
@@ -846,11 +846,8 @@ class MPCController:
         if not nominal > 0.0:
             return
         k = math.hypot(wind[0], wind[1]) / nominal
-        if self._scale_mean is None:
-            self._scale_mean = k
-        else:
-            a = min(1.0, self.dt / self.config.reference_window_s)
-            self._scale_mean += a * (k - self._scale_mean)
+        self._scale_mean = running_mean(self._scale_mean, k, self.dt,
+                                        self.config.reference_window_s)
 
     def _pick_reference(self) -> bool:
         """At a cycle wrap: switch to the family member nearest the mean scale."""

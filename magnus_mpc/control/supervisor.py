@@ -42,7 +42,7 @@ from typing import Any
 
 import numpy as np
 
-from magnus_mpc.control.base import Command, Controller
+from magnus_mpc.control.base import Command, Controller, running_mean
 from magnus_mpc.control.winch import RopeForceSolver
 from magnus_mpc.estimation.base import Estimate
 from magnus_mpc.model import Model
@@ -187,14 +187,13 @@ class EnvelopeSupervisor:
         self.inner = inner
         self.model = model
         self.limits = limits
-        self.envelope = config if config is not None else EnvelopeConfig()
-        if not limits.v_r_min <= self.envelope.v_reel_in < 0.0:
-            raise ValueError(f"EnvelopeConfig.v_reel_in = {self.envelope.v_reel_in} m/s must "
+        self.envelope = env = config if config is not None else EnvelopeConfig()
+        if not limits.v_r_min <= env.v_reel_in < 0.0:
+            raise ValueError(f"EnvelopeConfig.v_reel_in = {env.v_reel_in} m/s must "
                              f"lie within [{limits.v_r_min}, 0) m/s (Limits.v_r_min)")
-        if not 0.0 < self.envelope.v_return <= limits.v_r_max:
-            raise ValueError(f"EnvelopeConfig.v_return = {self.envelope.v_return} m/s must "
+        if not 0.0 < env.v_return <= limits.v_r_max:
+            raise ValueError(f"EnvelopeConfig.v_return = {env.v_return} m/s must "
                              f"lie within (0, {limits.v_r_max}] m/s (Limits.v_r_max)")
-        env = self.envelope
         if env.l_park_m >= limits.l_r_max:
             raise ValueError(f"EnvelopeConfig.l_park_m = {env.l_park_m} m must be below "
                              f"Limits.l_r_max = {limits.l_r_max} m")
@@ -232,22 +231,19 @@ class EnvelopeSupervisor:
         self._u_last: np.ndarray | None = None  # the safe law's last command (N, rad/s)
         self._parked = False
 
-    def _update_mean(self, t: float, wind: np.ndarray) -> float:
+    def _update_mean(self, wind: np.ndarray) -> float:
         speed = float(np.hypot(wind[0], wind[1]))
         if not math.isfinite(speed):
             return self.wind_mean_m_s if self.wind_mean_m_s is not None else 0.0
-        if self.wind_mean_m_s is None:
-            self.wind_mean_m_s = speed
-        else:
-            a = min(1.0, self.dt / self.envelope.window_s)
-            self.wind_mean_m_s += a * (speed - self.wind_mean_m_s)
+        self.wind_mean_m_s = running_mean(self.wind_mean_m_s, speed, self.dt,
+                                          self.envelope.window_s)
         return self.wind_mean_m_s
 
     def step(self, t: float, estimate: Estimate) -> Command:
         """Set-points for the next interval (N, rad/s): the wrapped controller's, or the
         safe law's beyond the envelope."""
         c = self.envelope
-        mean = self._update_mean(t, np.asarray(estimate.wind, float))
+        mean = self._update_mean(np.asarray(estimate.wind, float))
         if mean > c.cut_out_m_s and (not self.safe or self.returning):
             self.trips += 1
             self.safe, self.returning, self._calm_since = True, False, None
