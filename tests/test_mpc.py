@@ -1,5 +1,6 @@
 """The LTV-MPC: tracking on the model, synchronization, failure handling, bad input."""
 
+import ctypes
 import math
 
 import numpy as np
@@ -116,6 +117,36 @@ def test_non_finite_estimate_is_bridged_without_a_crash(reference):
     assert mpc.step(0.02, Estimate(0.02, x0, w)).mode == "mpc"
     cmd = mpc.step(0.04, Estimate(0.04, nan_x, w))  # a plan exists: it is shifted
     assert cmd.mode == "shifted" and cmd.info["estimate_rejected"] == 1.0
+
+
+@pytest.mark.parametrize("row_kind", ["lower +inf", "lower huge", "upper -inf", "upper huge"])
+def test_unusable_bounds_are_a_rejection_not_an_osqp_error(reference, capfd, row_kind):
+    """A bound OSQP would refuse once clipped to its infinity (1e30) is caught before it
+    reaches OSQP: the solve is a counted rejection, and OSQP prints nothing (before, it wrote
+    "ERROR in osqp_update_data_vec: Problem data validation." 14 times in a 200-run
+    campaign)."""
+    mpc = MPCController(reference)
+    x0 = reference.at(20.0)[0]
+    w = np.array([10.0, 0.0])
+    assert mpc.solve(20.0, x0, w).action == "accepted"
+    capfd.readouterr()
+    r = mpc._soft_row_idx[0]
+    lo, hi = mpc._l.copy(), mpc._u.copy()
+    q = np.zeros(mpc._n)
+    A_data = mpc._coo_vals[mpc._perm]
+    P_data = mpc._P_coo[mpc._Pperm]
+    value = {"lower +inf": math.inf, "lower huge": 1e31,
+             "upper -inf": -math.inf, "upper huge": -1e31}[row_kind]
+    if row_kind.startswith("lower"):
+        lo[r], hi[r] = value, math.inf
+    else:
+        lo[r], hi[r] = -math.inf, value
+    assert mpc._update_qp(q, lo, hi, A_data, P_data) is False
+    ctypes.CDLL(None).fflush(None)  # OSQP prints through C stdio
+    out = capfd.readouterr()
+    assert "osqp" not in (out.out + out.err).lower()
+    # the solver is untouched: the next solve with good data is accepted
+    assert mpc.solve(20.1, x0, w).action == "accepted"
 
 
 def test_stage_jacobians_match_finite_differences_of_rk4(reference):

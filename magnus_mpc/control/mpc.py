@@ -130,6 +130,9 @@ _SOFT_SENSE = np.array([-1, 1, -1, 1, 1, 1])
 # which linearized output each soft type uses: g = [z, v_r, F_r_abm, Omega, l_r]
 _SOFT_G = np.array([0, 1, 1, 2, 3, 4])
 _SOFT_USES_U = np.array([False, False, False, True, True, False])
+#: OSQP's infinity, and the largest magnitude of a finite bound passed to it (scaled units)
+_OSQP_INF = 1e30
+_BOUND_MAX = 1e20
 
 
 @dataclass(frozen=True)
@@ -1099,14 +1102,21 @@ class MPCController:
 
     def _update_qp(self, q: np.ndarray, lo: np.ndarray, hi: np.ndarray, A_data: np.ndarray,
                    P_data: np.ndarray) -> bool:
-        """Load the step's data into OSQP; False (nothing solved) if any of it is unusable."""
+        """Load the step's data into OSQP; False (nothing solved) if any of it is unusable.
+
+        A lower bound of +inf or beyond ``_BOUND_MAX``, or an upper bound of -inf or below
+        ``-_BOUND_MAX``, is unusable too: clipped to OSQP's infinity it would break
+        ``l <= u``, and OSQP would refuse the update with an error printed to the console
+        (the only data the other checks let through that OSQP refuses).
+        """
         if not (np.all(np.isfinite(q)) and np.all(np.isfinite(A_data))
                 and np.all(np.isfinite(P_data)) and not np.any(np.isnan(lo))
-                and not np.any(np.isnan(hi)) and np.all(lo <= hi)):
+                and not np.any(np.isnan(hi)) and np.all(lo <= hi)
+                and np.all(lo < _BOUND_MAX) and np.all(hi > -_BOUND_MAX)):
             return False
-        inf = 1e30
         core = self._solver._solver  # the binding returns OSQP's exit codes
-        if core.update_data_vec(q=q, l=np.maximum(lo, -inf), u=np.minimum(hi, inf)) != 0:
+        if core.update_data_vec(q=q, l=np.maximum(lo, -_OSQP_INF),
+                                u=np.minimum(hi, _OSQP_INF)) != 0:
             return False
         return core.update_data_mat(P_x=P_data, P_i=None, A_x=A_data, A_i=None) == 0
 
