@@ -99,3 +99,22 @@ def test_a_diverged_filter_is_caught_and_counted():
     assert e.extra["divergences"] == 1.0
     np.testing.assert_allclose(e.x, good[:4])  # back to the last sane state
     assert np.trace(e.P) > np.trace(est.config.initial_P())
+
+
+def test_the_stack_widens_the_wind_prior_to_a_more_turbulent_site():
+    """``build_stack`` gives the UKF the site's sigma_u (turbulence intensity x hub-height
+    mean speed) as its wind spread when that exceeds the default 1 m/s; turbulent-10
+    (sigma_u = 1 m/s) and a site without turbulence keep the default, and explicit
+    settings are used as given."""
+    from magnus_mpc.cli.stack import build_stack
+    from sim.scenarios import get_scenario
+
+    def prior(name, cfg=None):
+        st = build_stack("baseline", "ukf", get_scenario(name), ukf_config=cfg)
+        return st.estimator.config.wind_std_m_s
+
+    default = UKFConfig().wind_std_m_s
+    assert prior("turbulent-18") == pytest.approx(0.127 * 18.0, rel=1e-12)
+    assert prior("turbulent-10") == default == 1.0
+    assert prior("calm") == default
+    assert prior("turbulent-18", UKFConfig(wind_std_m_s=0.7)) == 0.7

@@ -88,6 +88,37 @@ def _with_actuators(config: MPCConfig | None, scenario: Any) -> MPCConfig:
     return cfg
 
 
+def _with_site_turbulence(config: Any, scenario: Any) -> Any:
+    """The UKF settings with the wind prior widened to the site's turbulence.
+
+    The filter's Gauss-Markov wind has a stationary spread ``wind_std_m_s`` (default
+    1 m/s: turbulent-10's ``sigma_u``). A site more turbulent than that (the scenario's
+    turbulence intensity times its hub-height mean speed: a site-assessment figure, not
+    the realized wind) gets ``wind_std_m_s = sigma_u``; a calmer one keeps the default
+    (a prior narrower than the gusts and events a site without a turbulence figure may
+    still see would make the filter slow to follow them). Settings given explicitly
+    (``config`` not ``None``) are used as they are.
+
+    Measured (MPC + UKF, full plant, 600 s, seeds 0-3, 10 m/s at intensity 0.20, i.e.
+    sigma_u = 2 m/s): rejected samples 1007 / 1506 / 709 / 1139 -> 841 / 1218 / 526 / 686,
+    energy over the run 34.6 / 33.3 / 41.1 / 32.4 -> 35.3 / 33.9 / 41.0 / 38.5 MJ (+5 %);
+    turbulent-18 (2.29 m/s), seeds 0-1: 44.7 / 42.5 -> 44.6 / 44.2 MJ, rejections 1640 /
+    1473 -> 1063 / 1031.
+    """
+    from magnus_mpc.estimation.ukf import UKFConfig
+
+    if config is not None:
+        return config
+    cfg = UKFConfig()
+    turb = getattr(getattr(scenario, "wind", None), "turbulence", None)
+    if turb is None or not turb.intensity > 0.0:
+        return cfg
+    sigma_u = float(turb.intensity * scenario.wind.profile.speed(turb.z_hub_m))
+    if sigma_u > cfg.wind_std_m_s:
+        cfg = replace(cfg, wind_std_m_s=sigma_u)
+    return cfg
+
+
 def _drive_feasible_reference(params: SystemParams, limits: Limits, profile: WindProfile,
                               config: MPCConfig, progress: Callable[[str], None] | None
                               ) -> Any:
@@ -191,8 +222,8 @@ def build_stack(
         ctrl = EnvelopeSupervisor(ctrl, model, limits, envelope)
     est = None
     if estimator == "ukf":
-        from magnus_mpc.estimation.ukf import UKFConfig, UnscentedKalmanEstimator
+        from magnus_mpc.estimation.ukf import UnscentedKalmanEstimator
 
-        est = UnscentedKalmanEstimator(model, ukf_config if ukf_config is not None
-                                       else UKFConfig(), profile=profile)
+        est = UnscentedKalmanEstimator(model, _with_site_turbulence(ukf_config, scenario),
+                                       profile=profile)
     return Stack(ctrl, est, x0, reference)
