@@ -29,7 +29,16 @@ from magnus_mpc.cli.stack import build_stack
 from sim.campaign import CampaignSpec, load_results, run_campaign
 
 SPEEDS = (8.0, 10.0, 12.0, 14.0, 16.0)
+#: Row figures that must agree between the executors (seeded runs: bit for bit).
+SAME_KEYS = ("status", "average_power_W", "max_rope_force_N", "min_altitude_m", "cycles",
+             "fallbacks_shifted")
 INTENSITIES = (0.05, 0.10, 0.15, 0.20)
+
+
+def _same(a: object, b: object) -> bool:
+    """Equal, or both NaN."""
+    nan = isinstance(a, float) and isinstance(b, float) and math.isnan(a) and math.isnan(b)
+    return a == b or nan
 
 
 def _spec(n: int, duration: float, controller: str, estimator: str) -> CampaignSpec:
@@ -78,8 +87,11 @@ def main() -> None:
                          scheduler=cluster.scheduler_address, only=ids)
         dask_s = time.perf_counter() - t0
         dask_rows = load_results(Path(tmp) / "dask")
-    same = all(x["max_rope_force_N"] == y["max_rope_force_N"]
-               for x, y in zip(pool_rows, dask_rows, strict=True))
+    # the same seeded runs must give the same figures on both executors, run by run
+    dask_by_id = {r["run_id"]: r for r in dask_rows}
+    differ = sorted(x["run_id"] for x in pool_rows
+                    if not all(_same(x[k], dask_by_id[x["run_id"]][k]) for k in SAME_KEYS))
+    same = not differ and len(dask_rows) == len(pool_rows)
     errors = sum(r["status"] == "error" for r in pool_rows + dask_rows)
     sim_s = sum(r["sim_wall_s"] for r in pool_rows)
     print(json.dumps({
@@ -89,7 +101,8 @@ def main() -> None:
         "pool_runs_per_min": 60.0 * len(ids) / pool_s,
         "dask_runs_per_min": 60.0 * len(ids) / dask_s,
         "dask_overhead": dask_s / pool_s - 1.0, "target_overhead": 0.10,
-        "sum_run_wall_s": sim_s, "same_rows": same, "errors": errors,
+        "sum_run_wall_s": sim_s, "same_rows": same, "rows_differing": differ,
+        "errors": errors,
     }))
 
 
