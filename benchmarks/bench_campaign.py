@@ -10,7 +10,11 @@ cut to ``--runs`` runs of ``--duration`` s each. Both executors get ``--workers`
 processes and start cold (the pool spawns its processes, the cluster its workers: the
 start-up is part of the figure). The tracking references are optimized once before
 timing, so both measure flying. Last line: one JSON object with wall times, runs per
-minute and ``dask_overhead`` = Dask wall / pool wall - 1 (target <= 0.10).
+minute and ``dask_overhead`` = Dask wall / pool wall - 1 (target <= 0.10), the sum of
+the runs' own wall times on each executor (``sum_run_wall_s``, ``sum_run_wall_dask_s``:
+slower flying inside the workers versus scheduling), and whether every run gave the same
+figures on both (``same_rows``, ``rows_differing``). Do not edit the package while it
+runs: the Dask workers start after the pool's and would import the edited code.
 """
 
 from __future__ import annotations
@@ -94,6 +98,7 @@ def main() -> None:
     same = not differ and len(dask_rows) == len(pool_rows)
     errors = sum(r["status"] == "error" for r in pool_rows + dask_rows)
     sim_s = sum(r["sim_wall_s"] for r in pool_rows)
+    sim_dask_s = sum(r["sim_wall_s"] for r in dask_rows)
     print(json.dumps({
         "runs": len(ids), "duration_s": a.duration, "controller": a.controller,
         "estimator": a.estimator, "workers": a.workers, "reference_warmup_s": warm_s,
@@ -101,8 +106,10 @@ def main() -> None:
         "pool_runs_per_min": 60.0 * len(ids) / pool_s,
         "dask_runs_per_min": 60.0 * len(ids) / dask_s,
         "dask_overhead": dask_s / pool_s - 1.0, "target_overhead": 0.10,
-        "sum_run_wall_s": sim_s, "same_rows": same, "rows_differing": differ,
-        "errors": errors,
+        # the runs' own wall time (flying, inside the workers) on each executor: what of
+        # the overhead is slower flying and what is scheduling
+        "sum_run_wall_s": sim_s, "sum_run_wall_dask_s": sim_dask_s,
+        "same_rows": same, "rows_differing": differ, "errors": errors,
     }))
 
 
