@@ -170,6 +170,11 @@ class TurbulenceConfig:
         check_range(o, "x_min_m", self.x_min_m, -1e5, 1e5)
         check_range(o, "x_max_m", self.x_max_m, self.x_min_m, 1e5, lo_open=True)
 
+    def sigma_u_m_s(self, profile: WindProfile) -> float:
+        """``sigma_u = intensity V_hub`` over the mean ``profile`` (its speed at ``z_hub_m``),
+        m/s."""
+        return self.intensity * float(profile.speed(self.z_hub_m))
+
     @property
     def sigma_ratio_w(self) -> float:
         """``sigma_w / sigma_u`` in effect, dimensionless."""
@@ -330,7 +335,7 @@ class WindField:
         else:
             gen = np.random.default_rng(rng)
         self.v_hub = float(prof.speed(turb.z_hub_m))
-        self.sigma_u = turb.intensity * self.v_hub
+        self.sigma_u = turb.sigma_u_m_s(prof)
         self.sigma_w = turb.sigma_ratio_w * self.sigma_u
         self._slope0 = math.radians(prof.slope_deg)
         self._events = self._prepare_events()

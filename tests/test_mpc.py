@@ -123,8 +123,8 @@ def test_non_finite_estimate_is_bridged_without_a_crash(reference):
 def test_unusable_bounds_are_a_rejection_not_an_osqp_error(reference, capfd, row_kind):
     """A bound OSQP would refuse once clipped to its infinity (1e30) is caught before it
     reaches OSQP: the solve is a counted rejection, and OSQP prints nothing (before, it wrote
-    "ERROR in osqp_update_data_vec: Problem data validation." 14 times in a 200-run
-    campaign)."""
+    "ERROR in osqp_update_data_vec: Problem data validation." for each of these cases; the
+    200-run campaign printed that 14 times, from bounds not traced)."""
     mpc = MPCController(reference)
     x0 = reference.at(20.0)[0]
     w = np.array([10.0, 0.0])

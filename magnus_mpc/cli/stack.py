@@ -113,7 +113,7 @@ def _with_site_turbulence(config: Any, scenario: Any) -> Any:
     turb = getattr(getattr(scenario, "wind", None), "turbulence", None)
     if turb is None or not turb.intensity > 0.0:
         return cfg
-    sigma_u = float(turb.intensity * scenario.wind.profile.speed(turb.z_hub_m))
+    sigma_u = turb.sigma_u_m_s(scenario.wind.profile)
     if sigma_u > cfg.wind_std_m_s:
         cfg = replace(cfg, wind_std_m_s=sigma_u)
     return cfg

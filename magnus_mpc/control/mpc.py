@@ -1106,8 +1106,7 @@ class MPCController:
 
         A lower bound of +inf or beyond ``_BOUND_MAX``, or an upper bound of -inf or below
         ``-_BOUND_MAX``, is unusable too: clipped to OSQP's infinity it would break
-        ``l <= u``, and OSQP would refuse the update with an error printed to the console
-        (the only data the other checks let through that OSQP refuses).
+        ``l <= u``, and OSQP would refuse the update with an error printed to the console.
         """
         if not (np.all(np.isfinite(q)) and np.all(np.isfinite(A_data))
                 and np.all(np.isfinite(P_data)) and not np.any(np.isnan(lo))
@@ -1219,19 +1218,18 @@ class MPCController:
         """Update what the winch is seen to deliver from the load cell (see
         ``MPCConfig.winch_shortfall_N``)."""
         c = self.config
-        if c.winch_shortfall_N <= 0 or self._u_prev is None or F_meas is None \
-                or not math.isfinite(F_meas):
+        if c.winch_shortfall_N <= 0 or self._u_prev is None or F_meas is None:
             return
         gap = self._u_prev[0] - F_meas
         if self._F_avail is None:
             self._short_s = self._short_s + self.dt if gap > c.winch_shortfall_N else 0.0
             if self._short_s >= c.winch_shortfall_s:
-                self._F_avail = max(float(F_meas), self.limits.F_rw_min)
+                self._F_avail = max(F_meas, self.limits.F_rw_min)
             return
         # watched: the cap probes upward while the winch follows, and drops back to what
         # it delivers as soon as it does not (within a tenth of the detection margin)
         if gap > 0.1 * c.winch_shortfall_N:
-            self._F_avail = max(min(self._F_avail, float(F_meas)), self.limits.F_rw_min)
+            self._F_avail = max(min(self._F_avail, F_meas), self.limits.F_rw_min)
         else:
             self._F_avail += c.winch_recovery_N_s * self.dt
             if self._F_avail >= self.limits.F_r_max:
@@ -1315,9 +1313,9 @@ class MPCController:
         wind = np.asarray(estimate.wind, dtype=float)
         info: dict[str, float] = {}
         if self.config.has_spin_drive:
-            w_meas = estimate.extra.get("w_cyl") if estimate.extra else None
-            if w_meas is not None and math.isfinite(w_meas):
-                self._w_act = float(w_meas)
+            w_meas = estimate.reading("w_cyl")
+            if w_meas is not None:
+                self._w_act = w_meas
         finite = bool(np.all(np.isfinite(x)) and np.all(np.isfinite(wind)))
         sol = None
         if finite:
@@ -1358,9 +1356,8 @@ class MPCController:
             u = self._u_prev if self._u_prev is not None else self.table.at(0.0)[1]
             info["fallback_hold"] = 1.0
         if finite:
-            v_d = estimate.extra.get("v_d") if estimate.extra else None
-            v_d = float(v_d) if v_d is not None and math.isfinite(v_d) else None
-            self._watch_winch(estimate.extra.get("F_winch") if estimate.extra else None)
+            v_d = estimate.reading("v_d")
+            self._watch_winch(estimate.reading("F_winch"))
             if self._F_avail is not None:
                 info["F_winch_available"] = self._F_avail
             F, w, acted = self._inner_loop(t, x, u, wind,

@@ -294,8 +294,8 @@ class EnvelopeSupervisor:
                 mode, v_cmd, omega = SAFE_MODES[1], 0.0, c.omega_safe
             else:
                 mode, v_cmd, omega = SAFE_MODES[0], c.v_reel_in, c.omega_safe
-        v_d = estimate.extra.get("v_d") if estimate.extra else None
-        v_meas = float(v_d) if v_d is not None and math.isfinite(v_d) else v_r
+        v_d = estimate.reading("v_d")
+        v_meas = v_d if v_d is not None else v_r
         err = v_meas - v_cmd  # > 0: reeling out faster than asked, pull harder
         vrel = math.hypot(wind[0] - x[2], wind[1] - x[3])
         w_cmd = min(omega * vrel / self.model.params.r_cyl, lim.w_cyl_max)
@@ -304,9 +304,9 @@ class EnvelopeSupervisor:
             w_cmd = self._winch.spin_cut(x, w_cmd, wind, 0.0, c.force_fraction * F_cap)[0]
         # the spin over this interval: the drive's rate-limited response to the command,
         # from the measured spin when the estimator passes one
-        w_meas = estimate.extra.get("w_cyl") if estimate.extra else None
-        if w_meas is not None and math.isfinite(w_meas):
-            self._w_last = float(w_meas)
+        w_meas = estimate.reading("w_cyl")
+        if w_meas is not None:
+            self._w_last = w_meas
         step = math.inf if c.spin_accel_rad_s2 is None else c.spin_accel_rad_s2 * self.dt
         w_now = self._w_last + float(np.clip(w_cmd - self._w_last, -step, step))
         loop = c.speed_gain_N_s_m * err + self._integral

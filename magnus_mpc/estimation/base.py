@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Protocol
@@ -46,6 +47,12 @@ class Estimate:
     nis: float | None = None
     rejected: int = 0
     extra: dict[str, float] = field(default_factory=dict)
+
+    def reading(self, name: str) -> float | None:
+        """``extra[name]`` as a float if present and finite, else ``None`` (SI units of
+        the reading)."""
+        v = self.extra.get(name) if self.extra else None
+        return float(v) if v is not None and math.isfinite(v) else None
 
 
 class Estimator(Protocol):
