@@ -46,6 +46,7 @@ import os
 import tempfile
 import time
 import traceback
+import uuid
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
@@ -578,6 +579,7 @@ def run_campaign(
     row_extras: Callable[[Any, Any], dict[str, Any]] | None = None,
     progress: Callable[[str], None] | None = None,
     only: Iterable[str] | None = None,
+    quiet_dask_workers: bool = True,
 ) -> CampaignResult:
     """Execute the runs of ``spec`` missing from ``out/results.csv``.
 
@@ -597,6 +599,10 @@ def run_campaign(
         Receives one line per finished run.
     only
         Restrict to these run ids.
+    quiet_dask_workers
+        With ``scheduler``: slow the workers' housekeeping and pause their profiler
+        while the campaign runs (:class:`sim.dask_workers.QuietWorkers`; restored at
+        the end). False leaves the cluster's settings as they are.
     """
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ValueError(f"workers must be a whole number >= 1, got {workers!r}")
@@ -650,7 +656,8 @@ def run_campaign(
     main_thread = threading.current_thread() is threading.main_thread()
     prev = signal.signal(signal.SIGINT, on_sigint) if main_thread and todo else None
     try:
-        _execute(todo, scheduler, workers, stack_factory, row_extras, finish_checked)
+        _execute(todo, scheduler, workers, stack_factory, row_extras, finish_checked,
+                 quiet_dask_workers)
     finally:
         if prev is not None:
             signal.signal(signal.SIGINT, prev)
@@ -662,11 +669,11 @@ def run_campaign(
 
 def _execute(todo: list[RunSpec], scheduler: Any, workers: int,
              stack_factory: Callable[..., Any], row_extras: Any,
-             finish: Callable[[dict[str, Any]], None]) -> None:
+             finish: Callable[[dict[str, Any]], None], quiet: bool = True) -> None:
     if not todo:
         return
     if scheduler is not None:
-        _run_dask(todo, scheduler, stack_factory, row_extras, finish)
+        _run_dask(todo, scheduler, stack_factory, row_extras, finish, quiet)
     elif workers == 1:
         for rs in todo:
             finish(execute_run(rs, stack_factory, row_extras))  # type: ignore[arg-type]
@@ -734,8 +741,11 @@ def _run_pool(todo: list[RunSpec], workers: int, stack_factory: Callable[..., An
 
 
 def _run_dask(todo: list[RunSpec], scheduler: Any, stack_factory: Callable[..., Any],
-              row_extras: Any, finish: Callable[[dict[str, Any]], None]) -> None:
+              row_extras: Any, finish: Callable[[dict[str, Any]], None],
+              quiet: bool = True) -> None:
     from dask.distributed import Client, as_completed
+
+    from sim.dask_workers import QuietWorkers
 
     own = not isinstance(scheduler, Client)
     if own:
@@ -746,10 +756,16 @@ def _run_dask(todo: list[RunSpec], scheduler: Any, stack_factory: Callable[..., 
                              f"({type(exc).__name__}: {exc})".replace("\n", " ")) from None
     else:
         client = scheduler
+    plugin = QuietWorkers() if quiet else None
+    # keys unique to this call: the cluster would hand a second campaign on the same
+    # client the results it still holds under the same keys
+    token = uuid.uuid4().hex[:8]
     try:
+        if plugin is not None:
+            client.register_plugin(plugin)
         futs = client.map(execute_run, todo, stack_factory=stack_factory,
                           row_extras=row_extras, pure=False,
-                          key=[f"campaign-{rs.run_id}" for rs in todo])
+                          key=[f"campaign-{rs.run_id}-{token}" for rs in todo])
         try:
             for f in as_completed(futs):
                 finish(f.result())
@@ -757,8 +773,12 @@ def _run_dask(todo: list[RunSpec], scheduler: Any, stack_factory: Callable[..., 
             client.cancel(futs)
             raise
     finally:
-        if own:
-            client.close()
+        try:
+            if plugin is not None and client.status == "running":
+                client.unregister_worker_plugin(plugin.name)
+        finally:
+            if own:
+                client.close()
 
 
 # ----- summary and figures -----------------------------------------------------------------

@@ -288,3 +288,52 @@ def test_every_preset_grid_parses_and_the_200_run_grid_has_the_issues_shape() ->
     spec = CampaignSpec.from_toml(preset_path("campaign-200"))
     assert (len(spec.wind_speeds_m_s), len(spec.turbulence_intensities), spec.seeds) == (5, 4, 10)
     assert spec.duration_s == 600.0 and spec.controllers == ("mpc",) and spec.estimators == ("ukf",)
+
+
+def test_dask_workers_are_quieted_during_the_campaign_and_restored_after(
+        tmp_path: Path) -> None:
+    from dask.distributed import Client, LocalCluster, get_worker
+
+    from sim.dask_workers import QuietWorkers
+
+    def housekeeping(worker: object) -> dict:
+        pcs = worker.periodic_callbacks  # type: ignore[attr-defined]
+        return {"tick_ms": float(pcs["tick"].callback_time),
+                "monitor_ms": float(pcs["monitor"].callback_time),
+                "profiling": int(pcs["profile"].is_running())}
+
+    def settings(run: object, stack: object) -> dict:  # row extras, read inside the run
+        return housekeeping(get_worker())
+
+    spec = CampaignSpec.from_toml(SMALL.replace("duration_s = 20.0", "duration_s = 2.0"))
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
+                      dashboard_address=None) as cluster, Client(cluster) as client:
+        worker = next(iter(cluster.workers.values()))
+        before = housekeeping(worker)
+        assert before["profiling"] == 1 and before["tick_ms"] < 1000.0
+        quiet = run_campaign(spec, tmp_path / "q", build_stack, scheduler=client,
+                             row_extras=settings).rows
+        plain = run_campaign(spec, tmp_path / "p", build_stack, scheduler=client,
+                             row_extras=settings, quiet_dask_workers=False).rows
+        after = housekeeping(worker)
+    q = QuietWorkers()
+    for r in quiet:
+        assert r["status"] == "ok", r["error"]
+        assert (r["x_tick_ms"], r["x_monitor_ms"], r["x_profiling"]) == (
+            q.tick_ms, q.monitor_ms, 0)
+    for r in plain:
+        assert (r["x_tick_ms"], r["x_monitor_ms"], r["x_profiling"]) == tuple(before.values())
+    assert after == before
+    # quieting changes nothing of the runs themselves
+    for x, y in zip(quiet, plain, strict=True):
+        x = {k: v for k, v in x.items() if not k.startswith("x_")}
+        assert _same(x, y), (x, y)
+
+
+@pytest.mark.parametrize("field,value", [("tick_ms", 0.0), ("monitor_ms", math.inf),
+                                         ("tick_ms", "1s")])
+def test_quiet_workers_names_a_bad_setting(field: str, value: object) -> None:
+    from sim.dask_workers import QuietWorkers
+
+    with pytest.raises(ValueError, match=rf"{field} must be within \[1, 60000\] ms, got"):
+        QuietWorkers(**{field: value})

@@ -47,7 +47,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--workers", type=positive_int, default=None, metavar="N",
                    help="local worker processes (default: the number of CPUs)")
     p.add_argument("--scheduler", metavar="ADDRESS", default=None,
-                   help="run on a dask.distributed cluster, e.g. tcp://host:8786")
+                   help="run on a dask.distributed cluster, e.g. tcp://host:8786 (its workers' "
+                   "profiler is paused and their event-loop tick slowed while the "
+                   "campaign runs; see docs/campaign.md)")
     p.add_argument("--rerun", metavar="RUN_ID", default=None,
                    help="fly one run of the campaign again in this process and print its "
                    "full summary (compared with its row)")
