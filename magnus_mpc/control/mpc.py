@@ -213,6 +213,11 @@ class MPCConfig:
         measured over seeds 0-4 that was neutral to slightly positive (mean 0.836 against
         0.827 of the reference, lowest rope speed better on two seeds, highest ~0.1 m/s
         worse on three).
+        With the present controller (turbulent-10, UKF, full plant, 600 s) this margin is
+        the power-versus-force trade: 2000 / 1500 / 1000 gave 0.888 / 0.897 / 0.901 of the
+        reference's power (mean over seeds 0-4) at a peak ABM-side force of 51.4 / 51.5 /
+        51.3 kN; over seeds 5-9, 2000 / 1000 gave 0.883 / 0.893 at 50.3 / 51.7 kN. 2000
+        stays the default: 1000 breaks the 51 kN closed-loop limit on 7 of 10 seeds.
     speed_tracking : bool
         Between solves, set the winch force so that the rope speed follows the plan's
         (model inversion along the rope) instead of holding the planned force.
