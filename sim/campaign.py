@@ -37,6 +37,7 @@ Grid TOML (every key optional except ``controllers``; unknown keys are an error)
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import hashlib
 import io
@@ -775,7 +776,9 @@ def _run_dask(todo: list[RunSpec], scheduler: Any, stack_factory: Callable[..., 
     finally:
         try:
             if plugin is not None and client.status == "running":
-                client.unregister_worker_plugin(plugin.name)
+                # best effort: a lost worker must not hide the campaign's own outcome
+                with contextlib.suppress(Exception):
+                    client.unregister_worker_plugin(plugin.name)
         finally:
             if own:
                 client.close()
