@@ -118,8 +118,9 @@ def main() -> None:
             rounds.append(this)
     # the same seeded runs must give the same figures everywhere, run by run
     base = {x["run_id"]: x for x in rows["pool-0"]}
-    differ = sorted({x["run_id"] for key, rs in rows.items() for x in rs
-                     if not all(_same(x[f], base[x["run_id"]][f]) for f in SAME_KEYS)})
+    differ = sorted({x["run_id"] for rs in rows.values() for x in rs
+                     if x["run_id"] not in base
+                     or not all(_same(x[f], base[x["run_id"]][f]) for f in SAME_KEYS)})
     same = not differ and all(len(rs) == len(base) for rs in rows.values())
     errors = sum(x["status"] == "error" for rs in rows.values() for x in rs)
     n = len(ids) * a.rounds

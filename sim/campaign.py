@@ -763,7 +763,9 @@ def _run_dask(todo: list[RunSpec], scheduler: Any, stack_factory: Callable[..., 
     token = uuid.uuid4().hex[:8]
     try:
         if plugin is not None:
-            client.register_plugin(plugin)
+            # best effort, as its removal below: quieter workers are not worth a campaign
+            with contextlib.suppress(Exception):
+                client.register_plugin(plugin)
         futs = client.map(execute_run, todo, stack_factory=stack_factory,
                           row_extras=row_extras, pure=False,
                           key=[f"campaign-{rs.run_id}-{token}" for rs in todo])
@@ -775,7 +777,7 @@ def _run_dask(todo: list[RunSpec], scheduler: Any, stack_factory: Callable[..., 
             raise
     finally:
         try:
-            if plugin is not None and client.status == "running":
+            if plugin is not None:
                 # best effort: a lost worker must not hide the campaign's own outcome
                 with contextlib.suppress(Exception):
                     client.unregister_worker_plugin(plugin.name)

@@ -300,7 +300,7 @@ def test_dask_workers_are_quieted_during_the_campaign_and_restored_after(
         pcs = worker.periodic_callbacks  # type: ignore[attr-defined]
         return {"tick_ms": float(pcs["tick"].callback_time),
                 "monitor_ms": float(pcs["monitor"].callback_time),
-                "profiling": int(pcs["profile"].is_running())}
+                "profiling": int("profile" in pcs and pcs["profile"].is_running())}
 
     def settings(run: object, stack: object) -> dict:  # row extras, read inside the run
         return housekeeping(get_worker())
@@ -337,3 +337,34 @@ def test_quiet_workers_names_a_bad_setting(field: str, value: object) -> None:
 
     with pytest.raises(ValueError, match=rf"{field} must be within \[1, 60000\] ms, got"):
         QuietWorkers(**{field: value})
+
+
+def test_quiet_workers_reach_late_workers_and_overlapping_campaigns() -> None:
+    from dask.distributed import Client, LocalCluster
+
+    from sim.dask_workers import QuietWorkers
+
+    def profiling(w: object) -> bool:
+        pcs = w.periodic_callbacks  # type: ignore[attr-defined]
+        return "profile" in pcs and pcs["profile"].is_running()
+
+    with LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
+                      dashboard_address=None) as cluster, Client(cluster) as client:
+        first = next(iter(cluster.workers.values()))
+        tick0 = first.periodic_callbacks["tick"].callback_time
+        a, b = QuietWorkers(), QuietWorkers()
+        assert a.name != b.name
+        client.register_plugin(a)
+        client.register_plugin(b)  # a second campaign on the same cluster
+        cluster.scale(2)
+        client.wait_for_workers(2, timeout=30)
+        workers = list(cluster.workers.values())
+        late = next(w for w in workers if w is not first)
+        for w in workers:  # the late worker too: its profiler never starts
+            assert not profiling(w) and w.periodic_callbacks["tick"].callback_time == 1000.0
+        client.unregister_worker_plugin(a.name)  # the first campaign ends
+        for w in workers:
+            assert not profiling(w) and w.periodic_callbacks["tick"].callback_time == 1000.0
+        client.unregister_worker_plugin(b.name)  # the last one: every worker as it was
+        for w in (first, late):
+            assert profiling(w) and w.periodic_callbacks["tick"].callback_time == tick0
