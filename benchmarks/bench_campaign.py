@@ -12,13 +12,13 @@ start-up is part of the figure). The tracking references are optimized once befo
 timing, so both measure flying. Last line: one JSON object with wall times, runs per
 minute and ``dask_overhead`` = Dask wall / pool wall - 1 (target <= 0.10; Dask as the
 campaign runs it, with :class:`sim.dask_workers.QuietWorkers`; ``--dask-default`` also
-times the workers' own settings), the sum of
-the runs' own wall times on each executor (``sum_run_wall_s``, ``sum_run_wall_dask_s``:
-slower flying inside the workers versus scheduling), and whether every run gave the same
-figures on all (``same_rows``, ``rows_differing``). ``--rounds`` repeats the executors,
-every other round in reverse order, so that a drift of this shared machine's speed
-falls on all of them alike (``round_walls_s`` has each round). Do not edit the package while it
-runs: the Dask workers start after the pool's and would import the edited code.
+times the workers' own settings), the sum of the runs' own wall times on each executor
+(``sum_run_wall_s``, ``sum_run_wall_dask_s``: slower flying inside the workers versus
+scheduling), and whether every run gave the same figures on all (``same_rows``,
+``rows_differing``). ``--rounds`` repeats the executors, every other round in reverse
+order, so that a drift of this shared machine's speed falls on all of them alike
+(``round_walls_s`` has each round). Do not edit the package while it runs: the Dask
+workers start after the pool's and would import the edited code.
 """
 
 from __future__ import annotations

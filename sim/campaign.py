@@ -670,7 +670,7 @@ def run_campaign(
 
 def _execute(todo: list[RunSpec], scheduler: Any, workers: int,
              stack_factory: Callable[..., Any], row_extras: Any,
-             finish: Callable[[dict[str, Any]], None], quiet: bool = True) -> None:
+             finish: Callable[[dict[str, Any]], None], quiet: bool) -> None:
     if not todo:
         return
     if scheduler is not None:
@@ -743,7 +743,7 @@ def _run_pool(todo: list[RunSpec], workers: int, stack_factory: Callable[..., An
 
 def _run_dask(todo: list[RunSpec], scheduler: Any, stack_factory: Callable[..., Any],
               row_extras: Any, finish: Callable[[dict[str, Any]], None],
-              quiet: bool = True) -> None:
+              quiet: bool) -> None:
     from dask.distributed import Client, as_completed
 
     from sim.dask_workers import QuietWorkers

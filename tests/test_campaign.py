@@ -290,32 +290,34 @@ def test_every_preset_grid_parses_and_the_200_run_grid_has_the_issues_shape() ->
     assert spec.duration_s == 600.0 and spec.controllers == ("mpc",) and spec.estimators == ("ukf",)
 
 
+def _housekeeping(worker: object) -> dict:
+    """A Dask worker's tick and monitor periods (ms) and whether its profiler runs (0/1)."""
+    pcs = worker.periodic_callbacks  # type: ignore[attr-defined]
+    return {"tick_ms": float(pcs["tick"].callback_time),
+            "monitor_ms": float(pcs["monitor"].callback_time),
+            "profiling": int("profile" in pcs and pcs["profile"].is_running())}
+
+
 def test_dask_workers_are_quieted_during_the_campaign_and_restored_after(
         tmp_path: Path) -> None:
     from dask.distributed import Client, LocalCluster, get_worker
 
     from sim.dask_workers import QuietWorkers
 
-    def housekeeping(worker: object) -> dict:
-        pcs = worker.periodic_callbacks  # type: ignore[attr-defined]
-        return {"tick_ms": float(pcs["tick"].callback_time),
-                "monitor_ms": float(pcs["monitor"].callback_time),
-                "profiling": int("profile" in pcs and pcs["profile"].is_running())}
-
     def settings(run: object, stack: object) -> dict:  # row extras, read inside the run
-        return housekeeping(get_worker())
+        return _housekeeping(get_worker())
 
     spec = CampaignSpec.from_toml(SMALL.replace("duration_s = 20.0", "duration_s = 2.0"))
     with LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
                       dashboard_address=None) as cluster, Client(cluster) as client:
         worker = next(iter(cluster.workers.values()))
-        before = housekeeping(worker)
+        before = _housekeeping(worker)
         assert before["profiling"] == 1 and before["tick_ms"] < 1000.0
         quiet = run_campaign(spec, tmp_path / "q", build_stack, scheduler=client,
                              row_extras=settings).rows
         plain = run_campaign(spec, tmp_path / "p", build_stack, scheduler=client,
                              row_extras=settings, quiet_dask_workers=False).rows
-        after = housekeeping(worker)
+        after = _housekeeping(worker)
     q = QuietWorkers()
     for r in quiet:
         assert r["status"] == "ok", r["error"]
@@ -344,14 +346,10 @@ def test_quiet_workers_reach_late_workers_and_overlapping_campaigns() -> None:
 
     from sim.dask_workers import QuietWorkers
 
-    def profiling(w: object) -> bool:
-        pcs = w.periodic_callbacks  # type: ignore[attr-defined]
-        return "profile" in pcs and pcs["profile"].is_running()
-
     with LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
                       dashboard_address=None) as cluster, Client(cluster) as client:
         first = next(iter(cluster.workers.values()))
-        tick0 = first.periodic_callbacks["tick"].callback_time
+        before = _housekeeping(first)
         a, b = QuietWorkers(), QuietWorkers()
         assert a.name != b.name
         client.register_plugin(a)
@@ -360,11 +358,12 @@ def test_quiet_workers_reach_late_workers_and_overlapping_campaigns() -> None:
         client.wait_for_workers(2, timeout=30)
         workers = list(cluster.workers.values())
         late = next(w for w in workers if w is not first)
+        quiet = {"tick_ms": a.tick_ms, "monitor_ms": a.monitor_ms, "profiling": 0}
         for w in workers:  # the late worker too: its profiler never starts
-            assert not profiling(w) and w.periodic_callbacks["tick"].callback_time == 1000.0
+            assert _housekeeping(w) == quiet
         client.unregister_worker_plugin(a.name)  # the first campaign ends
         for w in workers:
-            assert not profiling(w) and w.periodic_callbacks["tick"].callback_time == 1000.0
+            assert _housekeeping(w) == quiet
         client.unregister_worker_plugin(b.name)  # the last one: every worker as it was
         for w in (first, late):
-            assert profiling(w) and w.periodic_callbacks["tick"].callback_time == tick0
+            assert _housekeeping(w) == before
