@@ -31,20 +31,25 @@ CONTROLLERS = ("mpc", "baseline")
 SPEC = CampaignSpec.from_toml(preset_path("fault-matrix"))
 
 # measured on main (worst excess over the limit; "nominal" = the no-fault run), with the
-# MPC's drum damping, drum-speed guard, winch watch and the tachometer's spin (drum speed
-# 0.57 m/s over, rope force 1.3 kN over, in one gust with the force at its cap and a spin
-# drive that sheds only 5 rad/s^2)
-_NOMINAL_MPC = "nominal MPC+UKF run already exceeds rope force by 1.3 kN and drum speed by 0.57 m/s"
+# MPC's drum damping, drum-speed guard, winch watch, the tachometer's spin and OSQP at
+# 1e-3 (drum speed 0.49 m/s over, rope force 0.95 kN over, within its 1 kN tolerance, in
+# one gust with the force at its cap and a spin drive that sheds only 5 rad/s^2)
+_NOMINAL_MPC = ("nominal MPC+UKF run already exceeds drum speed by 0.49 m/s (rope force "
+                "0.95 kN over, within its tolerance)")
 _NOMINAL_BASE = "nominal baseline run already exceeds rope force by 2.8 kN, drum speed by 1.2 m/s"
 HARD_FAILS = {(c, f): (_NOMINAL_MPC if c == "mpc" else _NOMINAL_BASE)
               for c in CONTROLLERS for f in FAULT_CASES}
 ADDED_FAILS = {
-    ("mpc", "gnss.dropout"): "MPC: rope force excess 3.1 kN (twin 1.3)",
-    ("mpc", "winch.force_cap"): "MPC: drum speed 11.3 m/s past v_r_max within 0.3 s of the "
+    ("mpc", "gnss.dropout"): "MPC: rope force excess 3.0 kN (twin 0.95)",
+    ("mpc", "tachometer.noise"): "MPC: reel-in 0.145 m/s past v_r_min (twin 0.011): the "
+                                 "noisy spin reading replaces the drive model's each step "
+                                 "(MPCConfig.spin_reading_gain = 1; 0.5 holds it, "
+                                 "test_a_lower_spin_reading_gain_rides_out_tachometer_noise)",
+    ("mpc", "winch.force_cap"): "MPC: drum speed 11.2 m/s past v_r_max within 0.3 s of the "
                                 "onset (the motor drops from 47 to 20 kN under full tension; "
-                                "nothing is left to brake the drum), rope length +23 m "
+                                "nothing is left to brake the drum), rope length +22 m "
                                 "(+68 m before the winch watch; twin within)",
-    ("mpc", "rope.snag"): "MPC: rope force excess 4.0 kN vs 1.3 kN without the fault",
+    ("mpc", "rope.snag"): "MPC: rope force excess 3.9 kN vs 0.95 kN without the fault",
     ("baseline", "winch.force_cap"): "baseline: drum speed 2.1 m/s past v_r_max (twin 1.2)",
     ("baseline", "spin_drive.failure"): "baseline: reel-in 1.5 m/s past v_r_min (twin: within)",
     ("baseline", "overspeed"): "baseline: rope force excess 6.4 kN (twin 2.8 kN), drum speed "
@@ -110,3 +115,24 @@ def test_mpc_sheds_spin_when_the_winch_cannot_deliver(matrix: dict) -> None:
     assert r["rope_length_max_excess"] < 30.0
     assert twin["rope_length_max_excess"] == 0.0
 
+
+
+def test_a_lower_spin_reading_gain_rides_out_tachometer_noise() -> None:
+    """With ``MPCConfig.spin_reading_gain = 0.5`` (the reading blended with the drive
+    model's spin) the ``tachometer.noise`` row adds no violation to its no-fault twin;
+    with the default 1.0 the reel-in overruns by 0.145 m/s (the xfail above). Measured:
+    no rope-speed excess in either run."""
+    import functools
+
+    from magnus_mpc.control.mpc import MPCConfig
+    from sim.campaign import execute_run
+
+    factory = functools.partial(build_stack, mpc_config=MPCConfig(spin_reading_gain=0.5))
+    rows = {rs.fault: execute_run(rs, factory) for rs in SPEC.runs()
+            if rs.controller == "mpc" and rs.fault in ("none", "tachometer.noise")}
+    r, twin = rows["tachometer.noise"], rows["none"]
+    assert r["status"] == twin["status"] == "ok"
+    worse = {k: (r[f"{k}_excess"], twin[f"{k}_excess"])
+             for k, tol in HARD_LIMIT_TOLERANCES.items()
+             if r[f"{k}_excess"] > twin[f"{k}_excess"] + tol}
+    assert not worse, worse

@@ -231,7 +231,15 @@ class MPCConfig:
     degraded_residual_max : float
         Largest primal residual (scaled problem) of an accepted unconverged solve.
     eps_abs, eps_rel : float
-        OSQP tolerances (scaled problem).
+        OSQP tolerances (scaled problem). 1e-3 (OSQP's own default) rather than 1e-4
+        halves the iterations and cuts their tail: on turbulent-10 (model plant, perfect
+        state, 275 s) median / p99 35 / 448 -> 20 / 183, OSQP's p99 4.9 -> 1.9 ms; with the
+        UKF and the full plant (600 s, seed 0) 40 / 865 -> 20 / 135. The power did not
+        suffer: turbulent-10 (UKF, full plant, 600 s) 0.888 / 0.883 -> 0.886 / 0.890 of the
+        reference over seeds 0-4 / 5-9, every limit held on all ten seeds (1e-4: seed 3
+        at 4.77 m/s and 51.4 kN); calm 0.996 -> 1.002 (model plant) and 0.919 -> 0.928
+        (full plant), perfect state, 280 s. 3e-4 gave 0.888 over ten seeds with one seed
+        at 4.92 m/s and 52.4 kN.
     time_limit_s : float
         OSQP time limit per solve, s (0 = none).
     max_shifted_solves : int
@@ -252,6 +260,14 @@ class MPCConfig:
     spin_drive_margin : float
         Fraction of ``spin_drive_accel_max`` the plan may use (the rest is for the drive's
         first-order transients), dimensionless.
+    spin_reading_gain : float
+        Weight of the tachometer's reading (``Estimate.extra["w_cyl"]``) against the drive
+        model's prediction of the actual spin, each control step, dimensionless in (0, 1]
+        (1: the reading replaces the prediction). Measured (UKF, full plant): on the fault
+        matrix's ``tachometer.noise`` row (20x the noise for 30 s) 1.0 lets the reel-in
+        overrun -6 m/s by 0.145 m/s (0.011 without the fault), 0.5 and 0.2 by nothing; on
+        turbulent-10 (600 s, seeds 0-9) 0.5 gave 0.881 of the reference's power against
+        0.888 with 1.0 (the filtered spin lags the drive). Lower it for a noisy tachometer.
     drum_damping : float
         Damping of the drum-rope-ABM mode, N s/m: between solves the winch force gains
         ``drum_damping * (v_d - v_ref)``, with ``v_d`` the drum's measured rope speed
@@ -334,8 +350,8 @@ class MPCConfig:
     linearize_along: str = "reference"
     max_iter: int = 1000
     degraded_residual_max: float = 1e-2
-    eps_abs: float = 1e-4
-    eps_rel: float = 1e-4
+    eps_abs: float = 1e-3
+    eps_rel: float = 1e-3
     time_limit_s: float = 0.0
     max_shifted_solves: int = 20
     sync_behind_s: float = 0.15
@@ -344,6 +360,7 @@ class MPCConfig:
     spin_drive_tau_s: float = 0.0
     spin_drive_accel_max: float = 1.0e6
     spin_drive_margin: float = 0.9
+    spin_reading_gain: float = 1.0
     drum_damping: float = 4500.0
     winch_shortfall_N: float = 8000.0
     winch_shortfall_s: float = 0.5
@@ -400,6 +417,7 @@ class MPCConfig:
         check_range(o, "spin_drive_accel_max", self.spin_drive_accel_max, 0.0, 1e6,
                     lo_open=True)
         check_range(o, "spin_drive_margin", self.spin_drive_margin, 0.0, 1.0, lo_open=True)
+        check_range(o, "spin_reading_gain", self.spin_reading_gain, 0.0, 1.0, lo_open=True)
         if self.linearize_along not in ("reference", "prediction"):
             raise ValueError(f"MPCConfig.linearize_along = {self.linearize_along!r} must be "
                              "'reference' or 'prediction'")
@@ -1320,7 +1338,9 @@ class MPCController:
         if self.config.has_spin_drive:
             w_meas = estimate.reading("w_cyl")
             if w_meas is not None:
-                self._w_act = w_meas
+                g = self.config.spin_reading_gain
+                self._w_act = (w_meas if g >= 1.0 or self._w_act is None
+                               else self._w_act + g * (w_meas - self._w_act))
         finite = bool(np.all(np.isfinite(x)) and np.all(np.isfinite(wind)))
         sol = None
         if finite:

@@ -80,7 +80,8 @@ class EnvelopeConfig:
         The safe law's spin is cut so that the model's steady pull along the rope (before
         the speed loop's correction) stays below this fraction of the rope-strength cap,
         dimensionless (its reserve for gusts). In the storm test (26 m/s) the ABM-side
-        force peaked at 35.1 kN, 70 % of the strength.
+        force of the steady reel-in stayed at or below 30.4 kN, 61 % of the strength;
+        reversing the drum at the trip (it was reeling out at 2.5 m/s) peaked at 43.1 kN.
     v_return : float
         Rope-speed command of the return to flight, m/s (> 0).
     omega_return : float
