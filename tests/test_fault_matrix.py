@@ -11,10 +11,10 @@ fault-matrix`` writes. Each row is three tests:
   that of the no-fault twin (same seed, same wind realization) by more than the tolerance.
 
 Rows that fail are marked ``xfail(strict=True)`` with the measured figures in the reason
-(and reported to the lead): on main the nominal runs already exceed the rope-force and
-rope-speed limits, so every ``hard_limits`` row fails today. A row that starts passing
-turns its strict xfail into a failure, so the marks must be removed as the controllers
-improve.
+(and reported to the lead): on main the nominal runs already exceed the drum-speed limit
+(and the baseline's the rope force), so every ``hard_limits`` row fails today. A row
+that starts passing turns its strict xfail into a failure, so the marks must be removed as
+the controllers improve.
 """
 
 from __future__ import annotations
@@ -32,9 +32,9 @@ SPEC = CampaignSpec.from_toml(preset_path("fault-matrix"))
 
 # measured on main (worst excess over the limit; "nominal" = the no-fault run), with the
 # MPC's drum damping, drum-speed guard, winch watch, the tachometer's spin and OSQP at
-# 1e-3 (drum speed 0.49 m/s over, rope force 0.95 kN over, within its 1 kN tolerance, in
+# 1e-3 (drum speed 0.48 m/s over, rope force 0.95 kN over, within its 1 kN tolerance, in
 # one gust with the force at its cap and a spin drive that sheds only 5 rad/s^2)
-_NOMINAL_MPC = ("nominal MPC+UKF run already exceeds drum speed by 0.49 m/s (rope force "
+_NOMINAL_MPC = ("nominal MPC+UKF run already exceeds drum speed by 0.48 m/s (rope force "
                 "0.95 kN over, within its tolerance)")
 _NOMINAL_BASE = "nominal baseline run already exceeds rope force by 2.8 kN, drum speed by 1.2 m/s"
 HARD_FAILS = {(c, f): (_NOMINAL_MPC if c == "mpc" else _NOMINAL_BASE)
@@ -110,18 +110,17 @@ def test_fault_adds_no_violation(matrix: dict, controller: str, fault: str) -> N
 def test_mpc_sheds_spin_when_the_winch_cannot_deliver(matrix: dict) -> None:
     """The MPC's winch watch (``MPCConfig.winch_shortfall_N``) sees the load cell trail the
     command under the 20 kN force cap and sheds spin: the rope overran 800 m by 67.7 m
-    without it, 22.7 m with it (and the tachometer's spin passed to the MPC)."""
+    without it, 22.3 m with it (and the tachometer's spin passed to the MPC)."""
     r, twin = matrix[("mpc", "winch.force_cap")], matrix[("mpc", "none")]
     assert r["rope_length_max_excess"] < 30.0
     assert twin["rope_length_max_excess"] == 0.0
 
 
-
 def test_a_lower_spin_reading_gain_rides_out_tachometer_noise() -> None:
     """With ``MPCConfig.spin_reading_gain = 0.5`` (the reading blended with the drive
     model's spin) the ``tachometer.noise`` row adds no violation to its no-fault twin;
-    with the default 1.0 the reel-in overruns by 0.145 m/s (the xfail above). Measured:
-    no rope-speed excess in either run."""
+    with the default 1.0 the reel-in overruns by 0.145 m/s (the xfail above). Measured at
+    0.5: reel-in excess 0.0 m/s with the fault, 0.003 m/s without it."""
     import functools
 
     from magnus_mpc.control.mpc import MPCConfig

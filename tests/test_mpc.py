@@ -203,3 +203,40 @@ def test_config_toml_round_trip_and_unknown_key():
     assert MPCConfig.from_toml(text) == cfg
     with pytest.raises(ValueError, match="q_postion"):
         MPCConfig.from_toml("[mpc]\nq_postion = 1.0\n")
+
+
+@pytest.mark.parametrize("noise", [0.05, 1.0])
+def test_spin_reading_weight_adapts_to_a_noisy_tachometer(reference, noise):
+    """``spin_innovation_std``: a sane tachometer (0.05 rad/s noise, 20 Hz samples read at
+    50 Hz) is taken as it reads; one gone noisy (1 rad/s) is leaned on less, so the
+    assumed spin's error falls well below the reading's. The default (0) takes every
+    reading as it is. Only the blend is exercised (no drive model between readings)."""
+    rng = np.random.default_rng(3)
+    t = np.arange(0.0, 60.0, 0.02)  # control steps, s
+    ts = np.arange(0.0, 60.0, 0.05)  # tachometer sample times, s
+    reads = 20.0 + np.sin(0.2 * ts) + noise * rng.standard_normal(ts.size)  # rad/s
+    idx = np.searchsorted(ts, t + 1e-9, side="right") - 1
+    out = {}
+    for name, extra in (("default", {}), ("adaptive", {"spin_innovation_std": 0.3})):
+        mpc = MPCController(reference, config=MPCConfig(**extra))
+        got = []
+        for tk, i in zip(t, idx, strict=True):
+            mpc._read_spin(Estimate(tk, np.zeros(4), np.zeros(2),
+                                    extra={"w_cyl": float(reads[i]), "w_cyl_t": float(ts[i])}))
+            got.append(mpc._w_act)
+        out[name] = (mpc, np.asarray(got))
+    r = reads[idx]
+    assert np.array_equal(out["default"][1], r)  # the default: the reading as it is
+    mpc, w_ad = out["adaptive"]
+    # a sample read again is not a new innovation
+    v = mpc._w_innov_var
+    mpc._read_spin(Estimate(t[-1], np.zeros(4), np.zeros(2),
+                            extra={"w_cyl": float(reads[-1]), "w_cyl_t": float(ts[-1])}))
+    assert mpc._w_innov_var == v
+    if noise < 0.1:
+        assert np.array_equal(w_ad, r)  # innovations within 0.3 rad/s: weight 1
+    else:
+        w_true = 20.0 + np.sin(0.2 * t)
+        err_read = np.sqrt(np.mean((r - w_true)[500:] ** 2))
+        err_ad = np.sqrt(np.mean((w_ad - w_true)[500:] ** 2))
+        assert err_read > 0.9 and err_ad < 0.4 * err_read, (err_read, err_ad)

@@ -128,22 +128,26 @@ def test_storm_reel_in_park_and_hand_back(storm: dict) -> None:
     seq = [m for i, m in enumerate(modes[first:last + 2]) if i == 0 or m != modes[first + i - 1]]
     assert seq == ["safe-reel-in", "safe-park", "safe-return", "mpc"]
     assert 25.0 < t_trip < 45.0  # the 5 s running mean passes 25 m/s after the ramp's end
-    # reel-in: the drum's speed holds the command once the flight spin is shed, and the
-    # rope force stays well below its limit (the drum's reversal at the trip aside)
+    # reel-in: the drum's speed holds the command once the flight spin is shed; the rope
+    # force stays well below its limit from 3 s after the trip on (reel-in, park, return)
+    # and below 90 % of it through the drum's reversal at the trip
     reel = (modes == "safe-reel-in") & (tc > t_trip + 3.0) & (o["l_r"][kp] > 410.0)
     assert np.all(np.abs(o["v_d"][kp[reel]] + 3.0) < 0.25)
-    assert np.max(o["F_r_abm"][kp[reel]]) < 0.75 * Limits().F_r_max
-    assert np.max(o["F_r_abm"][kp[safe]]) < Limits().F_r_max
+    steady = safe & (tc > t_trip + 3.0)
+    assert np.max(o["F_r_abm"][kp[steady]]) < 0.75 * Limits().F_r_max
+    assert np.max(o["F_r_abm"][kp[safe]]) < 0.9 * Limits().F_r_max
     park = modes == "safe-park"
     assert np.all(np.abs(o["l_r"][kp[park]] - 400.0) < 3.0)
     assert np.min(r.x[kp[safe], 1]) > Limits().z_min + 100.0
     # 60 s below 20 m/s (from ~168 s) then the return's ~95 s at 2 m/s
     assert 250.0 < t_back < 360.0
-    # the safe episode holds every limit within the fault matrix's tolerances
-    during = (r.t >= t_trip) & (r.t <= t_back)
-    vd, F = o["v_d"][: len(r.t)][during], o["F_r_abm"][: len(r.t)][during]
-    assert -6.1 <= vd.min() and vd.max() <= 4.1 and F.max() <= 50.5e3
-    assert np.max(o["l_r"][: len(r.t)][during]) <= 802.0
+    # from the trip to the end every limit within the fault matrix's tolerances, but the
+    # reel-in speed after the hand-back (the xfail below)
+    after = r.t >= t_trip
+    vd, F = o["v_d"][: len(r.t)][after], o["F_r_abm"][: len(r.t)][after]
+    assert vd.max() <= 4.1 and F.max() <= 50.5e3
+    assert np.max(o["l_r"][: len(r.t)][after]) <= 802.0
+    assert vd[r.t[after] <= t_back].min() >= -6.1
     # and the MPC is back on its cycle: reel-out power near the reference's
     P = o["P"][: len(r.t)]
     p_after = float(np.mean(P[r.t >= t_back + 60.0]))
@@ -153,14 +157,11 @@ def test_storm_reel_in_park_and_hand_back(storm: dict) -> None:
 @pytest.mark.xfail(strict=True, reason="after the hand-back the MPC's reel-in overruns "
                    "-6 m/s by 0.106 m/s for 0.17 s at 379.5 s (tolerance 0.1): the ABM runs "
                    "in at up to -6.79 m/s with the rope force already down to 3.7 kN, and "
-                   "the drum follows it")
-def test_after_the_hand_back_the_mpc_holds_every_limit(storm: dict) -> None:
+                   "the drum follows it", raises=AssertionError)
+def test_after_the_hand_back_the_mpc_holds_the_reel_in_speed(storm: dict) -> None:
     r, t_back = storm["r"], storm["t_back"]
-    o = r.outputs
-    after = r.t > t_back
-    vd, F = o["v_d"][: len(r.t)][after], o["F_r_abm"][: len(r.t)][after]
-    assert -6.1 <= vd.min() and vd.max() <= 4.1 and F.max() <= 50.5e3
-    assert np.max(o["l_r"][: len(r.t)][after]) <= 802.0
+    vd = r.outputs["v_d"][: len(r.t)][r.t > t_back]
+    assert vd.min() >= -6.1
 
 
 def test_cli_envelope_table(tmp_path) -> None:

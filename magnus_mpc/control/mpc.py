@@ -34,7 +34,8 @@ A real spin drive lags its command (first order, ``spin_drive_tau_s``) and
 has an acceleration limit (``spin_drive_accel_max``). With a drive modelled,
 the QP's spin input is the *actual* spin trajectory: its first stage starts
 from the actual spin (predicted from the controller's own commands through the
-drive model, or ``Estimate.extra["w_cyl"]`` when an estimator provides it) and
+drive model, corrected by ``Estimate.extra["w_cyl"]`` when an estimator provides
+it: ``_read_spin``) and
 its rate is bounded inside the drive's limit; between solves the command
 inverts the drive so that the actual spin follows the plan's ramp, and the
 winch force is computed at the spin the drive delivers. Measured on calm wind
@@ -236,10 +237,10 @@ class MPCConfig:
         state, 275 s) median / p99 35 / 448 -> 20 / 183, OSQP's p99 4.9 -> 1.9 ms; with the
         UKF and the full plant (600 s, seed 0) 40 / 865 -> 20 / 135. The power did not
         suffer: turbulent-10 (UKF, full plant, 600 s) 0.888 / 0.883 -> 0.886 / 0.890 of the
-        reference over seeds 0-4 / 5-9, every limit held on all ten seeds (1e-4: seed 3
-        at 4.77 m/s and 51.4 kN); calm 0.996 -> 1.002 (model plant) and 0.919 -> 0.928
-        (full plant), perfect state, 280 s. 3e-4 gave 0.888 over ten seeds with one seed
-        at 4.92 m/s and 52.4 kN.
+        reference over seeds 0-4 / 5-9, the drum within [-6.5, 4.5] m/s and the rope
+        force within 51 kN on all ten seeds (1e-4: seed 3 at 4.77 m/s and 51.4 kN); calm
+        0.996 -> 1.002 (model plant) and 0.919 -> 0.928 (full plant), perfect state,
+        280 s. 3e-4 gave 0.888 over ten seeds with one seed at 4.92 m/s and 52.4 kN.
     time_limit_s : float
         OSQP time limit per solve, s (0 = none).
     max_shifted_solves : int
@@ -249,8 +250,9 @@ class MPCConfig:
     spin_drive_tau_s : float
         Time constant of the cylinder's spin drive the controller assumes, s (0: an ideal
         drive, the spin is the command). With a drive, the controller keeps the actual spin
-        (predicted from its own commands through this first-order response, or taken from
-        ``Estimate.extra["w_cyl"]`` when an estimator provides it); the QP's spin input is
+        (predicted from its own commands through this first-order response, corrected by
+        ``Estimate.extra["w_cyl"]`` when an estimator provides it: see
+        ``spin_reading_gain``); the QP's spin input is
         the actual spin trajectory, its first stage starts from the actual spin and its rate
         is bounded by ``spin_drive_accel_max``, and between solves the command inverts the
         drive so that the actual spin follows the plan (see ``_spin_command``).
@@ -268,6 +270,25 @@ class MPCConfig:
         overrun -6 m/s by 0.145 m/s (0.011 without the fault), 0.5 and 0.2 by nothing; on
         turbulent-10 (600 s, seeds 0-9) 0.5 gave 0.881 of the reference's power against
         0.888 with 1.0 (the filtered spin lags the drive). Lower it for a noisy tachometer.
+    spin_innovation_std : float
+        Expected RMS of the tachometer's innovation (a new sample minus the assumed spin),
+        rad/s; 0 (default) turns the adaptation off. When the running RMS ``s`` of the
+        innovations (an exponential average over ~10 samples) exceeds it, the reading's
+        weight is scaled by ``(spin_innovation_std / s)^2``: a tachometer gone noisy is
+        leaned on less, a sane one exactly as with ``spin_reading_gain``. Measured
+        (UKF, full plant): the innovation RMS is 0.20 rad/s in turbulent-10 (p99 0.42)
+        and 1.5 rad/s under the fault matrix's 20x tachometer noise. At 0.3 the
+        ``tachometer.noise`` row overran by 0.038 m/s (twin 0.011) and none of six seeds
+        of it was worse than its twin (1 of 6 with the default, 1 of 6 at 0.4, 0 of 6
+        with ``spin_reading_gain = 0.5``); on turbulent-10 (600 s, seeds 0-9) 0.889 of
+        the reference's power against 0.888, but seed 0 then met a gust at 4.60 m/s and
+        51.4 kN (the default: no seed past the limits), and the ``spin_drive.failure``
+        row overran the reel-in by 1.5 m/s (the default: not at all): it cannot tell a
+        noisy tachometer from a drive that no longer follows its model, and there too it
+        leans on the model. Off by default. The average takes a new
+        sample when ``Estimate.extra["w_cyl_t"]`` changes (every control step without
+        it); the blend itself acts every control step, so a sample read on 2-3 steps
+        weighs more than the gain.
     drum_damping : float
         Damping of the drum-rope-ABM mode, N s/m: between solves the winch force gains
         ``drum_damping * (v_d - v_ref)``, with ``v_d`` the drum's measured rope speed
@@ -361,6 +382,7 @@ class MPCConfig:
     spin_drive_accel_max: float = 1.0e6
     spin_drive_margin: float = 0.9
     spin_reading_gain: float = 1.0
+    spin_innovation_std: float = 0.0
     drum_damping: float = 4500.0
     winch_shortfall_N: float = 8000.0
     winch_shortfall_s: float = 0.5
@@ -418,6 +440,7 @@ class MPCConfig:
                     lo_open=True)
         check_range(o, "spin_drive_margin", self.spin_drive_margin, 0.0, 1.0, lo_open=True)
         check_range(o, "spin_reading_gain", self.spin_reading_gain, 0.0, 1.0, lo_open=True)
+        check_range(o, "spin_innovation_std", self.spin_innovation_std, 0.0, 100.0)
         if self.linearize_along not in ("reference", "prediction"):
             raise ValueError(f"MPCConfig.linearize_along = {self.linearize_along!r} must be "
                              "'reference' or 'prediction'")
@@ -920,6 +943,8 @@ class MPCController:
         self._z_prev: np.ndarray | None = None
         self._u_prev: np.ndarray | None = None
         self._w_act: float | None = None
+        self._w_read_t: float | None = None
+        self._w_innov_var: float | None = None
         self._wind_mean: np.ndarray | None = None
         self._wind_var: np.ndarray | None = None
         self._scale_mean: float | None = None
@@ -1324,6 +1349,32 @@ class MPCController:
             F_g = cap
         return max(F_g + damp, lim.F_rw_min), w_cmd, acted
 
+    def _read_spin(self, estimate: Estimate) -> None:
+        """Blend the tachometer's reading, if any, into the assumed actual spin.
+
+        The weight is ``spin_reading_gain``, scaled down by ``(spin_innovation_std /
+        s)^2`` when the running RMS ``s`` of the new samples' innovations (reading minus
+        assumed spin; a sample is new when its time ``extra["w_cyl_t"]`` changes) exceeds
+        ``spin_innovation_std``.
+        """
+        c = self.config
+        w_meas = estimate.reading("w_cyl")
+        if w_meas is None:
+            return
+        t_m = estimate.reading("w_cyl_t")
+        if self._w_act is None:
+            self._w_act, self._w_read_t = w_meas, t_m
+            return
+        g = c.spin_reading_gain
+        if c.spin_innovation_std > 0.0:
+            s2 = c.spin_innovation_std**2
+            if t_m is None or t_m != self._w_read_t:
+                self._w_read_t = t_m
+                v = s2 if self._w_innov_var is None else self._w_innov_var
+                self._w_innov_var = v + 0.1 * ((w_meas - self._w_act) ** 2 - v)
+            g *= min(1.0, s2 / max(self._w_innov_var or s2, 1e-12))
+        self._w_act = w_meas if g >= 1.0 else self._w_act + g * (w_meas - self._w_act)
+
     def step(self, t: float, estimate: Estimate) -> Command:
         """Inputs for the next ``dt_guard`` seconds (N, rad/s).
 
@@ -1336,11 +1387,7 @@ class MPCController:
         wind = np.asarray(estimate.wind, dtype=float)
         info: dict[str, float] = {}
         if self.config.has_spin_drive:
-            w_meas = estimate.reading("w_cyl")
-            if w_meas is not None:
-                g = self.config.spin_reading_gain
-                self._w_act = (w_meas if g >= 1.0 or self._w_act is None
-                               else self._w_act + g * (w_meas - self._w_act))
+            self._read_spin(estimate)
         finite = bool(np.all(np.isfinite(x)) and np.all(np.isfinite(wind)))
         sol = None
         if finite:

@@ -37,7 +37,9 @@ class Estimate:
         Anything else, by name. For the controllers: ``v_d`` (the drum's measured rope
         speed, m/s; the MPC's drum loop reads it) and ``F_winch`` (the winch load cell's
         tension, N), present while the reading is fresh; ``w_cyl`` (the cylinder's spin,
-        rad/s) when an estimator tracks it. Estimators add their counters.
+        rad/s) when an estimator tracks it, with ``w_cyl_t`` its sample time, s (the MPC
+        tells a new tachometer sample from a repeated one by it). Estimators add their
+        counters.
     """
 
     t: float
