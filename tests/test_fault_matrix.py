@@ -98,12 +98,17 @@ def test_hard_limits(matrix: dict, controller: str, fault: str) -> None:
     assert not over, over
 
 
+def _worse_than_twin(r: dict, twin: dict) -> dict[str, tuple[float, float]]:
+    """Hard limits whose worst excess in ``r`` passes the twin's by more than the
+    tolerance: ``{limit: (excess, twin's excess)}``."""
+    return {k: (r[f"{k}_excess"], twin[f"{k}_excess"])
+            for k, tol in HARD_LIMIT_TOLERANCES.items()
+            if r[f"{k}_excess"] > twin[f"{k}_excess"] + tol}
+
+
 @pytest.mark.parametrize("controller, fault", _rows(ADDED_FAILS, with_none=False))
 def test_fault_adds_no_violation(matrix: dict, controller: str, fault: str) -> None:
-    r, twin = matrix[(controller, fault)], matrix[(controller, "none")]
-    worse = {k: (r[f"{k}_excess"], twin[f"{k}_excess"])
-             for k, tol in HARD_LIMIT_TOLERANCES.items()
-             if r[f"{k}_excess"] > twin[f"{k}_excess"] + tol}
+    worse = _worse_than_twin(matrix[(controller, fault)], matrix[(controller, "none")])
     assert not worse, worse
 
 
@@ -131,7 +136,5 @@ def test_a_lower_spin_reading_gain_rides_out_tachometer_noise() -> None:
             if rs.controller == "mpc" and rs.fault in ("none", "tachometer.noise")}
     r, twin = rows["tachometer.noise"], rows["none"]
     assert r["status"] == twin["status"] == "ok"
-    worse = {k: (r[f"{k}_excess"], twin[f"{k}_excess"])
-             for k, tol in HARD_LIMIT_TOLERANCES.items()
-             if r[f"{k}_excess"] > twin[f"{k}_excess"] + tol}
+    worse = _worse_than_twin(r, twin)
     assert not worse, worse

@@ -98,14 +98,13 @@ def storm() -> dict:
     sc = base.with_(duration_s=480.0, wind=replace(base.wind, events=(
         WindEvent("ramp", 5.0, 20.0, 16.0), WindEvent("ramp", 150.0, 20.0, -16.0))))
     st = build_stack("mpc", "truth", sc)
-    sup = st.controller
-    l_resume = sup.l_resume_m
-    r = run(sup, scenario=sc, x0=st.x0)
+    l_resume = st.controller.l_resume_m
+    r = run(st.controller, scenario=sc, x0=st.x0)
     modes = np.array(r.modes)
     tc = np.asarray(r.control["t"])
     safe = np.char.startswith(modes.astype(str), "safe")
     first, last = int(np.argmax(safe)), len(safe) - 1 - int(np.argmax(safe[::-1]))
-    return {"r": r, "st": st, "sup": sup, "l_resume": l_resume, "modes": modes, "tc": tc,
+    return {"r": r, "st": st, "l_resume": l_resume, "modes": modes, "tc": tc,
             "kp": np.rint(tc / 0.01).astype(int),  # plant samples at the control instants
             "safe": safe, "first": first, "last": last,
             "t_trip": tc[first], "t_back": tc[last + 1]}
@@ -118,7 +117,8 @@ def test_storm_reel_in_park_and_hand_back(storm: dict) -> None:
     steady reel-in -3.12 to -2.91 m/s at <= 30.4 kN, park at 399.0-400.0 m, hand-back
     at 322.0 s, then 80.7 kW mean from 60 s after the hand-back to the end (the
     reference: 89.6 kW)."""
-    r, st, sup, modes, tc, kp = (storm[k] for k in ("r", "st", "sup", "modes", "tc", "kp"))
+    r, st, modes, tc, kp = (storm[k] for k in ("r", "st", "modes", "tc", "kp"))
+    sup = st.controller
     safe, first, last = storm["safe"], storm["first"], storm["last"]
     t_trip, t_back = storm["t_trip"], storm["t_back"]
     o = r.outputs

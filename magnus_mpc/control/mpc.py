@@ -1372,7 +1372,8 @@ class MPCController:
                 self._w_read_t = t_m
                 v = s2 if self._w_innov_var is None else self._w_innov_var
                 self._w_innov_var = v + 0.1 * ((w_meas - self._w_act) ** 2 - v)
-            g *= min(1.0, s2 / max(self._w_innov_var or s2, 1e-12))
+            if self._w_innov_var is not None and self._w_innov_var > s2:
+                g *= s2 / self._w_innov_var
         self._w_act = w_meas if g >= 1.0 else self._w_act + g * (w_meas - self._w_act)
 
     def step(self, t: float, estimate: Estimate) -> Command:

@@ -646,7 +646,7 @@ class UnscentedKalmanEstimator:
             got = self._winch_reading.get(ch)
             if got is not None and self.t - got[0] <= self.config.winch_reading_max_age_s:
                 extra[key] = got[1]
-                if ch == TACHOMETER:  # its sample time: the reading arrives 50 ms late
+                if ch == TACHOMETER:  # its sample time (the reading arrives late)
                     extra[key + "_t"] = got[0]
         return Estimate(self.t, x[:4].copy(), x[4:].copy(), self.ukf.P.copy(), self.last_nis,
                         rej, extra)
