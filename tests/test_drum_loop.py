@@ -138,3 +138,27 @@ def test_bad_family_is_a_clear_error(reference):
         MPCController(reference, family=[(-0.5, reference)])
     with pytest.raises(ValueError, match="reference_hysteresis"):
         MPCConfig(reference_hysteresis=0.9)
+
+
+def test_spin_cut_lands_on_the_force_cap_between_grid_points(reference):
+    """The cut spin's force sits just inside the cap (an independent root of the force
+    equation by bisection), not a grid step (~1.2 kN) below it."""
+    from magnus_mpc.control.winch import RopeForceSolver
+    from magnus_mpc.model import Model
+
+    rs = RopeForceSolver(Model())
+    x, _ = reference.at(45.0)
+    wind, a, w_top = np.array([10.0, 0.0]), 0.5, 22.0
+    step = w_top / (rs.batch - 1)
+    w_star = w_top - 2.4 * step  # between two grid points
+    cap = rs.force(x, w_star, wind, a)
+    lo, hi = 0.0, w_top  # bisection: the largest spin whose force fits
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if rs.force(x, mid, wind, a) <= cap else (lo, mid)
+    w, F = rs.spin_cut(x, w_top, wind, a, cap)
+    assert F <= cap and F == pytest.approx(rs.force(x, w, wind, a), abs=1e-6)
+    assert cap - F < 20.0  # N: the secant steps aim 10 N inside
+    assert lo - 0.01 < w <= lo
+    assert rs.force(x, w_top - 3 * step, wind, a) < cap - 300.0  # the grid alone fell short
+

@@ -31,30 +31,28 @@ CONTROLLERS = ("mpc", "baseline")
 SPEC = CampaignSpec.from_toml(preset_path("fault-matrix"))
 
 # measured on main (worst excess over the limit; "nominal" = the no-fault run), with the
-# MPC's drum damping, drum-speed guard, winch watch, the tachometer's spin and OSQP at
-# 1e-3 (drum speed 0.48 m/s over, rope force 0.95 kN over, within its 1 kN tolerance, in
-# one gust with the force at its cap and a spin drive that sheds only 5 rad/s^2)
-_NOMINAL_MPC = ("nominal MPC+UKF run already exceeds drum speed by 0.48 m/s (rope force "
-                "0.95 kN over, within its tolerance)")
-_NOMINAL_BASE = "nominal baseline run already exceeds rope force by 2.8 kN, drum speed by 1.2 m/s"
+# MPC's drum damping, drum-speed guard, winch watch, the tachometer's spin, OSQP at 1e-3
+# and the refined spin cut (drum speed 0.46 m/s over, rope force 0.84 kN over, within its
+# 1 kN tolerance, in one gust from 9 to 11 m/s in 2 s with the force at its cap and a spin
+# drive that sheds only 5 rad/s^2)
+_NOMINAL_MPC = ("nominal MPC+UKF run already exceeds drum speed by 0.46 m/s (rope force "
+                "0.84 kN over, within its tolerance)")
+_NOMINAL_BASE = "nominal baseline run already exceeds rope force by 3.3 kN, drum speed by 1.2 m/s"
 HARD_FAILS = {(c, f): (_NOMINAL_MPC if c == "mpc" else _NOMINAL_BASE)
               for c in CONTROLLERS for f in FAULT_CASES}
 ADDED_FAILS = {
-    ("mpc", "gnss.dropout"): "MPC: rope force excess 3.0 kN (twin 0.95)",
-    ("mpc", "tachometer.noise"): "MPC: reel-in 0.145 m/s past v_r_min (twin 0.011): the "
-                                 "noisy spin reading replaces the drive model's each step "
-                                 "(MPCConfig.spin_reading_gain = 1; 0.5 holds it, "
-                                 "test_a_lower_spin_reading_gain_rides_out_tachometer_noise)",
-    ("mpc", "winch.force_cap"): "MPC: drum speed 11.2 m/s past v_r_max within 0.3 s of the "
+    ("mpc", "gnss.dropout"): "MPC: rope force excess 3.3 kN (twin 0.84)",
+    ("mpc", "winch.force_cap"): "MPC: drum speed 11.5 m/s past v_r_max within 0.3 s of the "
                                 "onset (the motor drops from 47 to 20 kN under full tension; "
-                                "nothing is left to brake the drum), rope length +22 m "
+                                "nothing is left to brake the drum), rope length +26 m "
                                 "(+68 m before the winch watch; twin within)",
-    ("mpc", "rope.snag"): "MPC: rope force excess 3.9 kN vs 0.95 kN without the fault",
-    ("baseline", "winch.force_cap"): "baseline: drum speed 2.1 m/s past v_r_max (twin 1.2)",
+    ("mpc", "rope.snag"): "MPC: rope force excess 4.2 kN vs 0.84 kN without the fault",
+    ("baseline", "load_cell.bias"): "baseline: reel-in 0.17 m/s past v_r_min (twin: within)",
+    ("baseline", "winch.force_cap"): "baseline: drum speed 2.2 m/s past v_r_max (twin 1.2)",
     ("baseline", "spin_drive.failure"): "baseline: reel-in 1.5 m/s past v_r_min (twin: within)",
-    ("baseline", "overspeed"): "baseline: rope force excess 6.4 kN (twin 2.8 kN), drum speed "
-                               "2.1 m/s past v_r_max, in the ramp to 26 m/s before the "
-                               "envelope's 25 m/s cut-out trips (safe reel-in from 68.7 s)",
+    ("baseline", "overspeed"): "baseline: rope force excess 6.2 kN (twin 3.3 kN), drum speed "
+                               "1.7 m/s past v_r_max, in the ramp to 26 m/s before the "
+                               "envelope's 25 m/s cut-out trips",
 }
 
 
@@ -115,7 +113,8 @@ def test_fault_adds_no_violation(matrix: dict, controller: str, fault: str) -> N
 def test_mpc_sheds_spin_when_the_winch_cannot_deliver(matrix: dict) -> None:
     """The MPC's winch watch (``MPCConfig.winch_shortfall_N``) sees the load cell trail the
     command under the 20 kN force cap and sheds spin: the rope overran 800 m by 67.7 m
-    without it, 22.3 m with it (and the tachometer's spin passed to the MPC)."""
+    without it (before the refined spin cut), 26.1 m with it (and the tachometer's spin
+    passed to the MPC)."""
     r, twin = matrix[("mpc", "winch.force_cap")], matrix[("mpc", "none")]
     assert r["rope_length_max_excess"] < 30.0
     assert twin["rope_length_max_excess"] == 0.0
@@ -123,9 +122,9 @@ def test_mpc_sheds_spin_when_the_winch_cannot_deliver(matrix: dict) -> None:
 
 def test_a_lower_spin_reading_gain_rides_out_tachometer_noise() -> None:
     """With ``MPCConfig.spin_reading_gain = 0.5`` (the reading blended with the drive
-    model's spin) the ``tachometer.noise`` row adds no violation to its no-fault twin;
-    with the default 1.0 the reel-in overruns by 0.145 m/s (the xfail above). Measured at
-    0.5: reel-in excess 0.0 m/s with the fault, 0.003 m/s without it."""
+    model's spin) the ``tachometer.noise`` row adds no violation to its no-fault twin, as
+    with the default 1.0 since the refined spin cut (reel-in 0.014 m/s past, twin within;
+    before it 0.145 against 0.011)."""
     import functools
 
     from magnus_mpc.control.mpc import MPCConfig

@@ -312,11 +312,12 @@ class MPCConfig:
         trail a force ramp by ~3 kN for a fraction of a second, hence the margin and the
         delay. ``winch_shortfall_N = 0`` turns the watch off. Measured on the fault
         matrix's ``winch.force_cap`` row (20 kN for 20 s): the rope overran 800 m by 22.7 m
-        instead of 67.7 m; the drum's 11.3 m/s overspeed in the first 0.3 s after the
-        motor drops from 47 to 20 kN is the drum's own (no force is left to brake it). A
-        plan bounded at the watched force instead overran by 99.9 m (the plan then keeps
-        its spin and the inner loop has nothing to cut). On turbulent-10 (UKF, 600 s,
-        seeds 0-4) it never triggers.
+        instead of 67.7 m (26.2 m with the refined spin cut of ``RopeForceSolver``); the
+        drum's 11.3 m/s overspeed (11.5) in the first 0.3 s after the motor drops from 47
+        to 20 kN is the drum's own (no force is left to brake it). A plan bounded at the
+        watched force instead overran by 99.9 m (the plan then keeps its spin and the
+        inner loop has nothing to cut). On turbulent-10 (UKF, 600 s, seeds 0-4) it never
+        triggers.
     winch_recovery_N_s : float
         Rate at which the watched cap rises again once the load cell follows the command,
         N/s (it is dropped when it passes the rope-strength cap).

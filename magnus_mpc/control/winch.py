@@ -100,10 +100,29 @@ class RopeForceSolver:
                  F_cap: float) -> tuple[float, float]:
         """Largest spin in ``[0, w_target]`` (rad/s) whose force for ``a`` fits under ``F_cap``.
 
-        Returns ``(spin, force)``; with no spin fitting, ``(0, force at zero spin)``.
+        Returns ``(spin, force)``; with no spin fitting, ``(0, force at zero spin)``. The
+        first fitting spin of a grid of ``batch`` is refined toward the grid point above it
+        (secant steps aimed 10 N inside ``F_cap``, at most three evaluations): a grid step
+        (``w_target / (batch - 1)``, ~0.5 rad/s at 20 rad/s) moves the force by ~1.2 kN
+        during a reel-out, several times the ``m a`` the callers aim for, so the unrefined
+        cut braked the ABM instead of letting it accelerate at ``a``.
         """
         spins = np.linspace(w_target, 0.0, self.batch)
         F = self.forces(x, spins, wind, a)
         ok = np.flatnonzero(F <= F_cap)
         k = int(ok[0]) if ok.size else self.batch - 1
-        return float(spins[k]), float(F[k])
+        w, F_w = float(spins[k]), float(F[k])
+        if not ok.size or k == 0:
+            return w, F_w
+        w_hi, F_hi = float(spins[k - 1]), float(F[k - 1])
+        target = F_cap - 10.0  # N: the steps aim this far inside the cap
+        for _ in range(3):  # secant steps inside [w (fits), w_hi (does not)]
+            if F_hi <= F_w or F_w >= target:
+                break
+            w_i = float(w + (target - F_w) / (F_hi - F_w) * (w_hi - w))
+            F_i = self.force(x, w_i, wind, a)
+            if F_i <= F_cap:
+                w, F_w = w_i, F_i
+            else:
+                w_hi, F_hi = w_i, F_i
+        return w, F_w
