@@ -154,3 +154,25 @@ def test_light_wind_reference_is_within_the_drives_reach():
     assert r.metrics.cycles >= 1
     st10 = build_stack("mpc", "truth", base)
     assert np.array_equal(np.asarray(st10.reference.x), np.asarray(tracking_reference().x))
+
+
+def test_light_wind_reference_keeps_more_altitude_at_a_turbulent_site():
+    """The light-wind reference's altitude margin grows with the site's turbulence: at
+    8 m/s and intensity 0.20 (sigma_u 1.6 m/s) 12 + 10 x 1.6 = 28 m, so the cycle's bottom
+    sits 28 m above the 32 m limit, 16 m higher than in calm air (in the 200-run campaign's
+    8 m/s cells a 12 m cycle took the ABM down to 19-32 m in 32 of 40 runs)."""
+    from magnus_mpc.cli.stack import _site_sigma_u, light_wind_altitude_margin
+
+    base = get_scenario("turbulent-10")
+    wind = replace(base.wind, profile=replace(base.wind.profile, speed_m_s=8.0),
+                   turbulence=replace(base.wind.turbulence, intensity=0.2))
+    sc = base.with_(wind=wind)
+    sigma_u = _site_sigma_u(sc)
+    assert sigma_u == pytest.approx(1.6, rel=0.02)
+    assert light_wind_altitude_margin(sigma_u) == 28.0
+    calm = base.with_(wind=replace(wind, turbulence=replace(wind.turbulence, intensity=0.0)))
+    assert _site_sigma_u(calm) == 0.0
+    z_turb = np.asarray(build_stack("mpc", "truth", sc).reference.x)[:, 1].min()
+    z_calm = np.asarray(build_stack("mpc", "truth", calm).reference.x)[:, 1].min()
+    assert z_turb >= 32.0 + 28.0 - 0.5
+    assert 32.0 + 12.0 - 0.5 <= z_calm < z_turb - 10.0

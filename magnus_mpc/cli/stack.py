@@ -38,6 +38,10 @@ REFERENCE_FAMILY_SCALES: tuple[float, ...] = (0.8, 0.9, 1.1, 1.2)
 #: Fraction of the cylinder drive's acceleration a spin-reversing reference may use (see
 #: ``_drive_feasible_reference``; at 0.9 the MPC sank to 31.9 m at 6 m/s, at 0.8 to 33.9 m).
 REFERENCE_SPIN_RATE_FRACTION = 0.8
+#: Altitude margin of a light-wind reference (``_drive_feasible_reference``), m, and its
+#: growth per m/s of the site's turbulence ``sigma_u`` (m per m/s).
+LIGHT_WIND_ALTITUDE_MARGIN_M = 12.0
+LIGHT_WIND_ALTITUDE_MARGIN_PER_SIGMA = 10.0
 #: The operating envelope every stack flies in unless told otherwise (frozen).
 DEFAULT_ENVELOPE = EnvelopeConfig()
 
@@ -110,18 +114,31 @@ def _with_site_turbulence(config: Any, scenario: Any) -> Any:
     if config is not None:
         return config
     cfg = UKFConfig()
-    turb = getattr(getattr(scenario, "wind", None), "turbulence", None)
-    if turb is None or not turb.intensity > 0.0:
-        return cfg
-    sigma_u = turb.sigma_u_m_s(scenario.wind.profile)
+    sigma_u = _site_sigma_u(scenario)
     if sigma_u > cfg.wind_std_m_s:
         cfg = replace(cfg, wind_std_m_s=sigma_u)
     return cfg
 
 
+def _site_sigma_u(scenario: Any) -> float:
+    """The site's turbulence ``sigma_u`` (m/s) from the scenario's description, 0 without."""
+    turb = getattr(getattr(scenario, "wind", None), "turbulence", None)
+    if turb is None or not turb.intensity > 0.0:
+        return 0.0
+    return float(turb.sigma_u_m_s(scenario.wind.profile))
+
+
+def light_wind_altitude_margin(sigma_u: float) -> float:
+    """Altitude margin (m, whole metres) of a light-wind reference at a site whose
+    turbulence is ``sigma_u`` (m/s): ``LIGHT_WIND_ALTITUDE_MARGIN_M`` plus
+    ``LIGHT_WIND_ALTITUDE_MARGIN_PER_SIGMA`` per m/s."""
+    return float(round(LIGHT_WIND_ALTITUDE_MARGIN_M
+                       + LIGHT_WIND_ALTITUDE_MARGIN_PER_SIGMA * max(sigma_u, 0.0)))
+
+
 def _drive_feasible_reference(params: SystemParams, limits: Limits, profile: WindProfile,
-                              config: MPCConfig, progress: Callable[[str], None] | None
-                              ) -> Any:
+                              config: MPCConfig, progress: Callable[[str], None] | None,
+                              sigma_u: float = 0.0) -> Any:
     """The tracking reference for ``profile``, re-optimized within the cylinder drive's
     reach when the free optimum reverses the spin.
 
@@ -130,11 +147,19 @@ def _drive_feasible_reference(params: SystemParams, limits: Limits, profile: Win
     5 rad/s^2 needs ~10 s for that, and the MPC, whose plan does reverse it, sank to 16.9 /
     13.0 m at 4 / 6 m/s (limit 32 m; calm, perfect state, 600 s). Such a cycle is
     re-optimized with the spin acceleration bounded at ``REFERENCE_SPIN_RATE_FRACTION`` of
-    the drive's, the winch-force rate at the MPC's ``F_rate_max`` and 12 m of altitude margin
-    (measured: 39.1 / 33.9 / 39.7 m at 4 / 6 / 8 m/s, 17.25 / 48.1 / 77.8 kW against 15.7 /
-    47.2 / 79.9 kW). Cycles that keep their spin positive (10 m/s and up) are left as they
-    are: the same back-off (with the spin rate at 4 rad/s^2) lowered calm tracking at
-    10 m/s from 99.6 % to 90.9 % of the reference.
+    the drive's, the winch-force rate at the MPC's ``F_rate_max`` and an altitude margin
+    (``light_wind_altitude_margin``) of 12 m in calm air (measured: 39.1 / 33.9 / 39.7 m at
+    4 / 6 / 8 m/s, 17.25 / 48.1 / 77.8 kW against 15.7 / 47.2 / 79.9 kW) growing by 10 m
+    per m/s of the site's ``sigma_u``: the cycle dives at up to 20 m/s and pulls out at the
+    drive's 5 rad/s^2, so a lull or a timing error of a fraction of a second costs metres.
+    Measured at 8 m/s (UKF, 600 s, seeds 0-3 of the 200-run campaign's cells): at TI 0.10
+    the 12 m cycle took the ABM to 26.9-32.2 m, a 20 m one to 35.7-37.3 m (77.7 against
+    76.9 kW); at TI 0.20 12 / 20 / 28 m gave 20.6-26.4 / 28.8-36.3 / 39.8-46.0 m (69.3 /
+    68.7 / 68.9 kW); in calm air (perfect state) a 28 m margin cost nothing at 8 m/s
+    (77.9 against 77.8 kW) but 0.4 / 1.0 kW at 4 / 6 m/s, hence the scaling. Cycles that
+    keep their spin positive (10 m/s and up) are left as they are: the same back-off (with
+    the spin rate at 4 rad/s^2) lowered calm tracking at 10 m/s from 99.6 % to 90.9 % of
+    the reference.
     """
     from magnus_mpc.control.reference_cache import ReferenceBackoff, tracking_reference
 
@@ -142,7 +167,8 @@ def _drive_feasible_reference(params: SystemParams, limits: Limits, profile: Win
     w = np.asarray(cycle.u, float)[:, 1]
     if not config.has_spin_drive or w.min() >= -0.25 * w.max():
         return cycle
-    bo = replace(ReferenceBackoff(), z=12.0, F_rate_max=config.F_rate_max,
+    bo = replace(ReferenceBackoff(), z=light_wind_altitude_margin(sigma_u),
+                 F_rate_max=config.F_rate_max,
                  spin_rate_max=REFERENCE_SPIN_RATE_FRACTION * config.spin_drive_accel_max)
     return tracking_reference(params, limits, profile, backoff=bo, progress=progress)
 
@@ -193,11 +219,13 @@ def build_stack(
         family: list[tuple[float, Any]] = []
         cfg = _with_actuators(mpc_config, scenario)
         if cycle is None:
-            cycle = _drive_feasible_reference(model.params, limits, profile, cfg, progress)
+            sigma_u = _site_sigma_u(scenario)
+            cycle = _drive_feasible_reference(model.params, limits, profile, cfg, progress,
+                                              sigma_u)
             if reference_family:
                 family = [(k, _drive_feasible_reference(
                     model.params, limits, replace(profile, speed_m_s=k * profile.speed_m_s),
-                    cfg, progress)) for k in REFERENCE_FAMILY_SCALES]
+                    cfg, progress, sigma_u)) for k in REFERENCE_FAMILY_SCALES]
         reference = cycle
         ctrl: Any = MPCController(cycle, model, limits, cfg, wind_profile=profile,
                                   family=family)
