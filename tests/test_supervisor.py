@@ -155,9 +155,10 @@ def test_storm_reel_in_park_and_hand_back(storm: dict) -> None:
 
 
 @pytest.mark.xfail(strict=True, reason="after the hand-back the MPC's reel-in overruns "
-                   "-6 m/s by 0.106 m/s for 0.17 s at 379.5 s (tolerance 0.1): the ABM runs "
-                   "in at up to -6.79 m/s with the rope force already down to 3.7 kN, and "
-                   "the drum follows it", raises=AssertionError)
+                   "-6 m/s by 0.110 m/s for 0.06 s at 379.5 s (tolerance 0.1; 0.106 m/s for "
+                   "0.17 s before the refined spin cut): the ABM runs in at up to -6.81 m/s "
+                   "with the rope force already down to 3.9 kN, and the drum follows it",
+                   raises=AssertionError)
 def test_after_the_hand_back_the_mpc_holds_the_reel_in_speed(storm: dict) -> None:
     r, t_back = storm["r"], storm["t_back"]
     vd = r.outputs["v_d"][: len(r.t)][r.t > t_back]
