@@ -142,7 +142,7 @@ def test_bad_family_is_a_clear_error(reference):
 
 def test_spin_cut_lands_on_the_force_cap_between_grid_points(reference):
     """The cut spin's force sits just inside the cap (an independent root of the force
-    equation by bisection), not a grid step (~1.2 kN) below it."""
+    equation by bisection), not up to a grid step below it (here ~0.9 kN)."""
     from magnus_mpc.control.winch import RopeForceSolver
     from magnus_mpc.model import Model
 

@@ -33,7 +33,7 @@ SPEC = CampaignSpec.from_toml(preset_path("fault-matrix"))
 # measured on main (worst excess over the limit; "nominal" = the no-fault run), with the
 # MPC's drum damping, drum-speed guard, winch watch, the tachometer's spin, OSQP at 1e-3
 # and the refined spin cut (drum speed 0.46 m/s over, rope force 0.84 kN over, within its
-# 1 kN tolerance, in one gust from 9 to 11 m/s in 2 s with the force at its cap and a spin
+# 1 kN tolerance, in one gust from 9 to 11 m/s in 2.5 s with the force at its cap and a spin
 # drive that sheds only 5 rad/s^2)
 _NOMINAL_MPC = ("nominal MPC+UKF run already exceeds drum speed by 0.46 m/s (rope force "
                 "0.84 kN over, within its tolerance)")
@@ -113,7 +113,7 @@ def test_fault_adds_no_violation(matrix: dict, controller: str, fault: str) -> N
 def test_mpc_sheds_spin_when_the_winch_cannot_deliver(matrix: dict) -> None:
     """The MPC's winch watch (``MPCConfig.winch_shortfall_N``) sees the load cell trail the
     command under the 20 kN force cap and sheds spin: the rope overran 800 m by 67.7 m
-    without it (before the refined spin cut), 26.1 m with it (and the tachometer's spin
+    without it (before the refined spin cut), 26.2 m with it (and the tachometer's spin
     passed to the MPC)."""
     r, twin = matrix[("mpc", "winch.force_cap")], matrix[("mpc", "none")]
     assert r["rope_length_max_excess"] < 30.0

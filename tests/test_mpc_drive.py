@@ -160,7 +160,7 @@ def test_light_wind_reference_keeps_more_altitude_at_a_turbulent_site():
     """The light-wind reference's altitude margin grows with the site's turbulence: at
     8 m/s and intensity 0.20 (sigma_u 1.6 m/s) 12 + 10 x 1.6 = 28 m, so the cycle's bottom
     sits 28 m above the 32 m limit, 16 m higher than in calm air (in the 200-run campaign's
-    8 m/s cells a 12 m cycle took the ABM down to 19-32 m in 32 of 40 runs)."""
+    8 m/s cells a 12 m cycle took the ABM below 32 m in 33 of 40 runs, down to 20.0 m)."""
     from magnus_mpc.cli.stack import _site_sigma_u, light_wind_altitude_margin
 
     base = get_scenario("turbulent-10")
