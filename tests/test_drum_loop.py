@@ -7,6 +7,7 @@ import pytest
 from magnus_mpc.cli.stack import build_stack
 from magnus_mpc.control.mpc import MPCConfig, MPCController
 from magnus_mpc.control.reference_cache import tracking_reference
+from magnus_mpc.estimation.base import Estimate
 from magnus_mpc.estimation.ukf import UnscentedKalmanEstimator
 from magnus_mpc.measurements import Measurement
 from sim.closed_loop import run
@@ -45,6 +46,47 @@ def test_damping_adds_the_relative_drum_speed_after_the_rope_cap(reference):
         F0 = mpc._inner_loop(45.0, x, demand, wind, track=False)[0]
         F1 = mpc._inner_loop(45.0, x, demand, wind, track=False, v_d=v_r + 0.2)[0]
         assert F1 - F0 == pytest.approx(b * 0.2, rel=1e-9)
+
+
+def test_ukf_reports_the_age_of_its_velocity_fix():
+    est = UnscentedKalmanEstimator()
+    x0 = np.array([300.0, 400.0, 2.0, 1.0])
+    est.reset(x0, np.array([10.0, 0.0]))
+    u = np.array([30_000.0, 15.0])
+    assert "velocity_fix_age_s" not in est.step(0.02, u, []).extra
+    e = est.step(0.10, u, [Measurement("gnss_vel", 0.05, x0[2:] + 0.01)])
+    assert e.extra["velocity_fix_age_s"] == pytest.approx(0.05, abs=1e-12)
+    e = est.step(0.90, u, [Measurement("gnss_pos", 0.85, x0[:2] + 0.85 * x0[2:])])
+    assert e.extra["velocity_fix_age_s"] == pytest.approx(0.85, abs=1e-12)  # position only
+
+
+def test_damper_compares_the_drum_with_its_own_low_pass_without_a_velocity_fix(reference):
+    """With the estimate's velocity fix older than ``damping_fix_age_s`` the damper's
+    reference is the drum speed low-passed over ``damping_lowpass_s`` (first order, one
+    step of ``dt_guard``), not the dead-reckoned rope speed; with a fresh fix it is the
+    estimate's."""
+    c = MPCConfig(damping_fix_age_s=1.0, damping_lowpass_s=0.5)
+    mpc = MPCController(reference, config=c)
+    x, _ = reference.at(45.0)
+
+    def estimate(age):
+        return Estimate(45.0, x, np.array([10.0, 0.0]), extra={"velocity_fix_age_s": age})
+
+    assert mpc._damper_reference(estimate(0.2), 3.0) is None
+    a = mpc.dt / c.damping_lowpass_s
+    assert mpc._damper_reference(estimate(1.5), 3.5) == pytest.approx(3.0 + a * 0.5)
+    for n in range(2, 30):
+        v = mpc._damper_reference(estimate(1.5), 3.5)
+        assert v == pytest.approx(3.5 - 0.5 * (1.0 - a) ** n, rel=1e-12)
+    assert mpc._damper_reference(estimate(0.1), 3.5) is None  # the fix is back
+    # the damping acts on the drum's speed relative to that reference
+    wind = np.array([10.0, 0.0])
+    mpc._wind_mean, mpc._wind_var = wind.copy(), np.zeros(2)
+    F_hold = mpc._winch.force(x, 0.0, wind, 0.0)
+    demand = np.array([F_hold, 0.0])
+    F0 = mpc._inner_loop(45.0, x, demand, wind, track=False)[0]
+    F1 = mpc._inner_loop(45.0, x, demand, wind, track=False, v_d=2.2, v_abm=2.0)[0]
+    assert F1 - F0 == pytest.approx(c.drum_damping * 0.2, rel=1e-9)
 
 
 def test_guard_holds_the_drum_speed_when_it_is_nearer_the_limit(reference):

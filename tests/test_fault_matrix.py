@@ -41,12 +41,14 @@ _NOMINAL_BASE = "nominal baseline run already exceeds rope force by 3.3 kN, drum
 HARD_FAILS = {(c, f): (_NOMINAL_MPC if c == "mpc" else _NOMINAL_BASE)
               for c in CONTROLLERS for f in FAULT_CASES}
 ADDED_FAILS = {
-    ("mpc", "gnss.dropout"): "MPC: rope force excess 3.3 kN (twin 0.84)",
     ("mpc", "winch.force_cap"): "MPC: drum speed 11.5 m/s past v_r_max within 0.3 s of the "
                                 "onset (the motor drops from 47 to 20 kN under full tension; "
                                 "nothing is left to brake the drum), rope length +26 m "
                                 "(+68 m before the winch watch; twin within)",
-    ("mpc", "rope.snag"): "MPC: rope force excess 4.2 kN vs 0.84 kN without the fault",
+    ("mpc", "rope.snag"): "MPC: rope force excess 4.2 kN vs 0.84 kN without the fault: the "
+                          "5 kN pull, unseen by the load cell, lands on a rope at 49.3 kN "
+                          "and stays 51-53.5 kN for the snag's 5 s (the UKF reads the "
+                          "ABM's deceleration as a 1.4 m/s lull)",
     ("baseline", "load_cell.bias"): "baseline: reel-in 0.17 m/s past v_r_min (twin: within)",
     ("baseline", "winch.force_cap"): "baseline: drum speed 2.2 m/s past v_r_max (twin 1.2)",
     ("baseline", "spin_drive.failure"): "baseline: reel-in 1.5 m/s past v_r_min (twin: within)",

@@ -302,6 +302,15 @@ class MPCConfig:
         gave 0.856 / 0.887 / 0.884 of the reference's power, drum speed [-7.35, 5.41] /
         [-6.14, 4.67] / [-6.13, 4.52] m/s, peak ABM-side force 52.2 / 50.9 / 50.8 kN;
         unclipped, 6000 and more destabilized the loop (the estimate's lag).
+    damping_fix_age_s, damping_lowpass_s : float
+        While the estimate's velocity fix (``Estimate.extra["velocity_fix_age_s"]``, the
+        UKF's last GNSS velocity) is older than ``damping_fix_age_s`` (s; ``inf`` = never),
+        the damper's ``v_ref`` is the drum's speed low-passed over ``damping_lowpass_s``
+        (s, > 0; first order) instead of the dead-reckoned rope speed. In the fault
+        matrix's 10 s GNSS dropout the estimate's rope speed drifted 1 m/s off, the damper
+        held a 4.5 kN brake on top of the force cap and the ABM-side force reached 53.3 kN;
+        with the low-passed drum speed the row equals its no-fault twin. With a fresh fix
+        (every nominal run) nothing changes.
     winch_shortfall_N, winch_shortfall_s : float
         Winch-capability watch, N and s: when the load cell (``Estimate.extra["F_winch"]``)
         reads more than ``winch_shortfall_N`` below the commanded force for
@@ -385,6 +394,8 @@ class MPCConfig:
     spin_reading_gain: float = 1.0
     spin_innovation_std: float = 0.0
     drum_damping: float = 4500.0
+    damping_fix_age_s: float = 1.0
+    damping_lowpass_s: float = 1.0
     winch_shortfall_N: float = 8000.0
     winch_shortfall_s: float = 0.5
     winch_recovery_N_s: float = 2000.0
@@ -412,6 +423,9 @@ class MPCConfig:
                      "guard_margin_per_sigma", "force_margin_per_sigma", "drum_damping",
                      "winch_shortfall_N", "winch_shortfall_s", "winch_recovery_N_s"):
             check_range(o, name, getattr(self, name), 0.0, 1e12)
+        check_range(o, "damping_fix_age_s", self.damping_fix_age_s, 0.0, math.inf,
+                    allow_inf=True)
+        check_range(o, "damping_lowpass_s", self.damping_lowpass_s, 0.0, 1e4, lo_open=True)
         check_range(o, "reference_window_s", self.reference_window_s, 0.0, 1e5, lo_open=True)
         check_range(o, "reference_hysteresis", self.reference_hysteresis, 0.0, 0.5)
         check_range(o, "r_force", self.r_force, 0.0, 1e12, lo_open=True)
@@ -944,6 +958,7 @@ class MPCController:
         self._z_prev: np.ndarray | None = None
         self._u_prev: np.ndarray | None = None
         self._w_act: float | None = None
+        self._v_d_lp: float | None = None
         self._w_read_t: float | None = None
         self._w_innov_var: float | None = None
         self._wind_mean: np.ndarray | None = None
@@ -1285,7 +1300,8 @@ class MPCController:
                 self._F_avail, self._short_s = None, 0.0
 
     def _inner_loop(self, t: float, x: np.ndarray, u: np.ndarray, wind: np.ndarray,
-                    track: bool, v_d: float | None = None) -> tuple[float, float, bool]:
+                    track: bool, v_d: float | None = None,
+                    v_abm: float | None = None) -> tuple[float, float, bool]:
         """The winch loop between solves (see module doc); returns ``(F_rw, w_cyl, acted)``.
 
         ``u[1]`` is the spin wanted over the interval; with a modelled spin drive the
@@ -1330,7 +1346,8 @@ class MPCController:
         acted = F_g != F
         # damp the drum-rope-ABM mode: brake the drum when it runs ahead of the ABM (added
         # after the rope-strength cap: zero on average, it must not be clipped one-sided)
-        v_ref = min(max(v_r, lim.v_r_min + margin), lim.v_r_max - margin)
+        v_ref = min(max(v_r if v_abm is None else v_abm, lim.v_r_min + margin),
+                    lim.v_r_max - margin)
         damp = c.drum_damping * (v_d - v_ref) if v_d is not None else 0.0
         cap = self._winch.force_cap(x, lim.F_r_max - c.force_margin_per_sigma * sigma,
                                     lim.F_rw_max, self.dt)
@@ -1349,6 +1366,27 @@ class MPCController:
                 w_cmd, _ = delivered(w_cut)
             F_g = cap
         return max(F_g + damp, lim.F_rw_min), w_cmd, acted
+
+    def _damper_reference(self, estimate: Estimate, v_d: float | None) -> float | None:
+        """The ABM's rope speed the drum damper compares the drum with, m/s; ``None``:
+        the estimate's.
+
+        While the estimate's velocity fix (``Estimate.extra["velocity_fix_age_s"]``) is
+        older than ``damping_fix_age_s``, the drum's own speed low-passed over
+        ``damping_lowpass_s``: a dead-reckoned velocity drifts (a GNSS dropout of 10 s
+        put it 1 m/s off, and the damper turned that into a steady 4.5 kN brake past the
+        force cap), while the mode the damper is for (period 0.5-0.9 s) passes the
+        low-pass's complement nearly whole.
+        """
+        if v_d is None:
+            self._v_d_lp = None
+            return None
+        a = min(1.0, self.dt / self.config.damping_lowpass_s)
+        self._v_d_lp = v_d if self._v_d_lp is None else self._v_d_lp + a * (v_d - self._v_d_lp)
+        age = estimate.reading("velocity_fix_age_s")
+        if age is None or age <= self.config.damping_fix_age_s:
+            return None
+        return self._v_d_lp
 
     def _read_spin(self, estimate: Estimate) -> None:
         """Blend the tachometer's reading, if any, into the assumed actual spin.
@@ -1436,7 +1474,7 @@ class MPCController:
                 info["F_winch_available"] = self._F_avail
             F, w, acted = self._inner_loop(t, x, u, wind,
                                            track=(mode == "mpc" and self.config.speed_tracking),
-                                           v_d=v_d)
+                                           v_d=v_d, v_abm=self._damper_reference(estimate, v_d))
         else:
             F, w, acted = float(u[0]), float(u[1]), False
         info["guard_active"] = float(acted)

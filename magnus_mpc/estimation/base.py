@@ -38,8 +38,10 @@ class Estimate:
         speed, m/s; the MPC's drum loop reads it) and ``F_winch`` (the winch load cell's
         tension, N), present while the reading is fresh; ``w_cyl`` (the cylinder's spin,
         rad/s) when an estimator tracks it, with ``w_cyl_t`` its sample time, s (the MPC
-        tells a new tachometer sample from a repeated one by it). Estimators add their
-        counters.
+        tells a new tachometer sample from a repeated one by it);
+        ``velocity_fix_age_s`` (time since the last velocity measurement that updated the
+        estimate, s; absent before the first: a dead-reckoned velocity drifts, and the
+        MPC's drum damper stops trusting it). Estimators add their counters.
     """
 
     t: float

@@ -590,6 +590,7 @@ class UnscentedKalmanEstimator:
         self._last_input: dict[str, tuple[float, float]] = {}
         self._last_value: dict[str, tuple[np.ndarray, int]] = {}
         self._winch_reading: dict[str, tuple[float, float]] = {}
+        self._velocity_fix_t: float | None = None
         self.last_nis: float | None = None
         self.last_nis_dof = 0
         #: Wall time of the last ``history_length`` steps, s.
@@ -640,6 +641,8 @@ class UnscentedKalmanEstimator:
             "w_mean_x": float(self.w_mean[0]),
             "w_mean_z": float(self.w_mean[1]),
         }
+        if self._velocity_fix_t is not None:
+            extra["velocity_fix_age_s"] = self.t - self._velocity_fix_t
         # the winch's own readings, raw, for the controller's drum-side loop (the state
         # holds the ABM's rope speed; with an elastic rope the drum's differs)
         for ch, key in _WINCH_READINGS.items():
@@ -748,6 +751,8 @@ class UnscentedKalmanEstimator:
     def _record(self, t: float, tm: float, ch: str, nis: float, dof: int, status: str) -> None:
         self.history.append(UpdateRecord(t, tm, ch, nis, dof, status))
         self.counts[ch][status] += 1
+        if ch == GNSS_VEL and status in ("accepted", "reset"):
+            self._velocity_fix_t = tm
 
     def _sort(self, t: float, measurements: Sequence[Any]
               ) -> tuple[list[Any], list[Any]]:
