@@ -87,3 +87,38 @@ def test_condition_covariance_symmetrizes_and_floors():
     Pc = condition_covariance((V * w) @ V.T, 1e-6, 10.0)
     np.testing.assert_allclose(np.linalg.eigvalsh(Pc), [1e-6, 1e-6, 0.5, 1.0, 2.0, 10.0],
                                rtol=1e-6, atol=1e-12)
+
+
+@pytest.mark.parametrize("alpha,kappa", [(1.0, 0.0), (0.5, -3.0), (1e-3, 0.0)])
+def test_sigma_points_are_filterpys_bit_for_bit(alpha, kappa):
+    """The vectorized draw and the kept last draw give filterpy's numbers exactly."""
+    from magnus_mpc.estimation.ukf import _chol_upper, _RobustPoints
+
+    rng = np.random.default_rng(7)
+    n = 6
+    ref = MerweScaledSigmaPoints(n, alpha=alpha, beta=2.0, kappa=kappa, sqrt_method=_chol_upper)
+    pts = _RobustPoints(MerweScaledSigmaPoints(n, alpha=alpha, beta=2.0, kappa=kappa,
+                                               sqrt_method=_chol_upper), 1e-12, 1e12)
+    for _ in range(20):
+        L = rng.normal(size=(n, n))
+        P = L @ L.T + 1e-3 * np.eye(n)
+        x = rng.normal(scale=100.0, size=n)
+        want = ref.sigma_points(x, P)
+        got = pts.sigma_points(x, P)
+        assert np.array_equal(got, want)
+        got[:] = 0.0  # the caller's copy: the kept draw is not aliased
+        assert np.array_equal(pts.sigma_points(x.copy(), P.copy()), want)
+    assert pts.repairs == 0
+
+
+def test_a_repeated_draw_counts_its_repair_again():
+    """A kept draw that needed a repair counts it on every use, as redrawing would."""
+    from magnus_mpc.estimation.ukf import _chol_upper, _RobustPoints
+
+    pts = _RobustPoints(MerweScaledSigmaPoints(2, alpha=1.0, beta=2.0, kappa=0.0,
+                                               sqrt_method=_chol_upper), 1e-10, 1e8)
+    P = np.array([[1.0, 2.0], [2.0, 1.0]])  # indefinite: the Cholesky factorization fails
+    a = pts.sigma_points(np.zeros(2), P)
+    b = pts.sigma_points(np.zeros(2), P)
+    assert pts.repairs == 2
+    assert np.array_equal(a, b) and np.all(np.isfinite(a))

@@ -376,25 +376,70 @@ def condition_covariance(P: np.ndarray, floor: float, ceiling: float) -> np.ndar
 
 class _RobustPoints:
     """A filterpy sigma-point object whose Cholesky factorization cannot fail: a
-    covariance it cannot factor is re-conditioned with a larger floor (counted)."""
+    covariance it cannot factor is re-conditioned with a larger floor (counted).
+
+    The points of the last ``(x, P)`` are kept: filterpy's ``predict`` draws them at its
+    end and draws them again from the same ``x``, ``P`` at the next ``predict`` when no
+    update came in between; the repeat returns a copy of the kept points (and counts the
+    repair again if drawing them needed one, as the repeated factorization would).
+    ``MerweScaledSigmaPoints`` with the default ``subtract`` is drawn with whole-array
+    operations (the same arithmetic as its per-row loop, so the same numbers).
+    """
 
     def __init__(self, points: Any, floor: float, ceiling: float) -> None:
         self.points, self.floor, self.ceiling = points, floor, ceiling
         self.Wm, self.Wc = points.Wm, points.Wc
         self.repairs = 0
+        self._n_sigmas = int(points.num_sigmas())
+        self._merwe = (type(points) is MerweScaledSigmaPoints
+                       and points.subtract is np.subtract)
+        if self._merwe:
+            n = points.n
+            lambda_ = points.alpha**2 * (n + points.kappa) - n
+            self._scale = lambda_ + n  # filterpy factors (lambda + n) P
+        #: ``(x, P, sigmas, repairs)`` of the last draw (copies), or None.
+        self._last: tuple[np.ndarray, np.ndarray, np.ndarray, int] | None = None
 
     def num_sigmas(self) -> int:
-        return int(self.points.num_sigmas())
+        return self._n_sigmas
+
+    def _draw(self, x: np.ndarray, P: np.ndarray) -> np.ndarray:
+        """``points.sigma_points(x, P)`` (vectorized for Merwe's points)."""
+        if not self._merwe:
+            return np.asarray(self.points.sigma_points(x, P))
+        pts = self.points
+        n = pts.n
+        if x.ndim != 1 or x.shape[0] != n or P.shape != (n, n):
+            return np.asarray(pts.sigma_points(x, P))  # filterpy's checks and messages
+        U = pts.sqrt(self._scale * P)
+        sigmas = np.empty((2 * n + 1, n))
+        sigmas[0] = x
+        np.subtract(x, -U, out=sigmas[1:n + 1])
+        np.subtract(x, U, out=sigmas[n + 1:])
+        return sigmas
 
     def sigma_points(self, x: np.ndarray, P: np.ndarray) -> np.ndarray:
-        if not (np.all(np.isfinite(x)) and np.all(np.isfinite(P))):
-            return np.full((self.num_sigmas(), len(x)), np.nan)  # the caller rejects it
+        """Sigma points (rows) of mean ``x`` and covariance ``P``."""
+        x = np.asarray(x, dtype=float)
+        P = np.asarray(P, dtype=float)
+        last = self._last
+        if (last is not None and x.shape == last[0].shape and P.shape == last[1].shape
+                and (x == last[0]).all() and (P == last[1]).all()):
+            self.repairs += last[3]
+            return last[2].copy()
+        if not (np.isfinite(x).all() and np.isfinite(P).all()):
+            self._last = None
+            return np.full((self._n_sigmas, len(x)), np.nan)  # the caller rejects it
+        repaired = 0
         try:
-            return self.points.sigma_points(x, P)
+            sigmas = self._draw(x, P)
         except np.linalg.LinAlgError:
-            self.repairs += 1
+            repaired = 1
             floor = max(self.floor, 1e-9 * float(np.max(np.abs(np.diag(P)))))
-            return self.points.sigma_points(x, condition_covariance(P, floor, self.ceiling))
+            sigmas = self._draw(x, condition_covariance(P, floor, self.ceiling))
+        self.repairs += repaired
+        self._last = (x.copy(), P.copy(), sigmas.copy(), repaired)
+        return sigmas
 
 
 class SigmaPointFilter(UnscentedKalmanFilter):
