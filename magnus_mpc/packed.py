@@ -114,14 +114,25 @@ class PackedFunction:
 
     def __call__(self, *args: np.ndarray | float | tuple[float, ...]) -> np.ndarray:
         """Evaluate on the inputs in order (each flattened column-major); a new 1-D array."""
-        z = np.concatenate([a.ravel(order="F") if isinstance(a, np.ndarray) else
-                            np.ravel(a) for a in args])
         if not self.compiled:
+            z = np.concatenate([a.ravel(order="F") if isinstance(a, np.ndarray) else
+                                np.ravel(a) for a in args])
             return self._f.call([z])[0].full().ravel()
-        if z.shape[0] != self.n_in:
-            raise ValueError(f"{self._f.name()}: expected {self.n_in} input values, got "
-                             f"{z.shape[0]}")
-        self._zin[:] = z
+        # copy the inputs straight into the bound input buffer (no concatenated temporary)
+        zin, n_in, k = self._zin, self.n_in, 0
+        for a in args:
+            if isinstance(a, float):
+                if k < n_in:
+                    zin[k] = a
+                k += 1
+                continue
+            v = a.ravel(order="F") if isinstance(a, np.ndarray) else np.ravel(a)
+            m = v.shape[0]
+            if k + m <= n_in:
+                zin[k:k + m] = v
+            k += m
+        if k != n_in:
+            raise ValueError(f"{self._f.name()}: expected {n_in} input values, got {k}")
         if self._fn(*self._ptrs, 0) != 0:
             raise RuntimeError(f"{self._f.name()}: evaluation failed")
         return self._zout.copy()

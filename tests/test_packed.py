@@ -2,7 +2,9 @@
 
 import pickle
 
+import casadi as ca
 import numpy as np
+import pytest
 
 from magnus_mpc.model import Model
 from magnus_mpc.packed import PackedFunction
@@ -31,3 +33,21 @@ def test_packed_function_survives_pickling():
     args = (np.array([100.0, 100.0, 1.0, 0.0]), np.array([1e4, 20.0]), np.array([10.0, 0.0]),
             m.params.vector())
     np.testing.assert_array_equal(f(*args), g(*args))
+
+
+def test_call_takes_mixed_arguments_and_checks_their_count():
+    """Arrays (flattened column-major), tuples and floats fill the input in order; a
+    wrong total is refused whatever the arguments' split."""
+    a = ca.SX.sym("a", 2, 2)
+    b = ca.SX.sym("b", 2)
+    c = ca.SX.sym("c")
+    f = ca.Function("mixed", [a, b, c], [ca.vertcat(ca.vec(a) * c, b)])
+    A = np.array([[1.0, 2.0], [3.0, 4.0]])
+    want = np.array([1.0, 3.0, 2.0, 4.0, 0.0, 0.0]) * 2.0
+    want[4:] = [5.0, 6.0]
+    for pf in (PackedFunction(f), PackedFunction(f, compiled=False)):
+        assert np.array_equal(pf(A, (5.0, 6.0), 2.0), want)
+        assert np.array_equal(pf(A, np.array([5, 6]), np.float64(2.0)), want)
+        for bad in ((A, (5.0,), 2.0), (A, (5.0, 6.0), 2.0, 1.0), (A, A, 2.0)):
+            with pytest.raises((ValueError, RuntimeError)):
+                pf(*bad)
