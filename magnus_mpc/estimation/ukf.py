@@ -365,7 +365,7 @@ def condition_covariance(P: np.ndarray, floor: float, ceiling: float) -> np.ndar
     """Symmetrize ``P`` and clip its eigenvalues to ``[floor, ceiling]`` (a non-finite
     ``P`` is returned as it is, for the caller to reject)."""
     Ps = 0.5 * (P + P.T)
-    if not np.all(np.isfinite(Ps)):
+    if not np.isfinite(Ps).all():
         return Ps
     w, V = np.linalg.eigh(Ps)
     if w[0] >= floor and w[-1] <= ceiling:
@@ -580,6 +580,8 @@ class UnscentedKalmanEstimator:
         check_range("UnscentedKalmanEstimator", "anemometer_height_m", anemometer_height_m,
                     0.0, 1e3, lo_open=True)
         self.profile = profile if profile is not None else WindProfile(kind="uniform")
+        #: ``(profile, speed at its reference height)``, m/s (filled by ``_shear``).
+        self._speed_ref: tuple[WindProfile, float] | None = None
         self.anemometer_height_m = float(anemometer_height_m)
         c = self.config
         self._p = self.model.params.vector()
@@ -652,7 +654,7 @@ class UnscentedKalmanEstimator:
             raise ValueError(f"UnscentedKalmanEstimator.step: t = {t!r} s must be finite and "
                              f">= the previous step's {self.t!r} s")
         u_cmd = np.asarray(u, dtype=float).reshape(-1)
-        if u_cmd.shape != (2,) or not np.all(np.isfinite(u_cmd)):
+        if u_cmd.shape != (2,) or not np.isfinite(u_cmd).all():
             raise ValueError(f"UnscentedKalmanEstimator.step: u must be 2 finite numbers "
                              f"[F_rw N, w_cyl rad/s], got {u_cmd!r}")
         inputs, updates = self._sort(t, measurements)
@@ -671,14 +673,20 @@ class UnscentedKalmanEstimator:
     def estimate(self) -> Estimate:
         """The current belief as an ``Estimate`` (``extra`` holds counters)."""
         x = self.ukf.x
-        rej = sum(c["rejected"] for c in self.counts.values())
+        rej = nonfinite = resets = stale = stuck = 0
+        for c in self.counts.values():  # one pass over the channels' counters
+            rej += c["rejected"]
+            nonfinite += c["nonfinite"]
+            resets += c["reset"]
+            stale += c["stale"]
+            stuck += c["stuck"]
         extra = {
             "nis_dof": float(self.last_nis_dof),
             "nis_t": float(self.joint_nis[-1][0]) if self.joint_nis else math.nan,
-            "nonfinite": float(sum(c["nonfinite"] for c in self.counts.values())),
-            "resets": float(sum(c["reset"] for c in self.counts.values())),
-            "stale": float(sum(c["stale"] for c in self.counts.values())),
-            "stuck": float(sum(c["stuck"] for c in self.counts.values())),
+            "nonfinite": float(nonfinite),
+            "resets": float(resets),
+            "stale": float(stale),
+            "stuck": float(stuck),
             "predict_failures": float(self.predict_failures),
             "sigma_fallbacks": float(self.sigma_fallbacks),
             "divergences": float(self.divergences),
@@ -710,7 +718,9 @@ class UnscentedKalmanEstimator:
     def _shear(self, z: float) -> float:
         """Mean-profile speed at altitude ``z`` (m) over that at the reference height."""
         pr = self.profile
-        return float(pr.speed(max(z, pr.z_floor_m))) / float(pr.speed(pr.z_ref_m))
+        if self._speed_ref is None or self._speed_ref[0] is not pr:
+            self._speed_ref = (pr, float(pr.speed(pr.z_ref_m)))  # once per profile
+        return float(pr.speed(max(z, pr.z_floor_m))) / self._speed_ref[1]
 
     @property
     def w_mean(self) -> np.ndarray:
@@ -721,7 +731,7 @@ class UnscentedKalmanEstimator:
         """Catch a diverged filter: back to the last sane state with the initial
         covariance added (counted as a divergence)."""
         x = self.ukf.x
-        sane = (np.all(np.isfinite(x)) and np.all(np.isfinite(self.ukf.P))
+        sane = (np.isfinite(x).all() and np.isfinite(self.ukf.P).all()
                 and float(np.hypot(x[0], x[1])) < _MAX_RANGE_M
                 and float(np.hypot(x[2], x[3])) < _MAX_SPEED_M_S
                 and float(np.hypot(x[4], x[5])) < _MAX_SPEED_M_S)
@@ -776,7 +786,7 @@ class UnscentedKalmanEstimator:
         x_before, P_before = self.ukf.x.copy(), self.ukf.P.copy()
         for _ in range(n):
             self.ukf.predict(dt=h, u=u)
-        if not (np.all(np.isfinite(self.ukf.x)) and np.all(np.isfinite(self.ukf.P))):
+        if not (np.isfinite(self.ukf.x).all() and np.isfinite(self.ukf.P).all()):
             # the model blew up on some sigma point (e.g. at the winch): hold the mean,
             # widen the covariance by the process noise, carry on (counted)
             self.predict_failures += 1
@@ -826,7 +836,7 @@ class UnscentedKalmanEstimator:
                 continue
             if c.stuck_after > 0 and ch in _STUCK_CHANNELS:
                 last = self._last_value.get(ch)
-                if last is not None and np.array_equal(last[0], v):
+                if last is not None and last[0].shape == v.shape and (last[0] == v).all():
                     self._last_value[ch] = (v, last[1] + 1)
                 else:
                     self._last_value[ch] = (v, 1)
