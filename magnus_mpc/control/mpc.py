@@ -623,6 +623,8 @@ class MPCController:
         self._p = self.model.params.vector()
         self.dts = c.stage_dts
         self._edges = np.concatenate([[0.0], np.cumsum(self.dts)])
+        #: ``(plan time, its stage edges, their middles)`` of the last plan looked at.
+        self._plan_grid: tuple[float, np.ndarray, np.ndarray] | None = None
         self.N = len(self.dts)
         self._nf = c.n_fine
         self._nc = self.N - c.n_fine
@@ -980,7 +982,7 @@ class MPCController:
     @property
     def turbulence_m_s(self) -> float:
         """RMS deviation of the estimated wind from its running mean, m/s."""
-        return math.sqrt(float(np.sum(self._wind_var))) if self._wind_var is not None else 0.0
+        return math.sqrt(float(self._wind_var.sum())) if self._wind_var is not None else 0.0
 
     @property
     def econ_weight(self) -> float:
@@ -1202,11 +1204,21 @@ class MPCController:
         Us = np.vstack([U[1:], U[-1:]])
         return np.concatenate([Xs.ravel(), Us.ravel(), z[6 * N:]])
 
+    def _plan_edges(self) -> tuple[np.ndarray, np.ndarray]:
+        """Stage edges of the accepted plan (s) and their middles (s); computed once per
+        plan (the guard loop reads them several times between solves)."""
+        grid = self._plan_grid
+        if grid is None or grid[0] != self._plan_t:
+            edges = self._plan_t + self._edges
+            grid = (self._plan_t, edges, 0.5 * (edges[:-1] + edges[1:]))
+            self._plan_grid = grid
+        return grid[1], grid[2]
+
     def _plan_at(self, t: float) -> np.ndarray | None:
         """The accepted plan's input at time ``t`` (s), or None once it has run out."""
         if self._plan_u is None:
             return None
-        edges = self._plan_t + self._edges
+        edges = self._plan_edges()[0]
         k = int(np.searchsorted(edges, t + 1e-9, side="right") - 1)
         if k >= self.N:
             return None
@@ -1215,7 +1227,7 @@ class MPCController:
     def _shifted_plan(self, t: float) -> tuple[np.ndarray, np.ndarray]:
         """Previous plan resampled on the new stage grid (linearization along prediction)."""
         N = self.N
-        edges_old = self._plan_t + self._edges
+        edges_old = self._plan_edges()[0]
         edges_new = t + self._edges
         xs = np.column_stack([np.interp(edges_new, edges_old, self._plan_x[:, i])
                               for i in range(4)])
@@ -1229,10 +1241,9 @@ class MPCController:
         (each stage holds its average), or None once the plan has run out."""
         if self._plan_u is None:
             return None
-        edges = self._plan_t + self._edges
+        edges, mids = self._plan_edges()
         if t >= edges[-1]:
             return None
-        mids = 0.5 * (edges[:-1] + edges[1:])
         return float(np.interp(t, mids, self._plan_u[:, 1]))
 
     def _drive_response(self, w0: float, w_cmd: float, h: float) -> tuple[float, float]:
@@ -1267,7 +1278,7 @@ class MPCController:
         """Rope speed (m/s) and its rate (m/s^2) of the accepted plan at time ``t`` (s)."""
         if self._plan_x is None:
             return None
-        edges = self._plan_t + self._edges
+        edges = self._plan_edges()[0]
         k = int(np.searchsorted(edges, t + 1e-9, side="right") - 1)
         if not 0 <= k < self.N:
             return None
@@ -1313,15 +1324,15 @@ class MPCController:
         vrel = math.hypot(wind[0] - x[2], wind[1] - x[3])
         w_om = lim.omega_max * vrel / self.model.params.r_cyl
         w_cap = min(w_om, lim.w_cyl_max)
-        w = float(np.clip(w, -w_cap, w_cap))
+        w = float(min(max(w, -w_cap), w_cap))  # np.clip's result, without its overhead
         drive = c.has_spin_drive and self._w_act is not None
         h = self.dt
 
         def delivered(w_tgt: float) -> tuple[float, float]:
             if not drive:
                 return w_tgt, w_tgt
-            cmd = float(np.clip(self._spin_command(w_tgt, self._w_act, h), -lim.w_cyl_max,
-                                lim.w_cyl_max))
+            cmd = float(min(max(self._spin_command(w_tgt, self._w_act, h), -lim.w_cyl_max),
+                            lim.w_cyl_max))
             return cmd, self._drive_response(self._w_act, cmd, h)[1]
 
         w_cmd, w_eff = delivered(w)
