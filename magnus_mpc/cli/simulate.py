@@ -201,7 +201,9 @@ def stack_summary(run: Any, stack: Any) -> dict[str, Any]:
         recs = [r for r in getattr(est, "history", ()) if np.isfinite(r.nis)
                 and r.status in ("accepted", "rejected")]
         if recs:
-            inside = [chi2.ppf(0.025, r.dof) <= r.nis <= chi2.ppf(0.975, r.dof) for r in recs]
+            band = {d: (chi2.ppf(0.025, d), chi2.ppf(0.975, d))  # once per dimension
+                    for d in {r.dof for r in recs}}
+            inside = [band[r.dof][0] <= r.nis <= band[r.dof][1] for r in recs]
             out["nis_in_band_fraction"] = float(np.mean(inside))
         out["estimator_counts"] = _clean(json.loads(json.dumps(getattr(est, "counts", {}),
                                                            default=int)))
