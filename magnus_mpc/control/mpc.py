@@ -1147,8 +1147,8 @@ class MPCController:
         X = z[:4 * N].reshape(N, 4) * _SX
         slack = z[6 * N:]
         tol = 1e-3 * np.abs(self._u_hi - self._u_lo) + 1.0
-        ok = (np.all(np.isfinite(z)) and np.all(U >= self._u_lo - tol)
-              and np.all(U <= self._u_hi + tol))
+        ok = (np.isfinite(z).all() and (U >= self._u_lo - tol).all()
+              and (U <= self._u_hi + tol).all())
         if action != REJECTED and not ok:
             action = REJECTED
         self.status_counts[info.status] = self.status_counts.get(info.status, 0) + 1
@@ -1174,10 +1174,10 @@ class MPCController:
         ``-_BOUND_MAX``, is unusable too: clipped to OSQP's infinity it would break
         ``l <= u``, and OSQP would refuse the update with an error printed to the console.
         """
-        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(A_data))
-                and np.all(np.isfinite(P_data)) and not np.any(np.isnan(lo))
-                and not np.any(np.isnan(hi)) and np.all(lo <= hi)
-                and np.all(lo < _BOUND_MAX) and np.all(hi > -_BOUND_MAX)):
+        if not (np.isfinite(q).all() and np.isfinite(A_data).all()
+                and np.isfinite(P_data).all() and not np.isnan(lo).any()
+                and not np.isnan(hi).any() and (lo <= hi).all()
+                and (lo < _BOUND_MAX).all() and (hi > -_BOUND_MAX).all()):
             return False
         core = self._solver._solver  # the binding returns OSQP's exit codes
         if core.update_data_vec(q=q, l=np.maximum(lo, -_OSQP_INF),
@@ -1439,7 +1439,7 @@ class MPCController:
         info: dict[str, float] = {}
         if self.config.has_spin_drive:
             self._read_spin(estimate)
-        finite = bool(np.all(np.isfinite(x)) and np.all(np.isfinite(wind)))
+        finite = bool(np.isfinite(x).all() and np.isfinite(wind).all())
         sol = None
         if finite:
             self._observe_wind(wind)

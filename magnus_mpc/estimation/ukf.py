@@ -753,9 +753,9 @@ class UnscentedKalmanEstimator:
         # a sigma point where the model is singular (relative wind near zero with the
         # cylinder spinning: the speed ratio and the lift polynomial explode) moves on
         # kinematically instead of poisoning the whole prior (counted)
-        bad = ~np.all(np.isfinite(out), axis=1) | (
+        bad = ~np.isfinite(out).all(axis=1) | (
             np.hypot(out[:, 2], out[:, 3]) > _MAX_SPEED_M_S)
-        if np.any(bad):
+        if bad.any():
             self.sigma_fallbacks += int(bad.sum())
             sb = sigmas[bad]
             a = math.exp(-dt / c.wind_tau_s)
@@ -964,7 +964,7 @@ class UnscentedKalmanEstimator:
             nis_joint = ukf.update_batch(z, R, sh)
         except np.linalg.LinAlgError:
             ukf.x = ukf.x * math.nan
-        if not (np.all(np.isfinite(ukf.x)) and np.all(np.isfinite(ukf.P))):
+        if not (np.isfinite(ukf.x).all() and np.isfinite(ukf.P).all()):
             ukf.x, ukf.P = x_before, P_before  # never let a bad update through
             for m, _, nis in accepted:
                 self._record(t, float(m.t), m.sensor, nis, m.value.size, "nonfinite")
