@@ -176,3 +176,68 @@ def test_light_wind_reference_keeps_more_altitude_at_a_turbulent_site():
     z_calm = np.asarray(build_stack("mpc", "truth", calm).reference.x)[:, 1].min()
     assert z_turb >= 32.0 + 28.0 - 0.5
     assert 32.0 + 12.0 - 0.5 <= z_calm < z_turb - 10.0
+
+
+def test_no_negative_spin_near_the_ground_on_a_cycle_that_never_reverses_it(reference):
+    """``MPCConfig.spin_floor_*``: on the 10 m/s cycle (its spin stays positive) the winch
+    loop and the QP allow down to ``-spin_bound * clip((z_e - z_min - 50) / 100, 0, 1)``,
+    ``z_e = z + 3 s * min(v_z, 0)``; with ``spin_floor_ramp_m = inf`` (no floor) the same
+    demand goes through. A reversing cycle has no floor (``_reverses_spin``)."""
+    from magnus_mpc.control.mpc import _reverses_spin
+
+    c = MPCConfig()
+    mpc = MPCController(reference, config=c)
+    free = MPCController(reference, config=MPCConfig(spin_floor_ramp_m=math.inf))
+    assert not _reverses_spin(reference) and mpc._floored and not free._floored
+    w_max, z_min = min(mpc.limits.w_cyl_max, c.spin_bound), mpc.limits.z_min
+    wind = np.array([12.0, 0.0])
+    for m in (mpc, free):
+        m._wind_mean, m._wind_var = wind.copy(), np.zeros(2)
+    demand = np.array([20_000.0, -20.0])
+    for z, vz in ((52.0, 0.0), (150.0, -20.0), (200.0, -20.0), (600.0, 0.0)):
+        x = np.array([math.sqrt(400.0**2 - min(z, 399.0)**2), z, -3.0, vz])
+        f = min(max((z + 3.0 * min(vz, 0.0) - z_min - 50.0) / 100.0, 0.0), 1.0)
+        w = mpc._inner_loop(10.0, x, demand, wind, track=False)[1]
+        assert w == pytest.approx(max(-20.0, -w_max * f), abs=1e-9), (z, vz)
+        assert free._inner_loop(10.0, x, demand, wind, track=False)[1] == -20.0
+    # the QP at a reel-in state moved down to 60 m / 120 m (fresh controllers)
+    from magnus_mpc.control.mpc import _SU
+
+    plans = {}
+    for z, w_last in ((60.0, 2.0), (120.0, -6.0)):
+        for ramp in (c.spin_floor_ramp_m, math.inf):
+            m = MPCController(reference, config=MPCConfig(spin_floor_ramp_m=ramp))
+            m._wind_mean, m._wind_var = wind.copy(), np.zeros(2)
+            x, u = m.table.at(np.array([250.0]))
+            l_r = float(np.hypot(*x[0, :2]))
+            xz = np.array([math.sqrt(l_r**2 - z**2), z, x[0, 2], x[0, 3]])
+            m.restart(u_last=np.array([u[0, 0], w_last]), w_actual=w_last)
+            if m.solve(250.0, xz, wind).action == "rejected":
+                continue
+            plans[(z, ramp)] = m._plan_u[:, 1].copy()
+            if m._floored:
+                lo = m._l[m._row_ubox + 1:m._row_ubox + 2 * m.N:2] * _SU[1]
+                reach = w_last + np.cumsum(m._rate_step[1::2]) * _SU[1]  # spin rate limit
+                assert np.allclose(lo, np.minimum(m._spin_floor(xz), reach))
+                assert np.all(plans[(z, ramp)] >= lo - 0.2)  # OSQP at its 1e-3 tolerances
+    assert (60.0, c.spin_floor_ramp_m) in plans and (120.0, c.spin_floor_ramp_m) in plans
+    # unfloored the plan reverses the spin to -10 rad/s; floored it stops where the rate
+    # limit from -6 rad/s reaches
+    assert plans[(120.0, math.inf)].min() < -9.0 < -5.5 < plans[(120.0, 100.0)].min()
+
+
+def test_the_gusty_16_m_s_campaign_run_that_hit_the_ground_holds_its_altitude():
+    """The 200-run campaign's run at 16 m/s, intensity 0.20, seed 1 (MPC + UKF, 600 s):
+    without the spin floor the MPC, at the end of a reel-in 40-50 m up in 20-25 m/s gusts
+    (the UKF's wind up to 10 m/s low), commanded -8 to -10.5 rad/s of spin and the ABM
+    hit the ground at 380.3 s; with it the run flies its 600 s and stays above the 32 m
+    limit (33.2 m)."""
+    from magnus_mpc.cli.campaign import preset_path
+    from sim.campaign import CampaignSpec, execute_run
+
+    spec = CampaignSpec.from_toml(preset_path("campaign-200"))
+    rs = next(r for r in spec.runs() if r.wind_speed_m_s == 16.0
+              and r.turbulence_intensity == 0.2 and r.seed_index == 1)
+    row = execute_run(rs, build_stack)
+    assert row["status"] == "ok" and row["terminated_early"] is False, row["events"]
+    assert row["min_altitude_m"] >= 32.0

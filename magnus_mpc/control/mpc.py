@@ -196,6 +196,18 @@ class MPCConfig:
         Spin acceleration limit, rad/s^2.
     spin_bound : float
         Hard spin magnitude bound where the limits set none, rad/s.
+    spin_floor_height_m, spin_floor_ramp_m, spin_floor_lookahead_s : float
+        Near the ground the MPC plans and targets no negative spin when no reference
+        reverses the spin (its lowest spin above -0.25 times its highest: the cycles of
+        about 10 m/s and up). The lowest spin allowed is ``-spin_bound`` times
+        ``clip((z_e - z_min - spin_floor_height_m) / spin_floor_ramp_m, 0, 1)``, with
+        ``z_e = z + spin_floor_lookahead_s * min(v_z, 0)`` the estimated altitude a descent
+        reaches in that time (m, m, s; ``spin_floor_ramp_m = inf``: no floor). A negative
+        spin turns the Magnus lift down: in gusts at 14-16 m/s and intensity 0.20 the QP,
+        trading its soft rope-force and altitude rows, planned -10 to -58 rad/s to shed
+        rope force and flew the ABM into the ground (two runs of the 200-run campaign's
+        cells). High up, the reel-in's negative spin is worth its power: a floor at 0
+        everywhere lowered turbulent-10 from 0.894 to 0.840 of the reference.
     guard_gain : float
         Rope-speed guard gain, 1/s.
     guard_margin : float
@@ -372,6 +384,9 @@ class MPCConfig:
     F_rate_max: float = 100_000.0
     spin_rate_max: float = 10.0
     spin_bound: float = 60.0
+    spin_floor_height_m: float = 50.0
+    spin_floor_ramp_m: float = 100.0
+    spin_floor_lookahead_s: float = 3.0
     guard_gain: float = 5.0
     guard_margin: float = 0.02
     guard_margin_per_sigma: float = 0.0
@@ -434,6 +449,10 @@ class MPCConfig:
         check_range(o, "F_rate_max", self.F_rate_max, 0.0, 1e9, lo_open=True)
         check_range(o, "spin_rate_max", self.spin_rate_max, 0.0, 1e6, lo_open=True)
         check_range(o, "spin_bound", self.spin_bound, 0.0, 1e4, lo_open=True)
+        check_range(o, "spin_floor_height_m", self.spin_floor_height_m, -1e4, 1e4)
+        check_range(o, "spin_floor_ramp_m", self.spin_floor_ramp_m, 0.0, math.inf,
+                    lo_open=True, allow_inf=True)
+        check_range(o, "spin_floor_lookahead_s", self.spin_floor_lookahead_s, 0.0, 1e3)
         check_range(o, "guard_gain", self.guard_gain, 0.0, 1e3, lo_open=True)
         check_range(o, "speed_gain", self.speed_gain, 0.0, 1e3)
         check_range(o, "max_iter", self.max_iter, 1, 1_000_000)
@@ -564,6 +583,13 @@ def _stage_function(model: Model, dt: float, substeps: int, n: int) -> PackedFun
     return PackedFunction(fun.map(n))
 
 
+def _reverses_spin(cycle: Any) -> bool:
+    """Whether ``cycle``'s spin goes below -0.25 times its highest (a light-wind cycle that
+    dives with negative lift)."""
+    w = ReferenceTable(cycle).u[:, 1]
+    return bool(w.min() < -0.25 * w.max())
+
+
 class MPCController:
     """LTV-MPC tracking a periodic reference cycle.
 
@@ -636,6 +662,9 @@ class MPCController:
         self._pn_c = np.tile(self._p[:, None], (1, self._nc + 1))
         self._winch = RopeForceSolver(self.model)
         self._fallback = BaselineController(self.model, self.limits)
+        reverses = any(_reverses_spin(cyc) for cyc in (cycle, *(m[1] for m in family)))
+        #: Whether the spin floor near the ground applies (``MPCConfig.spin_floor_*``).
+        self._floored = not reverses and math.isfinite(c.spin_floor_ramp_m)
         self._build_qp()
         self._terminal = (self._periodic_riccati(self.table, self._mean_profile)
                           if c.terminal_weight > 0 else None)
@@ -806,7 +835,7 @@ class MPCController:
         self._l = np.zeros(self._m)
         self._u = np.zeros(self._m)
         lim = self.limits
-        w_max = min(lim.w_cyl_max, c.spin_bound)
+        w_max = self._w_max = min(lim.w_cyl_max, c.spin_bound)
         F_hi = lim.F_rw_max if math.isfinite(lim.F_rw_max) else 2.0 * lim.F_r_max
         lo_u = np.array([lim.F_rw_min, -w_max]) / _SU
         hi_u = np.array([F_hi, w_max]) / _SU
@@ -1074,6 +1103,10 @@ class MPCController:
         up = np.clip(u_prev, self._u_lo, self._u_hi) / _SU  # keeps the rate rows feasible
         lo[self._row_rate:self._row_rate + 2] = up - self._rate_step[:2]
         hi[self._row_rate:self._row_rate + 2] = up + self._rate_step[:2]
+        if self._floored:  # the spin floor near the ground, reachable at the spin rate limit
+            floor = max(self._spin_floor(x0), -self._w_max) / _SU[1]
+            reach = up[1] + np.cumsum(self._rate_step[1::2])
+            lo[self._row_ubox + 1:self._row_ubox + 2 * N:2] = np.minimum(floor, reach)
         # soft constraint constants: g(xl, ul) - Gx xl - Gu ul ; stage 0 has x0 fixed
         gsel = g[st, grow]
         const = gsel - np.einsum("ij,ij->i", Gx[st, grow], xl[st]) - np.where(
@@ -1324,7 +1357,7 @@ class MPCController:
         vrel = math.hypot(wind[0] - x[2], wind[1] - x[3])
         w_om = lim.omega_max * vrel / self.model.params.r_cyl
         w_cap = min(w_om, lim.w_cyl_max)
-        w = float(min(max(w, -w_cap), w_cap))  # np.clip's result, without its overhead
+        w = float(min(max(w, -w_cap, self._spin_floor(x)), w_cap))  # np.clip, without its cost
         drive = c.has_spin_drive and self._w_act is not None
         h = self.dt
 
@@ -1377,6 +1410,16 @@ class MPCController:
                 w_cmd, _ = delivered(w_cut)
             F_g = cap
         return max(F_g + damp, lim.F_rw_min), w_cmd, acted
+
+    def _spin_floor(self, x: np.ndarray) -> float:
+        """Lowest spin allowed at estimated state ``x`` (rad/s; see
+        ``MPCConfig.spin_floor_height_m``), ``-inf`` where no floor applies."""
+        if not self._floored:
+            return -math.inf
+        c = self.config
+        z_e = float(x[1]) + c.spin_floor_lookahead_s * min(float(x[3]), 0.0)
+        f = (z_e - self.limits.z_min - c.spin_floor_height_m) / c.spin_floor_ramp_m
+        return -self._w_max * min(max(f, 0.0), 1.0)
 
     def _damper_reference(self, estimate: Estimate, v_d: float | None) -> float | None:
         """The ABM's rope speed the drum damper compares the drum with, m/s; ``None``:
