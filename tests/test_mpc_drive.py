@@ -182,13 +182,15 @@ def test_no_negative_spin_near_the_ground_on_a_cycle_that_never_reverses_it(refe
     """``MPCConfig.spin_floor_*``: on the 10 m/s cycle (its spin stays positive) the winch
     loop and the QP allow down to ``-spin_bound * clip((z_e - z_min - 50) / 100, 0, 1)``,
     ``z_e = z + 3 s * min(v_z, 0)``; with ``spin_floor_ramp_m = inf`` (no floor) the same
-    demand goes through. A reversing cycle has no floor (``_reverses_spin``)."""
-    from magnus_mpc.control.mpc import _reverses_spin
+    demand goes through. A reversing cycle (the free 6 m/s optimum) has no floor."""
+    from magnus_mpc.control.tracking import reverses_spin
+    from magnus_mpc.site import WindProfile
 
     c = MPCConfig()
     mpc = MPCController(reference, config=c)
     free = MPCController(reference, config=MPCConfig(spin_floor_ramp_m=math.inf))
-    assert not _reverses_spin(reference) and mpc._floored and not free._floored
+    assert not reverses_spin(mpc.table.u[:, 1]) and mpc._floored and not free._floored
+    assert not MPCController(tracking_reference(wind=WindProfile(6.0)))._floored
     w_max, z_min = min(mpc.limits.w_cyl_max, c.spin_bound), mpc.limits.z_min
     wind = np.array([12.0, 0.0])
     for m in (mpc, free):

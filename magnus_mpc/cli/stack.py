@@ -22,6 +22,7 @@ import numpy as np
 from magnus_mpc.control.baseline import BaselineController
 from magnus_mpc.control.mpc import MPCConfig, MPCController
 from magnus_mpc.control.supervisor import EnvelopeConfig, EnvelopeSupervisor
+from magnus_mpc.control.tracking import reverses_spin
 from magnus_mpc.model import Model
 from magnus_mpc.params import Limits, SystemParams
 from magnus_mpc.site import WindProfile
@@ -164,8 +165,7 @@ def _drive_feasible_reference(params: SystemParams, limits: Limits, profile: Win
     from magnus_mpc.control.reference_cache import ReferenceBackoff, tracking_reference
 
     cycle = tracking_reference(params, limits, profile, progress=progress)
-    w = np.asarray(cycle.u, float)[:, 1]
-    if not config.has_spin_drive or w.min() >= -0.25 * w.max():
+    if not config.has_spin_drive or not reverses_spin(np.asarray(cycle.u)[:, 1]):
         return cycle
     bo = replace(ReferenceBackoff(), z=light_wind_altitude_margin(sigma_u),
                  F_rate_max=config.F_rate_max,

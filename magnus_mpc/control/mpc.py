@@ -81,7 +81,7 @@ import scipy.sparse as sp
 
 from magnus_mpc.control.base import Command, running_mean
 from magnus_mpc.control.baseline import BaselineController
-from magnus_mpc.control.tracking import ReferenceTable
+from magnus_mpc.control.tracking import ReferenceTable, reverses_spin
 from magnus_mpc.control.winch import RopeForceSolver
 from magnus_mpc.estimation.base import Estimate
 from magnus_mpc.integrators import rk4_function
@@ -203,11 +203,12 @@ class MPCConfig:
         ``clip((z_e - z_min - spin_floor_height_m) / spin_floor_ramp_m, 0, 1)``, with
         ``z_e = z + spin_floor_lookahead_s * min(v_z, 0)`` the estimated altitude a descent
         reaches in that time (m, m, s; ``spin_floor_ramp_m = inf``: no floor). A negative
-        spin turns the Magnus lift down: in gusts at 14-16 m/s and intensity 0.20 the QP,
-        trading its soft rope-force and altitude rows, planned -10 to -58 rad/s to shed
-        rope force and flew the ABM into the ground (two runs of the 200-run campaign's
-        cells). High up, the reel-in's negative spin is worth its power: a floor at 0
-        everywhere lowered turbulent-10 from 0.894 to 0.840 of the reference.
+        spin turns the Magnus lift down: in the 200-run campaign's 16 m/s, intensity 0.20,
+        seed 1 run the QP, trading its soft rope-force and altitude rows, commanded -8 to
+        -10.5 rad/s 40-50 m up to shed rope force and flew the ABM into the ground (and
+        down to -61 rad/s at 14 m/s, seed 7, on a reference re-optimized with more
+        altitude margin, not adopted). High up, the reel-in's negative spin is worth its
+        power: a floor at 0 everywhere lowered turbulent-10 from 0.894 to 0.840.
     guard_gain : float
         Rope-speed guard gain, 1/s.
     guard_margin : float
@@ -320,7 +321,7 @@ class MPCConfig:
         the damper's ``v_ref`` is the drum's speed low-passed over ``damping_lowpass_s``
         (s, > 0; first order) instead of the dead-reckoned rope speed. In the fault
         matrix's 10 s GNSS dropout the estimate's rope speed drifted 1 m/s off, the damper
-        held a 4.5 kN brake on top of the force cap and the ABM-side force reached 53.3 kN;
+        braked up to 7.1 kN on top of the force cap and the ABM-side force reached 53.3 kN;
         with the low-passed drum speed the row equals its no-fault twin. With a fresh fix
         (every nominal run) nothing changes.
     winch_shortfall_N, winch_shortfall_s : float
@@ -583,13 +584,6 @@ def _stage_function(model: Model, dt: float, substeps: int, n: int) -> PackedFun
     return PackedFunction(fun.map(n))
 
 
-def _reverses_spin(cycle: Any) -> bool:
-    """Whether ``cycle``'s spin goes below -0.25 times its highest (a light-wind cycle that
-    dives with negative lift)."""
-    w = ReferenceTable(cycle).u[:, 1]
-    return bool(w.min() < -0.25 * w.max())
-
-
 class MPCController:
     """LTV-MPC tracking a periodic reference cycle.
 
@@ -662,13 +656,13 @@ class MPCController:
         self._pn_c = np.tile(self._p[:, None], (1, self._nc + 1))
         self._winch = RopeForceSolver(self.model)
         self._fallback = BaselineController(self.model, self.limits)
-        reverses = any(_reverses_spin(cyc) for cyc in (cycle, *(m[1] for m in family)))
-        #: Whether the spin floor near the ground applies (``MPCConfig.spin_floor_*``).
-        self._floored = not reverses and math.isfinite(c.spin_floor_ramp_m)
         self._build_qp()
         self._terminal = (self._periodic_riccati(self.table, self._mean_profile)
                           if c.terminal_weight > 0 else None)
         self._family = self._build_family(cycle, family)
+        #: Whether the spin floor near the ground applies (``MPCConfig.spin_floor_*``).
+        self._floored = (math.isfinite(c.spin_floor_ramp_m)
+                         and not any(reverses_spin(m[2].u[:, 1]) for m in self._family))
         self._i_main = next(i for i, m in enumerate(self._family) if m[0] == 1.0)
         self.counts = {"solves": 0, "accepted": 0, "degraded": 0, "rejected": 0,
                        "shifted": 0, "baseline": 0, "reference_switches": 0}
@@ -1104,7 +1098,7 @@ class MPCController:
         lo[self._row_rate:self._row_rate + 2] = up - self._rate_step[:2]
         hi[self._row_rate:self._row_rate + 2] = up + self._rate_step[:2]
         if self._floored:  # the spin floor near the ground, reachable at the spin rate limit
-            floor = max(self._spin_floor(x0), -self._w_max) / _SU[1]
+            floor = self._spin_floor(x0) / _SU[1]
             reach = up[1] + np.cumsum(self._rate_step[1::2])
             lo[self._row_ubox + 1:self._row_ubox + 2 * N:2] = np.minimum(floor, reach)
         # soft constraint constants: g(xl, ul) - Gx xl - Gu ul ; stage 0 has x0 fixed
@@ -1428,7 +1422,7 @@ class MPCController:
         While the estimate's velocity fix (``Estimate.extra["velocity_fix_age_s"]``) is
         older than ``damping_fix_age_s``, the drum's own speed low-passed over
         ``damping_lowpass_s``: a dead-reckoned velocity drifts (a GNSS dropout of 10 s
-        put it 1 m/s off, and the damper turned that into a steady 4.5 kN brake past the
+        put it 1 m/s off, and the damper turned that into up to 7.1 kN of brake past the
         force cap), while the mode the damper is for (period 0.5-0.9 s) passes the
         low-pass's complement nearly whole.
         """

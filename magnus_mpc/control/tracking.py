@@ -22,10 +22,17 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["SYNC_SCALE", "ReferenceTable"]
+__all__ = ["SYNC_SCALE", "ReferenceTable", "reverses_spin"]
 
 #: State scale of the synchronization metric: m, m, m/s, m/s.
 SYNC_SCALE = np.array([10.0, 10.0, 5.0, 5.0])
+
+
+def reverses_spin(w_cyl: np.ndarray) -> bool:
+    """Whether a cycle's spin samples ``w_cyl`` (rad/s) go below -0.25 times their highest:
+    a light-wind cycle that dives with negative lift (below about 10 m/s)."""
+    w = np.asarray(w_cyl, dtype=float)
+    return bool(w.min() < -0.25 * w.max())
 
 
 class ReferenceTable:
