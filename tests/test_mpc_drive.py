@@ -229,17 +229,20 @@ def test_no_negative_spin_near_the_ground_on_a_cycle_that_never_reverses_it(refe
 
 
 def test_the_gusty_16_m_s_campaign_run_that_hit_the_ground_holds_its_altitude():
-    """The 200-run campaign's run at 16 m/s, intensity 0.20, seed 1 (MPC + UKF, 600 s):
-    without the spin floor the MPC, at the end of a reel-in 40-50 m up in 20-25 m/s gusts
-    (the UKF's wind up to 10 m/s low), commanded -8 to -10.5 rad/s of spin and the ABM
-    hit the ground at 380.3 s; with it the run flies its 600 s and stays above the 32 m
-    limit (33.2 m)."""
+    """The 200-run campaign's run at 16 m/s, intensity 0.20, seed 3 (MPC + UKF, 600 s):
+    without the spin floor (``spin_floor_ramp_m = inf``) the ABM hits the ground at
+    372.9 s, at the end of a reel-in from 148 m in gusts of 19-25 m/s, its spin between
+    -0.1 and -6.0 rad/s over the last 9 s; with the floor the run flies its 600 s and stays
+    above the 32 m limit (33.9 m). (Seed 1 hit the ground at 380.3 s without the floor
+    while the UKF read the anemometer at turbulent-10's noise, the MPC commanding -8 to
+    -10.5 rad/s 40-50 m up; with the noise scaled to the site's turbulence it no longer
+    does, floor or not.)"""
     from magnus_mpc.cli.campaign import preset_path
     from sim.campaign import CampaignSpec, execute_run
 
     spec = CampaignSpec.from_toml(preset_path("campaign-200"))
     rs = next(r for r in spec.runs() if r.wind_speed_m_s == 16.0
-              and r.turbulence_intensity == 0.2 and r.seed_index == 1)
+              and r.turbulence_intensity == 0.2 and r.seed_index == 3)
     row = execute_run(rs, build_stack)
     assert row["status"] == "ok" and row["terminated_early"] is False, row["events"]
     assert row["min_altitude_m"] >= 32.0

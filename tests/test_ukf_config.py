@@ -103,18 +103,23 @@ def test_a_diverged_filter_is_caught_and_counted():
 
 def test_the_stack_widens_the_wind_prior_to_a_more_turbulent_site():
     """``build_stack`` gives the UKF the site's sigma_u (turbulence intensity x hub-height
-    mean speed) as its wind spread when that exceeds the default 1 m/s; turbulent-10
-    (sigma_u = 1 m/s) and a site without turbulence keep the default, and explicit
-    settings are used as given."""
+    mean speed) as its wind spread when that exceeds the default 1 m/s, and scales the
+    ground anemometer's noise (as a reading of the ABM's wind) by the same factor;
+    turbulent-10 (sigma_u = 1 m/s) and a site without turbulence keep the defaults, and
+    explicit settings are used as given."""
     from magnus_mpc.cli.stack import build_stack
     from sim.scenarios import get_scenario
 
-    def prior(name, cfg=None):
-        st = build_stack("baseline", "ukf", get_scenario(name), ukf_config=cfg)
-        return st.estimator.config.wind_std_m_s
+    def cfg_of(name, cfg=None):
+        return build_stack("baseline", "ukf", get_scenario(name), ukf_config=cfg).estimator.config
 
-    default = UKFConfig().wind_std_m_s
-    assert prior("turbulent-18") == pytest.approx(0.127 * 18.0, rel=1e-12)
-    assert prior("turbulent-10") == default == 1.0
-    assert prior("calm") == default
-    assert prior("turbulent-18", UKFConfig(wind_std_m_s=0.7)) == 0.7
+    default = UKFConfig()
+    sigma_18 = 0.127 * 18.0
+    assert cfg_of("turbulent-18").wind_std_m_s == pytest.approx(sigma_18, rel=1e-12)
+    assert cfg_of("turbulent-18").anemometer_std_m_s == pytest.approx(1.2 * sigma_18, rel=1e-12)
+    assert default.wind_std_m_s == 1.0 and default.anemometer_std_m_s == 1.2
+    for name in ("turbulent-10", "calm"):
+        c = cfg_of(name)
+        assert (c.wind_std_m_s, c.anemometer_std_m_s) == (1.0, 1.2)
+    given = cfg_of("turbulent-18", UKFConfig(wind_std_m_s=0.7))
+    assert (given.wind_std_m_s, given.anemometer_std_m_s) == (0.7, 1.2)

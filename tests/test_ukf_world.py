@@ -96,3 +96,43 @@ def test_gnss_dropout_in_the_sensor_fault_scenario():
     assert np.max(err[after]) < 0.3           # vs metres during the outage
     assert np.max(sig[after]) < 3.0 * np.median(sig[before])
     assert not r.terminated_early
+
+
+def test_at_a_very_turbulent_site_the_stack_s_ukf_follows_the_abm_s_wind():
+    """The 200-run campaign's 16 m/s, intensity 0.20, seed 0 run (MPC + UKF), its first
+    200 s. ``build_stack`` scales the ground anemometer's noise, as a reading of the ABM's
+    wind, with the site's sigma_u (3.2 m/s here): the UKF's wind error stays well under
+    that of the best constant guess (the realized wind's own mean), and well under the
+    error with the anemometer at its turbulent-10 noise (1.2 m/s): trusting the ground
+    reading that much, the filter's wind was worse than that guess and its gate reset it 89
+    times (measured: wind RMSE 1.19 m/s and 3 resets with the scaling, 3.59 m/s and 89
+    without; the constant guess 3.24 m/s)."""
+    import dataclasses
+    import functools
+
+    from magnus_mpc.cli.campaign import preset_path
+    from magnus_mpc.cli.stack import build_stack
+    from sim.campaign import CampaignSpec, execute_run
+
+    spec = CampaignSpec.from_toml(preset_path("campaign-200"))
+    rs = next(r for r in spec.runs() if r.wind_speed_m_s == 16.0
+              and r.turbulence_intensity == 0.2 and r.seed_index == 0)
+    rs = dataclasses.replace(rs, duration_s=200.0)
+
+    def wind_error(factory):
+        row, r = execute_run(rs, factory, return_run=True)
+        assert row["status"] == "ok", row["error"]
+        k = np.minimum(np.searchsorted(r.t, r.control["t"]), len(r.t) - 1)
+        w = np.asarray(r.wind)[k]
+        e = np.asarray(r.control["wind_est"]) - w
+        rms = float(np.sqrt(np.mean(np.sum(e**2, axis=1))))
+        const = float(np.sqrt(np.mean(np.sum((w - w.mean(axis=0)) ** 2, axis=1))))
+        return rms, const, row["estimator_resets"]
+
+    rms, const, resets = wind_error(build_stack)
+    rms_1, _, resets_1 = wind_error(functools.partial(
+        build_stack, ukf_config=UKFConfig(wind_std_m_s=0.2 * 16.0)))
+    assert const > 2.5  # m/s: the realized gusts are as strong as the site's figure says
+    assert rms < 0.5 * const
+    assert rms < 0.5 * rms_1
+    assert resets < 0.2 * resets_1

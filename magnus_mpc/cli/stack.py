@@ -94,21 +94,31 @@ def _with_actuators(config: MPCConfig | None, scenario: Any) -> MPCConfig:
 
 
 def _with_site_turbulence(config: Any, scenario: Any) -> Any:
-    """The UKF settings with the wind prior widened to the site's turbulence.
+    """The UKF settings with the wind prior and the anemometer noise sized by the site's
+    turbulence.
 
     The filter's Gauss-Markov wind has a stationary spread ``wind_std_m_s`` (default
     1 m/s: turbulent-10's ``sigma_u``). A site more turbulent than that (the scenario's
     turbulence intensity times its hub-height mean speed: a site-assessment figure, not
-    the realized wind) gets ``wind_std_m_s = sigma_u``; a calmer one keeps the default
-    (a prior narrower than the gusts and events a site without a turbulence figure may
-    still see would make the filter slow to follow them). Settings given explicitly
-    (``config`` not ``None``) are used as they are.
+    the realized wind) gets ``wind_std_m_s = sigma_u``, and the ground anemometer's noise
+    as a reading of the ABM's wind (``anemometer_std_m_s``, 1.2 m/s at 1 m/s) scaled by
+    the same factor: the gusts that reach the ABM and not the 10 m mast grow with
+    ``sigma_u``. A calmer site keeps the defaults (a prior narrower than the gusts and
+    events a site without a turbulence figure may still see would make the filter slow to
+    follow them). Settings given explicitly (``config`` not ``None``) are used as they are.
 
-    Measured (MPC + UKF, full plant, 600 s, seeds 0-3, 10 m/s at intensity 0.20, i.e.
-    sigma_u = 2 m/s): rejected samples 1007 / 1506 / 709 / 1139 -> 841 / 1218 / 526 / 686,
-    energy over the run 34.6 / 33.3 / 41.1 / 32.4 -> 35.3 / 33.9 / 41.0 / 38.5 MJ (+5 %);
-    turbulent-18 (2.29 m/s), seeds 0-1: 44.7 / 42.5 -> 44.6 / 44.2 MJ, rejections 1640 /
-    1473 -> 1063 / 1031.
+    Measured, the prior (MPC + UKF, full plant, 600 s, seeds 0-3, 10 m/s at intensity
+    0.20, i.e. sigma_u = 2 m/s): rejected samples 1007 / 1506 / 709 / 1139 -> 841 / 1218 /
+    526 / 686, energy over the run 34.6 / 33.3 / 41.1 / 32.4 -> 35.3 / 33.9 / 41.0 /
+    38.5 MJ (+5 %); turbulent-18 (2.29 m/s), seeds 0-1: 44.7 / 42.5 -> 44.6 / 44.2 MJ,
+    rejections 1640 / 1473 -> 1063 / 1031.
+    The anemometer's scaling, over the 130 runs of the 200-run campaign it changes (sites
+    with sigma_u over 1 m/s): energy +6.3 % (95 runs gain, the largest loss 5.6 kW of a
+    run's mean power), estimator resets 10038 -> 2286, the wind's RMS error at intensity
+    0.20 2.12 -> 1.21 m/s on average (at 16 m/s, 3.0-3.7 -> 1.2-1.4 m/s: at the
+    turbulent-10 noise the filter followed the mast's wind, not the ABM's); mean power at
+    intensity 0.20 66.9 / 66.0 / 65.8 / 74.4 / 59.3 -> 71.0 / 71.2 / 79.0 / 88.0 /
+    78.0 kW at 8-16 m/s; no run below the 32 m altitude (one at 30.6 m before).
     """
     from magnus_mpc.estimation.ukf import UKFConfig
 
@@ -117,7 +127,8 @@ def _with_site_turbulence(config: Any, scenario: Any) -> Any:
     cfg = UKFConfig()
     sigma_u = _site_sigma_u(scenario)
     if sigma_u > cfg.wind_std_m_s:
-        cfg = replace(cfg, wind_std_m_s=sigma_u)
+        cfg = replace(cfg, wind_std_m_s=sigma_u,
+                      anemometer_std_m_s=cfg.anemometer_std_m_s * sigma_u / cfg.wind_std_m_s)
     return cfg
 
 
