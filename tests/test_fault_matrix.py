@@ -33,8 +33,11 @@ SPEC = CampaignSpec.from_toml(preset_path("fault-matrix"))
 # measured on main (worst excess over the limit; "nominal" = the no-fault run), with the
 # MPC's drum damping, drum-speed guard, winch watch, the tachometer's spin, OSQP at 1e-3
 # and the refined spin cut (drum speed 0.46 m/s over, rope force 0.84 kN over, within its
-# 1 kN tolerance, in one gust from 9 to 11 m/s in 2.5 s with the force at its cap and a spin
-# drive that sheds only 5 rad/s^2)
+# 1 kN tolerance, in one gust from 9 to 11 m/s in 2.5 s with the force at its cap; the
+# rope's elastic mode swings the drum about a mean near 4.2 m/s). Not the spin drive alone:
+# with its limit at 10 / 20 rad/s^2 instead of 5 the drum still passes by 0.33 / 0.42 m/s;
+# the drum damper trades the two limits (drum_damping 0 / 4500 / 9000 / 15000 N s/m:
+# 1.03 / 0.46 / 0.33 / 0.31 m/s at 0.54 / 0.84 / 1.50 / 3.21 kN; docs/campaign.md)
 _NOMINAL_MPC = ("nominal MPC+UKF run already exceeds drum speed by 0.46 m/s (rope force "
                 "0.84 kN over, within its tolerance)")
 _NOMINAL_BASE = "nominal baseline run already exceeds rope force by 3.3 kN, drum speed by 1.2 m/s"
