@@ -204,10 +204,12 @@ class MPCConfig:
         ``z_e = z + spin_floor_lookahead_s * min(v_z, 0)`` the estimated altitude a descent
         reaches in that time (m, m, s; ``spin_floor_ramp_m = inf``: no floor). A negative
         spin turns the Magnus lift down: in the 200-run campaign's 16 m/s, intensity 0.20,
-        seed 1 run the QP, trading its soft rope-force and altitude rows, commanded -8 to
-        -10.5 rad/s 40-50 m up to shed rope force and flew the ABM into the ground (and
-        down to -61 rad/s at 14 m/s, seed 7, on a reference re-optimized with more
-        altitude margin, not adopted). High up, the reel-in's negative spin is worth its
+        seed 1 run (the UKF's anemometer noise then at turbulent-10's) the QP, trading its
+        soft rope-force and altitude rows, commanded -8 to -10.5 rad/s 40-50 m up to shed
+        rope force and flew the ABM into the ground; with the noise scaled to the site,
+        seed 3 falls from 148 m with -0.1 to -6 rad/s (and the spin went down to -61 rad/s
+        at 14 m/s, seed 7, on a reference re-optimized with more altitude margin, not
+        adopted). High up, the reel-in's negative spin is worth its
         power: a floor at 0 everywhere lowered turbulent-10 from 0.894 to 0.840.
     guard_gain : float
         Rope-speed guard gain, 1/s.
