@@ -48,6 +48,23 @@ def test_usage_errors_exit_2_with_one_line(args, needle, capsys):
     assert len(err) == 1 and needle in err[0]
 
 
+@pytest.mark.parametrize(
+    ("args", "needle"),
+    [
+        (["--controller", "mpc", "--reference-speed-margin", "-1"],
+         "--reference-speed-margin = -1.0 is outside the allowed range [0, 2] m/s"),
+        (["--controller", "mpc", "--reference-speed-margin", "nan"],
+         "--reference-speed-margin = nan is outside the allowed range [0, 2] m/s"),
+        (["--controller", "baseline", "--reference-speed-margin", "0.4"],
+         "--reference-speed-margin needs --controller mpc and no --cycle"),
+    ],
+)
+def test_bad_reference_speed_margin_exits_2_with_one_line(args, needle, capsys):
+    assert main(["simulate", "--duration", "5", *args]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and needle in err[0]
+
+
 def test_simulate_table_and_plot(tmp_path):
     png = tmp_path / "run.png"
     p = _cli("simulate", "--duration", "60", "--plot", str(png))

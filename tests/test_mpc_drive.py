@@ -9,6 +9,7 @@ import pytest
 from magnus_mpc.cli.stack import build_stack
 from magnus_mpc.control.mpc import MPCConfig, MPCController
 from magnus_mpc.control.reference_cache import tracking_reference
+from magnus_mpc.params import Limits
 from sim.closed_loop import run
 from sim.scenarios import get_scenario
 from sim.truth import TruthConfig
@@ -246,3 +247,25 @@ def test_the_gusty_16_m_s_campaign_run_that_hit_the_ground_holds_its_altitude():
     row = execute_run(rs, build_stack)
     assert row["status"] == "ok" and row["terminated_early"] is False, row["events"]
     assert row["min_altitude_m"] >= 32.0
+
+
+def test_the_reference_speed_margin_backs_the_tracking_reference_off_the_rope_speed_limits():
+    """``build_stack(..., reference_speed_margin=0.4)`` optimizes the turbulent-10 tracking
+    reference 0.4 m/s inside both rope-speed limits (the default 0.1 m/s), and the tighter
+    cycle harvests less (measured: 84.3 against 89.6 kW); a bad margin names the field."""
+    def speed_range_and_power(margin):
+        c = build_stack("mpc", "truth", get_scenario("turbulent-10"),
+                        reference_speed_margin=margin).reference
+        x = np.asarray(c.x)
+        v_r = (x[:, 0] * x[:, 2] + x[:, 1] * x[:, 3]) / np.hypot(x[:, 0], x[:, 1])
+        return v_r.min(), v_r.max(), c.average_power_W
+
+    lim = Limits()
+    lo, hi, p = speed_range_and_power(0.4)
+    lo0, hi0, p0 = speed_range_and_power(None)
+    assert lim.v_r_min + 0.4 - 1e-3 <= lo and hi <= lim.v_r_max - 0.4 + 1e-3
+    assert hi0 > lim.v_r_max - 0.1 - 1e-3 and lo0 < lim.v_r_min + 0.1 + 1e-3  # the default
+    assert hi > lim.v_r_max - 0.4 - 0.05  # the cycle still reels out at its (new) limit
+    assert p < p0
+    with pytest.raises(ValueError, match="v_r"):
+        build_stack("mpc", "truth", get_scenario("turbulent-10"), reference_speed_margin=3.0)

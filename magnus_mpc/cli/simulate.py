@@ -37,6 +37,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--reference-family", action="store_true",
                    help="also give the MPC tracking references for 0.8-1.2 x the mean wind, "
                    "switched at cycle wraps on the estimated mean wind (not with --cycle)")
+    p.add_argument("--reference-speed-margin", type=float, default=None, metavar="M",
+                   help="optimize the tracking reference M m/s inside the rope-speed limits "
+                   "(default 0.1; 0.4 held every turbulent-10 limit at ~3 %% less power; "
+                   "not with --cycle)")
     p.add_argument("--no-envelope", action="store_true",
                    help="fly the bare controller, without the operating-envelope supervisor "
                    "(safe reel-in beyond the cut-out wind)")
@@ -278,8 +282,16 @@ def _main(args: argparse.Namespace) -> int:
                              "world)")
     if args.reference_family and (args.controller != "mpc" or cycle is not None):
         raise ValueError("--reference-family needs --controller mpc and no --cycle")
+    if args.reference_speed_margin is not None:
+        m = args.reference_speed_margin
+        if not (0.0 <= m <= 2.0):  # NaN fails too
+            raise ValueError(f"--reference-speed-margin = {m} is outside the allowed range "
+                             "[0, 2] m/s")
+        if args.controller != "mpc" or cycle is not None:
+            raise ValueError("--reference-speed-margin needs --controller mpc and no --cycle")
     stack = build_stack(args.controller, estimator, sc, cycle=cycle, mpc_config=mpc_cfg,
                         reference_family=args.reference_family, envelope=env_cfg,
+                        reference_speed_margin=args.reference_speed_margin,
                         ukf_config=ukf_cfg, progress=None if args.json else _progress)
     if sc is not None:
         logger = rerun_logger_from_arg(args.rerun)

@@ -150,7 +150,7 @@ def light_wind_altitude_margin(sigma_u: float) -> float:
 
 def _drive_feasible_reference(params: SystemParams, limits: Limits, profile: WindProfile,
                               config: MPCConfig, progress: Callable[[str], None] | None,
-                              sigma_u: float = 0.0) -> Any:
+                              sigma_u: float = 0.0, v_r_margin: float | None = None) -> Any:
     """The tracking reference for ``profile``, re-optimized within the cylinder drive's
     reach when the free optimum reverses the spin.
 
@@ -171,14 +171,15 @@ def _drive_feasible_reference(params: SystemParams, limits: Limits, profile: Win
     (77.9 against 77.8 kW) but 0.4 / 1.0 kW at 4 / 6 m/s, hence the scaling. Cycles that
     keep their spin positive (10 m/s and up) are left as they are: the same back-off (with
     the spin rate at 4 rad/s^2) lowered calm tracking at 10 m/s from 99.6 % to 90.9 % of
-    the reference.
+    the reference. ``v_r_margin`` (m/s) replaces the default rope-speed margin of both.
     """
     from magnus_mpc.control.reference_cache import ReferenceBackoff, tracking_reference
 
-    cycle = tracking_reference(params, limits, profile, progress=progress)
+    base = ReferenceBackoff() if v_r_margin is None else ReferenceBackoff(v_r=v_r_margin)
+    cycle = tracking_reference(params, limits, profile, backoff=base, progress=progress)
     if not config.has_spin_drive or not reverses_spin(np.asarray(cycle.u)[:, 1]):
         return cycle
-    bo = replace(ReferenceBackoff(), z=light_wind_altitude_margin(sigma_u),
+    bo = replace(base, z=light_wind_altitude_margin(sigma_u),
                  F_rate_max=config.F_rate_max,
                  spin_rate_max=REFERENCE_SPIN_RATE_FRACTION * config.spin_drive_accel_max)
     return tracking_reference(params, limits, profile, backoff=bo, progress=progress)
@@ -197,6 +198,7 @@ def build_stack(
     progress: Callable[[str], None] | None = None,
     reference_family: bool = False,
     envelope: EnvelopeConfig | None = DEFAULT_ENVELOPE,
+    reference_speed_margin: float | None = None,
 ) -> Stack:
     """Build ``controller`` (see ``CONTROLLERS``) with ``estimator`` (see ``ESTIMATORS``).
 
@@ -210,6 +212,13 @@ def build_stack(
     reference_family
         Give the MPC the family of references over mean wind (``REFERENCE_FAMILY_SCALES``)
         besides the main one; only without ``cycle``.
+    reference_speed_margin
+        How far inside the rope-speed limits the tracking reference is optimized, m/s
+        (``None``: ``ReferenceBackoff.v_r``, 0.1 m/s); only without ``cycle``. Measured on
+        turbulent-10 (UKF, full plant, 600 s, seeds 0-4): 0.4 held every limit (drum
+        within [-6.15, 4.39] m/s, rope force <= 50.2 kN) at 92.4 % of its own reference's
+        power and 86.9 % of the default reference's; the default 0.1 harvests 2.3 kW more
+        and breaks the drum-speed and rope-force limits on two of the five seeds.
     mpc_config, ukf_config
         Settings (defaults when ``None``). The MPC's cylinder-drive model is taken from
         the scenario's plant unless ``mpc_config`` sets one (see ``_with_actuators``).
@@ -226,17 +235,24 @@ def build_stack(
     profile = _profile_of(scenario)
     x0 = np.asarray(scenario.x0 if scenario is not None else (40.0, 40.0, 0.0, 0.0), float)
     reference = None
+    if reference_speed_margin is not None:
+        if controller != "mpc" or cycle is not None:
+            raise ValueError("reference_speed_margin needs the mpc controller and no cycle")
+        from magnus_mpc.control.reference_cache import ReferenceBackoff
+
+        ReferenceBackoff(v_r=reference_speed_margin)  # range check: names the field
     if controller == "mpc":
         family: list[tuple[float, Any]] = []
         cfg = _with_actuators(mpc_config, scenario)
         if cycle is None:
             sigma_u = _site_sigma_u(scenario)
             cycle = _drive_feasible_reference(model.params, limits, profile, cfg, progress,
-                                              sigma_u)
+                                              sigma_u, reference_speed_margin)
             if reference_family:
                 family = [(k, _drive_feasible_reference(
                     model.params, limits, replace(profile, speed_m_s=k * profile.speed_m_s),
-                    cfg, progress, sigma_u)) for k in REFERENCE_FAMILY_SCALES]
+                    cfg, progress, sigma_u, reference_speed_margin))
+                    for k in REFERENCE_FAMILY_SCALES]
         reference = cycle
         ctrl: Any = MPCController(cycle, model, limits, cfg, wind_profile=profile,
                                   family=family)
