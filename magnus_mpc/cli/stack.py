@@ -150,7 +150,7 @@ def light_wind_altitude_margin(sigma_u: float) -> float:
 
 def _drive_feasible_reference(params: SystemParams, limits: Limits, profile: WindProfile,
                               config: MPCConfig, progress: Callable[[str], None] | None,
-                              sigma_u: float = 0.0, v_r_margin: float | None = None) -> Any:
+                              sigma_u: float = 0.0, backoff: Any = None) -> Any:
     """The tracking reference for ``profile``, re-optimized within the cylinder drive's
     reach when the free optimum reverses the spin.
 
@@ -171,11 +171,12 @@ def _drive_feasible_reference(params: SystemParams, limits: Limits, profile: Win
     (77.9 against 77.8 kW) but 0.4 / 1.0 kW at 4 / 6 m/s, hence the scaling. Cycles that
     keep their spin positive (10 m/s and up) are left as they are: the same back-off (with
     the spin rate at 4 rad/s^2) lowered calm tracking at 10 m/s from 99.6 % to 90.9 % of
-    the reference. ``v_r_margin`` (m/s) replaces the default rope-speed margin of both.
+    the reference. ``backoff`` (a ``ReferenceBackoff``; ``None``: the default) is the
+    base of both.
     """
     from magnus_mpc.control.reference_cache import ReferenceBackoff, tracking_reference
 
-    base = ReferenceBackoff() if v_r_margin is None else ReferenceBackoff(v_r=v_r_margin)
+    base = ReferenceBackoff() if backoff is None else backoff
     cycle = tracking_reference(params, limits, profile, backoff=base, progress=progress)
     if not config.has_spin_drive or not reverses_spin(np.asarray(cycle.u)[:, 1]):
         return cycle
@@ -235,23 +236,24 @@ def build_stack(
     profile = _profile_of(scenario)
     x0 = np.asarray(scenario.x0 if scenario is not None else (40.0, 40.0, 0.0, 0.0), float)
     reference = None
+    backoff = None
     if reference_speed_margin is not None:
         if controller != "mpc" or cycle is not None:
             raise ValueError("reference_speed_margin needs the mpc controller and no cycle")
         from magnus_mpc.control.reference_cache import ReferenceBackoff
 
-        ReferenceBackoff(v_r=reference_speed_margin)  # range check: names the field
+        backoff = ReferenceBackoff(v_r=reference_speed_margin)  # checks the range
     if controller == "mpc":
         family: list[tuple[float, Any]] = []
         cfg = _with_actuators(mpc_config, scenario)
         if cycle is None:
             sigma_u = _site_sigma_u(scenario)
             cycle = _drive_feasible_reference(model.params, limits, profile, cfg, progress,
-                                              sigma_u, reference_speed_margin)
+                                              sigma_u, backoff)
             if reference_family:
                 family = [(k, _drive_feasible_reference(
                     model.params, limits, replace(profile, speed_m_s=k * profile.speed_m_s),
-                    cfg, progress, sigma_u, reference_speed_margin))
+                    cfg, progress, sigma_u, backoff))
                     for k in REFERENCE_FAMILY_SCALES]
         reference = cycle
         ctrl: Any = MPCController(cycle, model, limits, cfg, wind_profile=profile,

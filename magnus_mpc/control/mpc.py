@@ -207,9 +207,9 @@ class MPCConfig:
         seed 1 run (the UKF's anemometer noise then at turbulent-10's) the QP, trading its
         soft rope-force and altitude rows, commanded -8 to -10.5 rad/s 40-50 m up to shed
         rope force and flew the ABM into the ground; with the noise scaled to the site,
-        seed 3 falls from 148 m with -0.1 to -6 rad/s (and the spin went down to -61 rad/s
-        at 14 m/s, seed 7, on a reference re-optimized with more altitude margin, not
-        adopted). High up, the reel-in's negative spin is worth its
+        seed 3 without the floor falls from 148 m with -0.1 to -6 rad/s (and the spin went
+        down to -61 rad/s at 14 m/s, seed 7, on a reference re-optimized with more
+        altitude margin, not adopted). High up, the reel-in's negative spin is worth its
         power: a floor at 0 everywhere lowered turbulent-10 from 0.894 to 0.840.
     guard_gain : float
         Rope-speed guard gain, 1/s.
@@ -841,6 +841,8 @@ class MPCController:
         self._u[rb] = np.tile(hi_u, N)
         rate = np.array([c.F_rate_max, c.plan_spin_rate_max]) / _SU
         self._rate_step = np.outer(dts, rate).ravel()
+        #: Spin change the rate limit allows by the end of each stage, scaled.
+        self._spin_reach = np.cumsum(self._rate_step[1::2])
         rr = slice(self._row_rate + 2, self._row_rate + 2 * N)
         self._l[rr] = -self._rate_step[2:]
         self._u[rr] = self._rate_step[2:]
@@ -1101,8 +1103,8 @@ class MPCController:
         hi[self._row_rate:self._row_rate + 2] = up + self._rate_step[:2]
         if self._floored:  # the spin floor near the ground, reachable at the spin rate limit
             floor = self._spin_floor(x0) / _SU[1]
-            reach = up[1] + np.cumsum(self._rate_step[1::2])
-            lo[self._row_ubox + 1:self._row_ubox + 2 * N:2] = np.minimum(floor, reach)
+            lo[self._row_ubox + 1:self._row_ubox + 2 * N:2] = np.minimum(
+                floor, up[1] + self._spin_reach)
         # soft constraint constants: g(xl, ul) - Gx xl - Gu ul ; stage 0 has x0 fixed
         gsel = g[st, grow]
         const = gsel - np.einsum("ij,ij->i", Gx[st, grow], xl[st]) - np.where(
