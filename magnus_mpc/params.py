@@ -1,23 +1,28 @@
 """Physical parameters and operating limits of the machine (SI units throughout).
 
 Both are frozen dataclasses validated at construction: a bad value raises
-``ValueError`` naming the field, the value and the allowed range. Both
+``ValueError`` naming the field, the value and the allowed range or type. Both
 round-trip exactly through TOML (``to_toml`` / ``from_toml``; floats are
 written with ``repr`` precision, so values survive bit for bit).
 """
 
 from __future__ import annotations
 
+import functools
 import math
 import tomllib
+import types
+import typing
+from collections.abc import Mapping
 from dataclasses import asdict, dataclass, fields
 from pathlib import Path
-from typing import Any, Self, TypeVar
+from typing import Any, Literal, Self, TypeVar
 
 import numpy as np
 import tomli_w
 
-__all__ = ["Limits", "SystemParams", "check_range", "from_mapping", "load_toml_section"]
+__all__ = ["Limits", "SystemParams", "check_range", "check_types", "from_mapping",
+           "load_toml_section"]
 
 T = TypeVar("T")
 
@@ -39,7 +44,7 @@ def check_range(
     """
     lb = "(" if lo_open else "["
     rb = ")" if hi_open else "]"
-    rng = f"{lb}{lo:g}, {hi:g}{rb}"
+    rng = f"{lb}{_fmt_bound(lo)}, {_fmt_bound(hi)}{rb}"
     if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
         raise ValueError(f"{owner}.{name} must be a number in {rng}, got {value!r}")
     v = float(value)
@@ -48,7 +53,83 @@ def check_range(
     below = v <= lo if lo_open else v < lo
     above = v >= hi if hi_open else v > hi
     if below or above:
-        raise ValueError(f"{owner}.{name} = {v!r} is outside the allowed range {rng}")
+        shown = int(value) if isinstance(value, (int, np.integer)) else v
+        raise ValueError(f"{owner}.{name} = {shown!r} is outside the allowed range {rng}")
+
+
+def _fmt_bound(x: float) -> str:
+    """A range bound as text: an integer in full, a float in ``%g``."""
+    if isinstance(x, (int, np.integer)) and not isinstance(x, bool):
+        return str(int(x))
+    return f"{x:g}"
+
+
+@functools.cache
+def _field_hints(cls: type) -> tuple[tuple[str, Any], ...]:
+    """``(name, resolved annotation)`` of each field of the dataclass ``cls``."""
+    hints = typing.get_type_hints(cls)
+    return tuple((f.name, hints[f.name]) for f in fields(cls))
+
+
+def _type_problem(hint: Any, value: Any) -> str | None:
+    """Why ``value`` does not fit the annotation ``hint`` (``None``: it fits, or ``hint`` is
+    not a scalar type checked here: containers and nested dataclasses are left alone)."""
+    origin = typing.get_origin(hint)
+    if origin in (typing.Union, types.UnionType):
+        args = [a for a in typing.get_args(hint) if a is not type(None)]
+        if value is None and len(args) < len(typing.get_args(hint)):
+            return None
+        problems = [_type_problem(a, value) for a in args]
+        if None in problems:
+            return None
+        return problems[0] + (" (or left out)" if len(args) < len(typing.get_args(hint))
+                              else "")
+    if origin is Literal:
+        opts = typing.get_args(hint)
+        if any(value == o and type(value) is type(o) for o in opts):
+            return None
+        return f"is not one of {', '.join(str(o) for o in opts)}"
+    if hint is bool:
+        return None if isinstance(value, (bool, np.bool_)) else "must be true or false"
+    if hint is int:
+        ok = isinstance(value, (int, np.integer)) and not isinstance(value, bool)
+        return None if ok else "must be an integer"
+    if hint is float:
+        ok = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(
+            value, bool)
+        return None if ok else "must be a number"
+    if hint is str:
+        return None if isinstance(value, str) else "must be a string"
+    return None
+
+
+def check_types(obj: Any, values: Mapping[str, Any] | None = None,
+                owner: str | None = None) -> None:
+    """Raise ``ValueError`` unless a dataclass's fields hold values of their annotated types.
+
+    ``int`` takes an integer (not a bool, not a float), ``float`` any real number (not a
+    bool; finiteness and range stay with ``check_range``), ``bool`` true or false, ``str``
+    a string, ``Literal`` one of its values, ``X | None`` also ``None``; other annotations
+    (containers, nested dataclasses) are not checked here.
+
+    Parameters
+    ----------
+    obj : dataclass instance or dataclass
+        With an instance, its own field values are checked; with a class, ``values``.
+    values : mapping, optional
+        Values about to build the class ``obj`` (keys that are no field are ignored).
+    owner : str, optional
+        Name in the message (default the class name): ``Owner.field = value must be ...``.
+    """
+    cls = obj if isinstance(obj, type) else type(obj)
+    if values is None:
+        values = {name: getattr(obj, name) for name, _ in _field_hints(cls)}
+    o = cls.__name__ if owner is None else owner
+    for name, hint in _field_hints(cls):
+        if name in values:
+            problem = _type_problem(hint, values[name])
+            if problem is not None:
+                raise ValueError(f"{o}.{name} = {values[name]!r} {problem}")
 
 
 def from_mapping(cls: type[T], data: dict[str, Any]) -> T:
@@ -92,23 +173,25 @@ class _TomlMixin:
 
 def load_toml_section(source: str | Path, section: str | None = None) -> dict[str, Any]:
     """Parse TOML from a path or text and return the table ``section`` (or the whole document)."""
+    where = "TOML"
     if isinstance(source, Path) or (isinstance(source, str) and "\n" not in source
                                     and "=" not in source):
         path = Path(source)
+        where = f"TOML file {str(path)!r}"
         try:
             text = path.read_text()
         except OSError as exc:
-            raise ValueError(f"cannot read TOML file {str(path)!r}: {exc.strerror}") from None
+            raise ValueError(f"cannot read {where}: {exc.strerror}") from None
     else:
         text = str(source)
     try:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise ValueError(f"invalid TOML: {exc}") from None
+        raise ValueError(f"invalid {where}: {exc}") from None
     if section is None:
         return doc
     if section not in doc or not isinstance(doc[section], dict):
-        raise ValueError(f"TOML has no table [{section}]")
+        raise ValueError(f"{where} has no table [{section}]")
     return doc[section]
 
 
@@ -141,6 +224,7 @@ class SystemParams(_TomlMixin):
 
     def __post_init__(self) -> None:
         o = "SystemParams"
+        check_types(self)
         check_range(o, "m_abm", self.m_abm, 0.0, 1e6, lo_open=True)
         check_range(o, "g", self.g, 0.0, 100.0, lo_open=True)
         check_range(o, "l_cyl", self.l_cyl, 0.0, 1e3, lo_open=True)
@@ -205,6 +289,7 @@ class Limits(_TomlMixin):
 
     def __post_init__(self) -> None:
         o = "Limits"
+        check_types(self)
         check_range(o, "z_min", self.z_min, 0.0, 1e4)
         check_range(o, "v_r_min", self.v_r_min, -100.0, 0.0, hi_open=True)
         check_range(o, "v_r_max", self.v_r_max, 0.0, 100.0, lo_open=True)

@@ -25,7 +25,7 @@ import math
 from dataclasses import dataclass
 
 from magnus_mpc.measurements import CHANNELS
-from magnus_mpc.params import check_range
+from magnus_mpc.params import check_range, check_types
 
 __all__ = ["ACTUATOR_FAULTS", "FAULT_KINDS", "SENSOR_FAULT_KINDS", "Fault", "FaultSchedule"]
 
@@ -66,6 +66,7 @@ class Fault:
     magnitude: float = 0.0
 
     def __post_init__(self) -> None:
+        check_types(self)
         kinds = FAULT_KINDS.get(self.component)
         if kinds is None:
             raise ValueError(f"Fault.component = {self.component!r} does not exist; components: "

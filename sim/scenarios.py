@@ -50,7 +50,7 @@ from typing import Any
 
 import numpy as np
 
-from magnus_mpc.params import check_range, load_toml_section
+from magnus_mpc.params import check_range, check_types, load_toml_section
 from magnus_mpc.site import WindProfile
 from sim.faults import Fault, FaultSchedule
 from sim.sensors import SensorConfig, SensorSuite
@@ -98,6 +98,7 @@ class Scenario:
 
     def __post_init__(self) -> None:
         o = f"Scenario {self.name!r}"
+        check_types(self)
         if not isinstance(self.name, str) or not self.name:
             raise ValueError("Scenario.name must be a non-empty string")
         check_range(o, "duration_s", self.duration_s, 0.0, 1e6, lo_open=True)
@@ -248,6 +249,7 @@ def _wind_from(data: dict[str, Any]) -> WindConfig:
     if "profile" in data:
         tab = _table("wind.profile", data["profile"])
         _check_keys("wind.profile", tab, {f.name for f in fields(WindProfile)})
+        check_types(WindProfile, tab)  # WindProfile checks no types itself
         kw["profile"] = WindProfile(**tab)
     if "turbulence" in data:
         tab = _table("wind.turbulence", data["turbulence"])

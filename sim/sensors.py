@@ -44,7 +44,7 @@ from magnus_mpc.measurements import (
     WINCH_SPEED,
     Measurement,
 )
-from magnus_mpc.params import check_range
+from magnus_mpc.params import check_range, check_types
 from sim.faults import FaultSchedule
 from sim.truth import TRUTH_OUTPUTS
 
@@ -83,6 +83,7 @@ class SensorSpec:
 
     def __post_init__(self) -> None:
         o = "SensorSpec"
+        check_types(self)
         check_range(o, "rate_hz", self.rate_hz, 0.0, 10_000.0, lo_open=True)
         object.__setattr__(self, "noise_std", tuple(float(v) for v in self.noise_std))
         object.__setattr__(self, "bias", tuple(float(v) for v in self.bias))
@@ -125,6 +126,7 @@ class SensorConfig:
     anemometer_z_m: float = 10.0
 
     def __post_init__(self) -> None:
+        check_types(self)
         bad = sorted(set(self.specs) - set(CHANNELS))
         if bad:
             raise ValueError(f"SensorConfig: unknown sensor(s) {', '.join(bad)}; sensors: "
@@ -167,6 +169,7 @@ class SensorConfig:
             for k in ("noise_std", "bias"):
                 if k in kw and not isinstance(kw[k], (list, tuple)):
                     kw[k] = (kw[k],) * CHANNELS[name].dim
+            check_types(SensorSpec, kw, owner=f"sensors.{name}")
             specs[name] = replace(DEFAULT_SPECS[name], **kw)
         return cls(specs, **{k: data[k] for k in top if k in data})
 

@@ -53,7 +53,7 @@ import casadi as ca
 import numpy as np
 
 from magnus_mpc.model import Model, model_terms
-from magnus_mpc.params import Limits, check_range
+from magnus_mpc.params import Limits, check_range, check_types
 from sim.plant import Event, PlantConfig
 
 __all__ = [
@@ -121,6 +121,7 @@ class WinchDriveParams:
 
     def __post_init__(self) -> None:
         o = "WinchDriveParams"
+        check_types(self)
         check_range(o, "F_max_N", self.F_max_N, 0.0, 1e7, lo_open=True)
         check_range(o, "bandwidth_rad_s", self.bandwidth_rad_s, 0.0, 1e3, lo_open=True)
         check_range(o, "rate_N_s", self.rate_N_s, 0.0, 1e9, lo_open=True)
@@ -152,6 +153,7 @@ class SpinDriveParams:
 
     def __post_init__(self) -> None:
         o = "SpinDriveParams"
+        check_types(self)
         check_range(o, "tau_s", self.tau_s, 0.0, 100.0, lo_open=True)
         check_range(o, "accel_max_rad_s2", self.accel_max_rad_s2, 0.0, 1e4, lo_open=True)
         check_range(o, "w_max_rad_s", self.w_max_rad_s, 0.0, 1e4, lo_open=True)
@@ -182,6 +184,7 @@ class RopeParams:
 
     def __post_init__(self) -> None:
         o = "RopeParams"
+        check_types(self)
         check_range(o, "EA_N", self.EA_N, 0.0, 1e10, lo_open=True)
         check_range(o, "damping_ratio", self.damping_ratio, 0.0, 10.0, lo_open=True)
         check_range(o, "diameter_m", self.diameter_m, 0.0, 1.0)
@@ -217,6 +220,7 @@ class TruthConfig:
                 "spin_drive")
 
     def __post_init__(self) -> None:
+        check_types(self)
         for name in self.SWITCHES:
             if not isinstance(getattr(self, name), bool):
                 raise ValueError(f"TruthConfig.{name} must be true or false, "
@@ -251,6 +255,7 @@ class TruthConfig:
                 if bad:
                     raise ValueError(f"plant.{k}: unknown key(s) {', '.join(bad)}; allowed "
                                      f"keys: {', '.join(sorted(allowed))}")
+                check_types(sub, data[k])  # PlantConfig checks no types itself
                 kw[k] = sub(**data[k])
         return cls(**kw)
 

@@ -55,7 +55,7 @@ from typing import Literal
 import numpy as np
 from scipy import fft as sp_fft
 
-from magnus_mpc.params import check_range
+from magnus_mpc.params import check_range, check_types
 from magnus_mpc.site import WindProfile
 
 __all__ = [
@@ -155,6 +155,7 @@ class TurbulenceConfig:
 
     def __post_init__(self) -> None:
         o = "TurbulenceConfig"
+        check_types(self)
         check_range(o, "intensity", self.intensity, 0.0, 1.0)
         if self.model not in TURBULENCE_MODELS:
             raise ValueError(f"{o}.model = {self.model!r} is not one of "
@@ -242,6 +243,7 @@ class WindEvent:
 
     def __post_init__(self) -> None:
         o = "WindEvent"
+        check_types(self)
         if self.kind not in EVENT_KINDS:
             raise ValueError(f"{o}.kind = {self.kind!r} is not one of {', '.join(EVENT_KINDS)}")
         check_range(o, "t_start_s", self.t_start_s, 0.0, 1e7)

@@ -91,6 +91,7 @@ from magnus_mpc.params import (
     Limits,
     SystemParams,
     check_range,
+    check_types,
     from_mapping,
     load_toml_section,
 )
@@ -422,6 +423,7 @@ class MPCConfig:
 
     def __post_init__(self) -> None:
         o = "MPCConfig"
+        check_types(self)
         check_range(o, "horizon_s", self.horizon_s, 0.0, 600.0, lo_open=True)
         check_range(o, "dt_fine", self.dt_fine, 0.0, 5.0, lo_open=True)
         check_range(o, "n_fine", self.n_fine, 1, 1000)

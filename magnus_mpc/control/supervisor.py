@@ -46,7 +46,7 @@ from magnus_mpc.control.base import Command, Controller, running_mean
 from magnus_mpc.control.winch import RopeForceSolver
 from magnus_mpc.estimation.base import Estimate
 from magnus_mpc.model import Model
-from magnus_mpc.params import Limits, check_range, from_mapping
+from magnus_mpc.params import Limits, check_range, check_types, from_mapping
 
 __all__ = ["SAFE_MODES", "EnvelopeConfig", "EnvelopeSupervisor"]
 
@@ -133,6 +133,7 @@ class EnvelopeConfig:
 
     def __post_init__(self) -> None:
         o = "EnvelopeConfig"
+        check_types(self)
         check_range(o, "cut_out_m_s", self.cut_out_m_s, 0.0, 100.0, lo_open=True)
         check_range(o, "resume_m_s", self.resume_m_s, 0.0, self.cut_out_m_s, lo_open=True,
                     hi_open=True)

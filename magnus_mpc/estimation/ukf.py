@@ -67,7 +67,7 @@ import math
 import time
 from collections import deque
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass
 from typing import Any, Literal
 
 import casadi as ca
@@ -89,7 +89,7 @@ from magnus_mpc.measurements import (
 )
 from magnus_mpc.model import Model
 from magnus_mpc.packed import PackedFunction
-from magnus_mpc.params import _TomlMixin, check_range
+from magnus_mpc.params import _TomlMixin, check_range, check_types
 from magnus_mpc.site import WindProfile
 
 __all__ = [
@@ -252,11 +252,7 @@ class UKFConfig(_TomlMixin):
 
     def __post_init__(self) -> None:
         o = "UKFConfig"
-        for f in fields(self):
-            v = getattr(self, f.name)
-            if f.name.startswith("use_"):
-                if not isinstance(v, bool):
-                    raise ValueError(f"{o}.{f.name} must be true or false, got {v!r}")
+        check_types(self)
         for name in ("accel_psd_m2_s3", "wind_std_m_s", "gnss_pos_std_x_m", "gnss_pos_std_z_m",
                      "gnss_vel_std_x_m_s", "gnss_vel_std_z_m_s", "winch_length_std_m",
                      "winch_speed_std_m_s", "anemometer_std_m_s", "load_cell_std_N",
