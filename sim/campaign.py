@@ -44,7 +44,6 @@ import io
 import json
 import math
 import os
-import tempfile
 import time
 import traceback
 import uuid
@@ -55,6 +54,7 @@ from typing import Any
 
 import numpy as np
 
+from magnus_mpc.files import mkstemp_shared
 from magnus_mpc.params import Limits, check_range, load_toml_section
 from sim.faults import Fault
 from sim.scenarios import Scenario, load_scenario
@@ -94,6 +94,12 @@ HARD_LIMIT_TOLERANCES: dict[str, float] = {
     "rope_speed_min": 0.1,          # m/s at the drum
     "rope_speed_max": 0.1,          # m/s at the drum
 }
+
+
+def _axis(value: Any) -> str:
+    """A grid coordinate for a progress line: ``-`` where the grid has no such axis."""
+    return "-" if isinstance(value, float) and math.isnan(value) else f"{value:g}" \
+        if isinstance(value, float) else str(value)
 
 
 def fault_case(name: str, duration_s: float) -> tuple[tuple[Fault, ...], tuple[WindEvent, ...],
@@ -485,7 +491,7 @@ def _write_table(path: Path, rows: Sequence[dict[str, Any]]) -> None:
     w.writeheader()
     for r in rows:
         w.writerow({k: _cell(r.get(k, "")) for k in cols})
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    fd, tmp = mkstemp_shared(path.parent, f".{path.name}.", ".tmp")
     try:
         with os.fdopen(fd, "w") as fh:
             fh.write(buf.getvalue())
@@ -563,7 +569,7 @@ def _prepare(spec: CampaignSpec, out: Path) -> CampaignSpec:
                              "or the same grid")
         return spec
     spec = spec.with_entropy()
-    fd, tmp = tempfile.mkstemp(dir=out, prefix=f".{SPEC_FILE}.", suffix=".tmp")
+    fd, tmp = mkstemp_shared(out, f".{SPEC_FILE}.", ".tmp")
     with os.fdopen(fd, "w") as fh:
         fh.write(json.dumps(spec.to_dict(), indent=2) + "\n")
     os.replace(tmp, sp)
@@ -635,8 +641,8 @@ def run_campaign(
             p = row["average_power_W"]
             ptxt = f"{p / 1e3:.2f} kW" if isinstance(p, float) and math.isfinite(p) else "n/a"
             progress(f"[{len(rows)}/{len(all_runs)}] {row['run_id']} {row['controller']}+"
-                     f"{row['estimator']} {row['scenario']} v={row['wind_speed_m_s']} "
-                     f"ti={row['turbulence_intensity']} seed#{row['seed_index']} "
+                     f"{row['estimator']} {row['scenario']} v={_axis(row['wind_speed_m_s'])} "
+                     f"ti={_axis(row['turbulence_intensity'])} seed#{row['seed_index']} "
                      f"{row['fault']}: {row['status']}, {ptxt}"
                      + (f" ({row['error']})" if row["error"] else ""))
 
@@ -683,7 +689,7 @@ def _execute(todo: list[RunSpec], scheduler: Any, workers: int,
 
 
 def _save_trace(path: Path, tr: dict[str, list[float]]) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.stem}.", suffix=".npz")
+    fd, tmp = mkstemp_shared(path.parent, f".{path.stem}.", ".npz")
     os.close(fd)
     try:
         np.savez(tmp, **{k: np.asarray(v) for k, v in tr.items()})
@@ -872,7 +878,7 @@ def plot_power_vs_wind(rows: Sequence[dict[str, Any]], path: str | Path,
     ax.legend(fontsize=8)
     fig.tight_layout()
     p = Path(path)
-    fd, tmp = tempfile.mkstemp(dir=p.parent, prefix=f".{p.name}.", suffix=p.suffix)
+    fd, tmp = mkstemp_shared(p.parent, f".{p.name}.", p.suffix)
     os.close(fd)
     fig.savefig(tmp, dpi=120)
     plt.close(fig)

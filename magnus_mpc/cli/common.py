@@ -1,4 +1,4 @@
-"""Helpers shared by the CLI commands: argument types, atomic writes."""
+"""Helpers shared by the CLI commands: argument types, range checks, atomic writes."""
 
 from __future__ import annotations
 
@@ -6,11 +6,14 @@ import argparse
 import json
 import math
 import os
-import tempfile
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-__all__ = ["non_negative_float", "positive_float", "positive_int", "write_json_atomic",
+from magnus_mpc.files import mkstemp_shared
+
+__all__ = ["check_flag", "int_at_least", "non_negative_float", "non_negative_int",
+           "port_number", "positive_float", "positive_int", "write_json_atomic",
            "write_text_atomic"]
 
 
@@ -36,22 +39,68 @@ def non_negative_float(text: str) -> float:
     return v
 
 
-def positive_int(text: str) -> int:
-    """argparse type: a whole number >= 1."""
+def _whole(text: str, lo: int, hi: int | None = None) -> int:
+    """``int(text)`` in ``[lo, hi]``; ``ArgumentTypeError`` naming the value and the range."""
+    want = f"a whole number >= {lo}" if hi is None else f"a whole number in [{lo}, {hi}]"
     try:
         v = int(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"expected a whole number >= 1, got {text!r}")
+        raise argparse.ArgumentTypeError(f"expected {want}, got {text!r}") from None
+    if v < lo or (hi is not None and v > hi):
+        raise argparse.ArgumentTypeError(f"expected {want}, got {text!r}")
+    return v
+
+
+def positive_int(text: str) -> int:
+    """argparse type: a whole number >= 1."""
+    return _whole(text, 1)
+
+
+def non_negative_int(text: str) -> int:
+    """argparse type: a whole number >= 0 (seeds)."""
+    return _whole(text, 0)
+
+
+def port_number(text: str) -> int:
+    """argparse type: a TCP port, a whole number in [1, 65535]."""
+    return _whole(text, 1, 65535)
+
+
+def int_at_least(lo: int) -> Callable[[str], int]:
+    """argparse type factory: a whole number >= ``lo``."""
+
+    def parse(text: str) -> int:
+        return _whole(text, lo)
+
+    parse.__name__ = f"int_at_least_{lo}"
+    return parse
+
+
+def check_flag(flag: str, value: float, lo: float = -math.inf, hi: float = math.inf, *,
+               lo_open: bool = False, hi_open: bool = False, unit: str = "",
+               note: str = "") -> float:
+    """Return ``value`` if it is a finite number in the range, else raise ``ValueError``.
+
+    The message reads ``--flag = value is outside the allowed range [lo, hi] unit note``.
+    """
+    rng = f"{'(' if lo_open else '['}{lo:g}, {hi:g}{')' if hi_open else ']'}"
+    v = float(value)
+    inside = math.isfinite(v) and (v > lo if lo_open else v >= lo) and \
+        (v < hi if hi_open else v <= hi)
+    if not inside:
+        raise ValueError(f"{flag} = {v!r} is outside the allowed range {rng}"
+                         f"{' ' + unit if unit else ''}{' ' + note if note else ''}")
     return v
 
 
 def write_text_atomic(path: str | Path, text: str) -> Path:
-    """Write ``text`` to ``path`` through a temporary file and a rename."""
+    """Write ``text`` to ``path`` through a temporary file and a rename.
+
+    The file gets the mode a plain ``open`` would give it (``0o666`` less the umask).
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    fd, tmp = mkstemp_shared(path.parent, f".{path.name}.", ".tmp")
     try:
         with os.fdopen(fd, "w") as fh:
             fh.write(text)

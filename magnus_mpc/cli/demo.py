@@ -6,7 +6,7 @@ import argparse
 import io
 from pathlib import Path
 
-from magnus_mpc.cli.common import positive_float, write_json_atomic
+from magnus_mpc.cli.common import non_negative_int, positive_float, write_json_atomic
 
 __all__ = ["add_parser"]
 
@@ -29,7 +29,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="output folder (default out/demo)")
     p.add_argument("--duration", type=positive_float, default=300.0, metavar="S",
                    help="simulated time in s (default 300: three pumping cycles)")
-    p.add_argument("--seed", type=int, default=0, metavar="N", help="wind and sensor seed")
+    p.add_argument("--seed", type=non_negative_int, default=0, metavar="N",
+                   help="wind and sensor seed, >= 0 (default 0)")
     p.set_defaults(func=_main)
 
 
@@ -44,7 +45,12 @@ def _main(args: argparse.Namespace) -> int:
     from sim.scenarios import load_scenario
 
     out = Path(args.out)
-    sc = load_scenario("turbulent-10").with_(duration_s=args.duration)
+    if out.exists() and not out.is_dir():  # checked before any work or output
+        raise ValueError(f"--out {args.out!r} exists and is not a folder")
+    try:
+        sc = load_scenario("turbulent-10").with_(duration_s=args.duration)
+    except ValueError as exc:
+        raise ValueError(f"--duration: {exc}") from None
     print(f"demo: MPC + UKF on scenario {sc.name} ({sc.description}), {args.duration:g} s, "
           f"seed {args.seed}", flush=True)
     stack = build_stack("mpc", "ukf", sc,

@@ -19,71 +19,103 @@ from typing import Any
 import numpy as np
 
 from magnus_mpc.cli import EXIT_FAILED, EXIT_OK, CliError
+from magnus_mpc.cli.common import check_flag, int_at_least, non_negative_int, positive_int
 from magnus_mpc.cycle import Cycle, CycleOptimizationError, formulation, optimize
 from magnus_mpc.cycle.formulations import CASES
 from magnus_mpc.cycle.reference import json_safe
 from magnus_mpc.cycle.solve import SPIN_SWEEP_RPM, spin_limit_sweep
 from magnus_mpc.model import Model
-from magnus_mpc.params import check_range
 from magnus_mpc.site import WindProfile
 
 __all__ = ["add_parser", "replay_cycle", "run"]
 
 #: Largest relative disagreement between replayed and optimized Pavg accepted.
 REPLAY_TOL = 0.01
+#: Allowed spin limits, rpm (those of ``formulation``).
+_RPM_RANGE = (0.0, 1e5)
+_RPM_RANGE_TEXT = f"({_RPM_RANGE[0]:g}, {_RPM_RANGE[1]:g}]"
+
+
+def _cases_text() -> str:
+    """``1-4 for formulation 1, 1-2 for 2, ...`` from ``CASES``."""
+    parts = [f"{c[0]}-{c[-1]}" if len(c) > 1 else f"{c[0]}" for c in CASES.values()]
+    return ", ".join(f"{txt} for {'formulation ' if i == 0 else ''}{n}"
+                     for i, (n, txt) in enumerate(zip(CASES, parts, strict=True)))
 
 
 def add_parser(sub: Any) -> None:
     """Register the ``optimize`` sub-command."""
-    p = sub.add_parser("optimize", help="optimize a periodic cycle (spec section 6)",
-                       description=__doc__)
+    p = sub.add_parser(
+        "optimize", help="optimize a periodic pumping cycle and verify it by simulation",
+        description="Optimize the machine's periodic pumping cycle for one of the study's "
+        "formulations, replay its controls open loop through the simulator to check the "
+        "power and the closure of the orbit, and optionally save the cycle (--out, for "
+        "'magnus-mpc simulate --cycle') and plot it (--plot). Units: m, s, m/s, N, W.",
+        epilog="Formulations: 1 energy over 300 s, free path (cases 1-4: rate-penalty "
+        "weight 0.001, 0.01, 0.1, 0.5); 2 one (case 1) or two (case 2) ascend-descend "
+        "cycles over 300 s; 3 one ascend-descend cycle, average power; 4 periodic cycle, "
+        "average power (case 1: rope <= 800 m, 2: <= 1600 m, 3: <= 800 m with periodic "
+        "controls). Exit codes: 0 converged and verified, 1 not converged or the replay "
+        "disagrees by more than 1 %, 2 bad input.")
     p.add_argument("--formulation", type=int, default=4, choices=sorted(CASES),
                    help="formulation of the study (default 4)")
-    p.add_argument("--case", type=int, default=3, help="case of the formulation (default 3)")
-    p.add_argument("--spin-limit-rpm", type=float, default=None,
-                   help="limit |w_cyl| to R rpm")
-    p.add_argument("--wind-slope-deg", type=float, default=0.0,
-                   help="wind inclination, deg (+ = upward)")
-    p.add_argument("--wind-speed", type=float, default=10.0,
-                   help="wind speed (at z_ref for shear), m/s")
-    p.add_argument("--shear-alpha", type=float, default=None,
-                   help="power-law shear exponent (wind speed given at --z-ref)")
-    p.add_argument("--z-ref", type=float, default=10.0, help="shear reference height, m")
-    p.add_argument("--n-starts", type=int, default=None,
-                   help="number of starts (default 5 for formulation 1, whose many-loop "
-                   "optimum needs them, else 3)")
-    p.add_argument("--seed", type=int, default=0, help="seed of the random starts")
-    p.add_argument("--intervals", type=int, default=None,
-                   help="collocation intervals per phase")
-    p.add_argument("--penalty-scale", type=float, default=1.0,
-                   help="multiplier on the rate-penalty weight lambda")
+    p.add_argument("--case", type=int, default=None,
+                   help=f"case of the formulation: {_cases_text()} (default 3, or 1 for "
+                   "formulations without a case 3)")
+    p.add_argument("--spin-limit-rpm", type=float, default=None, metavar="RPM",
+                   help=f"limit |w_cyl| to RPM, in {_RPM_RANGE_TEXT} rpm (default: no limit)")
+    p.add_argument("--wind-slope-deg", type=float, default=0.0, metavar="DEG",
+                   help="wind inclination in deg, in [-45, 45] (+ = upward; default 0)")
+    p.add_argument("--wind-speed", type=float, default=10.0, metavar="V",
+                   help="wind speed in m/s (at --z-ref with shear), in (0, 60] (default 10)")
+    p.add_argument("--shear-alpha", type=float, default=None, metavar="ALPHA",
+                   help="power-law shear exponent in [0, 1], wind speed given at --z-ref "
+                   "(default: uniform wind)")
+    p.add_argument("--z-ref", type=float, default=10.0, metavar="Z",
+                   help="shear reference height in m, in (0, 10000] (default 10)")
+    p.add_argument("--n-starts", type=positive_int, default=None, metavar="N",
+                   help="number of starts, >= 1 (default 5 for formulation 1, whose "
+                   "many-loop optimum needs them, else 3)")
+    p.add_argument("--seed", type=non_negative_int, default=0, metavar="N",
+                   help="seed of the random starts, >= 0 (default 0)")
+    p.add_argument("--intervals", type=int_at_least(2), default=None, metavar="N",
+                   help="collocation intervals per phase, >= 2 (default: 300 for formulation "
+                   "1, 50 for 2-1, 30 for 2-2 and 3, 60 for 4)")
+    p.add_argument("--penalty-scale", type=float, default=1.0, metavar="K",
+                   help="multiplier on the rate-penalty weight lambda, in [0, 1e6] (default 1)")
     p.add_argument("--penalty-units", choices=("SI", "kN"), default="SI",
-                   help="force-rate unit of the penalty integrand (N/s or kN/s)")
-    p.add_argument("--homotopy", default="1",
+                   help="force-rate unit of the penalty integrand (N/s or kN/s; default SI)")
+    p.add_argument("--homotopy", default="1", metavar="F,...",
                    help="comma-separated rate-penalty factors of each start's stages, ending "
-                   "with 1 (e.g. 10,1: a smoothed problem first)")
-    p.add_argument("--warm-start", default=None, help="start from a saved cycle (.npz)")
+                   "with 1 (e.g. 10,1: a smoothed problem first; default 1)")
+    p.add_argument("--warm-start", default=None, metavar="FILE.npz",
+                   help="start from a saved cycle (written by --out)")
     p.add_argument("--best-effort", action="store_true",
                    help="return the best iterate even if no start converged")
     p.add_argument("--sweep", choices=("spin-limit",), default=None,
                    help="run the study's spin-limit sweep on formulation 4-3")
-    p.add_argument("--sweep-rpm", default=None,
-                   help="comma-separated spin limits of the sweep, rpm (default: the study's "
-                   "25,50,...,200)")
+    p.add_argument("--sweep-rpm", default=None, metavar="RPM,...",
+                   help="with --sweep: comma-separated spin limits in rpm, ascending, each in "
+                   f"{_RPM_RANGE_TEXT} (default: the study's 25,50,...,200)")
     p.add_argument("--spin-limit-basis", choices=("radius", "diameter"), default="radius",
-                   help="read the spin limit against Omega built on the radius (the model) "
-                   "or on the diameter (twice the w_cyl for the same rpm)")
-    p.add_argument("--out", default=None, help="write the cycle to this .npz (+ .json)")
-    p.add_argument("--plot", default=None, help="write the study-style figure here")
+                   help="read the spin limit against Omega built on the radius (the model; "
+                   "default) or on the diameter (twice the w_cyl for the same rpm)")
+    p.add_argument("--out", default=None, metavar="FILE.npz",
+                   help="write the cycle to this .npz and its metadata to the .json beside it")
+    p.add_argument("--plot", default=None, metavar="PATH",
+                   help="write the study-style figure here (PNG/PDF/SVG)")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
     p.add_argument("--quiet", action="store_true", help="no progress on stderr")
     p.set_defaults(func=run)
 
 
 def _wind(args: argparse.Namespace) -> WindProfile:
-    check_range("--wind-speed", "value", args.wind_speed, 0.0, 60.0, lo_open=True)
+    check_flag("--wind-speed", args.wind_speed, 0.0, 60.0, lo_open=True, unit="m/s")
+    check_flag("--wind-slope-deg", args.wind_slope_deg, -45.0, 45.0, unit="deg")
     if args.shear_alpha is None:
         return WindProfile(speed_m_s=args.wind_speed, slope_deg=args.wind_slope_deg)
+    check_flag("--shear-alpha", args.shear_alpha, 0.0, 1.0)
+    check_flag("--z-ref", args.z_ref, 0.0, 1e4, lo_open=True, unit="m")
     return WindProfile(speed_m_s=args.wind_speed, slope_deg=args.wind_slope_deg,
                        kind="power", alpha=args.shear_alpha, z_ref_m=args.z_ref)
 
@@ -152,27 +184,61 @@ def _progress(args: argparse.Namespace) -> Any:
     return lambda msg: print(msg, file=sys.stderr, flush=True)
 
 
-def run(args: argparse.Namespace) -> int:
-    """Run the command; returns the exit code."""
+def _check_args(args: argparse.Namespace) -> None:
+    """Validate the flags (and fill ``--case``, ``--n-starts``) before any work."""
+    if args.case is None:
+        args.case = 3 if 3 in CASES[args.formulation] else 1
+    cases = CASES[args.formulation]
+    if args.case not in cases:
+        allowed = f"must be {cases[0]}" if len(cases) == 1 else \
+            f"is not one of {', '.join(map(str, cases))}"
+        raise ValueError(f"--case = {args.case} {allowed} for --formulation {args.formulation}")
     if args.n_starts is None:
         args.n_starts = 5 if args.formulation == 1 and args.sweep is None else 3
-    if args.n_starts < 1:
-        raise ValueError(f"--n-starts = {args.n_starts} must be >= 1")
-    if args.spin_limit_rpm is not None and not args.spin_limit_rpm > 0:
-        raise ValueError(f"--spin-limit-rpm = {args.spin_limit_rpm} must be > 0 rpm")
+    if args.spin_limit_rpm is not None:
+        check_flag("--spin-limit-rpm", args.spin_limit_rpm, *_RPM_RANGE, lo_open=True,
+                   unit="rpm")
+    check_flag("--penalty-scale", args.penalty_scale, 0.0, 1e6)
+    if args.sweep is None:
+        if args.sweep_rpm is not None:
+            raise ValueError("--sweep-rpm needs --sweep spin-limit")
+    else:
+        for flag, val in (("--out", args.out), ("--warm-start", args.warm_start)):
+            if val is not None:
+                raise ValueError(f"{flag} is not used by --sweep (the sweep saves no cycle)")
+
+
+def _parse_homotopy(text: str) -> tuple[float, ...]:
+    try:
+        vals = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise ValueError(f"--homotopy = {text!r} must be comma-separated numbers") from None
+    if vals[-1] != 1.0 or any(not 0.0 <= v < math.inf for v in vals):
+        raise ValueError(f"--homotopy = {text!r} must be finite factors >= 0 ending with 1")
+    return vals
+
+
+def _load_warm_start(path: str | None) -> Cycle | None:
+    if path is None:
+        return None
+    try:
+        return Cycle.load(path)
+    except ValueError as exc:
+        raise ValueError(f"--warm-start: {exc}") from None
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the command; returns the exit code."""
+    _check_args(args)
     wind = _wind(args)
+    homotopy = _parse_homotopy(args.homotopy)
     if args.sweep == "spin-limit":
         return _run_sweep(args, wind)
     form = formulation(args.formulation, args.case, wind=wind,
                        spin_limit_rpm=args.spin_limit_rpm,
                        spin_limit_basis=args.spin_limit_basis, penalty_scale=args.penalty_scale,
                        penalty_units=args.penalty_units, intervals_per_phase=args.intervals)
-    warm = Cycle.load(args.warm_start) if args.warm_start else None
-    try:
-        homotopy = tuple(float(v) for v in args.homotopy.split(","))
-    except ValueError:
-        raise ValueError(f"--homotopy = {args.homotopy!r} must be comma-separated numbers") \
-            from None
+    warm = _load_warm_start(args.warm_start)
     try:
         cycle = optimize(form, n_starts=args.n_starts, seed=args.seed, warm_start=warm,
                          homotopy=homotopy,
@@ -182,13 +248,18 @@ def run(args: argparse.Namespace) -> int:
                        EXIT_FAILED) from None
     replay = replay_cycle(cycle)
     out = _summary(cycle, replay)
+    written: list[str] = []
     if args.out:
-        out["out"] = str(cycle.save(args.out))
+        npz = cycle.save(args.out)
+        out["out"] = str(npz)
+        out["out_json"] = str(npz.with_suffix(".json"))
+        written += [out["out"], out["out_json"]]
     if args.plot:
         from magnus_mpc.viz.plots import plot_cycle
 
         plot_cycle(cycle, args.plot)
         out["plot"] = args.plot
+        written.append(args.plot)
     if args.json:
         print(json.dumps(json_safe(out), allow_nan=False))
     else:
@@ -204,6 +275,8 @@ def run(args: argparse.Namespace) -> int:
               f"  ({100 * replay['replay_power_error_rel']:.2f} % off)")
         print(f"  closure error              {replay['closure_error']:9.3f} m, "
               f"{replay['closure_error_velocity_m_s']:.3f} m/s")
+        for path in written:
+            print(f"  written: {path}")
     if not cycle.accepted:
         return EXIT_FAILED
     if replay["replay_power_error_rel"] > REPLAY_TOL:
@@ -220,8 +293,13 @@ def _parse_rpm(text: str | None) -> tuple[float, ...]:
         vals = tuple(float(v) for v in text.split(",") if v.strip())
     except ValueError:
         raise ValueError(f"--sweep-rpm = {text!r} must be comma-separated numbers") from None
-    if not vals or any(not v > 0 for v in vals) or list(vals) != sorted(vals):
-        raise ValueError(f"--sweep-rpm = {text!r} must be positive rpm in ascending order")
+    if not vals:
+        raise ValueError(f"--sweep-rpm = {text!r} holds no spin limit")
+    for v in vals:
+        check_flag("--sweep-rpm", v, *_RPM_RANGE, lo_open=True, unit="rpm",
+                   note=f"(in {text!r})")
+    if list(vals) != sorted(vals):
+        raise ValueError(f"--sweep-rpm = {text!r} must be in ascending order")
     return vals
 
 
@@ -258,9 +336,11 @@ def _run_sweep(args: argparse.Namespace, wind: WindProfile) -> int:
         plot_spin_sweep([r["spin_limit_rpm"] for r in rows],
                         [r["average_power_W"] for r in rows], nets, args.plot)
     if args.json:
-        print(json.dumps(json_safe({"rows": rows, "net_objective_non_decreasing": monotone,
-                          "saturation_rpm": sat, "unlimited": free_row,
-                          "spin_limit_basis": args.spin_limit_basis}), allow_nan=False))
+        res = {"rows": rows, "net_objective_non_decreasing": monotone, "saturation_rpm": sat,
+               "unlimited": free_row, "spin_limit_basis": args.spin_limit_basis}
+        if args.plot:
+            res["plot"] = args.plot
+        print(json.dumps(json_safe(res), allow_nan=False))
     else:
         print(f"{'rpm':>6} {'Pavg kW':>9} {'net kW':>9} {'t_f s':>7} {'max rpm':>8}  status")
         for row in rows:
@@ -272,4 +352,6 @@ def _run_sweep(args: argparse.Namespace, wind: WindProfile) -> int:
               f"{free_row['max_spin_rpm']:8.1f}  (no spin limit)")
         print(f"net objective non-decreasing: {monotone}; within 0.5 % of the unlimited "
               f"optimum from: {sat if sat is not None else 'none of the limits'} rpm")
+        if args.plot:
+            print(f"  written: {args.plot}")
     return EXIT_OK if monotone else EXIT_FAILED

@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from magnus_mpc.cli.common import non_negative_float, positive_float
+from magnus_mpc.cli.common import check_flag, non_negative_float, non_negative_int, positive_float
 
 __all__ = ["add_parser", "wind_summary"]
 
@@ -29,11 +29,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--duration", type=positive_float, default=None, metavar="S",
                    help="record length in s (default: the scenario's duration)")
     p.add_argument("--height", type=non_negative_float, default=None, metavar="Z",
-                   help="height in m (default: the turbulence reference height z_hub_m)")
+                   help="height in m, from 0 to the top of the scenario's wind grid "
+                   "(turbulence z_max_m); default: the turbulence reference height z_hub_m")
     p.add_argument("--x", type=float, default=0.0, metavar="X",
-                   help="horizontal position in m (default 0, above the winch)")
-    p.add_argument("--seed", type=int, default=None, metavar="N",
-                   help="seed (default: the scenario's)")
+                   help="horizontal position in m, inside the scenario's wind grid "
+                   "(turbulence x_min_m to x_max_m); default 0, above the winch")
+    p.add_argument("--seed", type=non_negative_int, default=None, metavar="N",
+                   help="seed, >= 0 (default: the scenario's)")
     p.add_argument("--json", action="store_true",
                    help="print exactly one JSON object on stdout instead of the table")
     p.add_argument("--plot", metavar="PATH",
@@ -56,6 +58,9 @@ def wind_summary(scenario: Any, duration_s: float | None, height_m: float | None
     sc = scenario if duration_s is None else scenario.with_(duration_s=duration_s)
     turb = sc.wind.turbulence
     z = turb.z_hub_m if height_m is None else float(height_m)
+    grid = f"(the wind grid of scenario {sc.name})"
+    check_flag("--height", z, 0.0, turb.z_max_m, unit="m", note=grid)
+    x_m = check_flag("--x", x_m, turb.x_min_m, turb.x_max_m, unit="m", note=grid)
     ss = np.random.SeedSequence(sc.seed if seed is None else seed)
     wf = WindField(sc.wind, sc.duration_s, np.random.default_rng(ss.spawn(2)[0]))
     t = np.arange(0.0, sc.duration_s, turb.dt_s)

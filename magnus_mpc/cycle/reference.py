@@ -14,19 +14,23 @@ from __future__ import annotations
 import json
 import math
 import os
-import tempfile
+import zipfile
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from magnus_mpc.files import mkstemp_shared
 from magnus_mpc.params import Limits, SystemParams
 from magnus_mpc.site import WindProfile
 
 __all__ = ["FORMAT_VERSION", "Cycle", "ParamsMismatchError", "json_safe"]
 
 FORMAT_VERSION = 1
+#: First bytes of a .npz (a zip archive; the second: an empty one).
+_ZIP_MAGIC = (b"PK\x03\x04", b"PK\x05\x06")
 #: Scales used by ``progress_of`` to compare states: m, m, m/s, m/s.
 PROGRESS_STATE_SCALE = np.array([100.0, 100.0, 10.0, 10.0])
 
@@ -260,17 +264,10 @@ class Cycle:
                 ".npz")
         meta = json.dumps(json_safe(self._meta_json()), indent=1, allow_nan=False)
         path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".npz.tmp")
-        os.close(fd)
-        with open(tmp, "wb") as fh:
-            np.savez(fh, t=self.t, x=self.x, u=self.u, phase=self.phase, P=self.P,
-                     interval_tau=self.interval_tau, metadata_json=np.array(meta))
-        os.replace(tmp, path)
-        side = path.with_suffix(".json")
-        fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".json.tmp")
-        with os.fdopen(fd, "w") as fh:
-            fh.write(meta)
-        os.replace(tmp, side)
+        arrays = dict(t=self.t, x=self.x, u=self.u, phase=self.phase, P=self.P,
+                      interval_tau=self.interval_tau, metadata_json=np.array(meta))
+        _write_atomic(path, lambda fh: np.savez(fh, **arrays))
+        _write_atomic(path.with_suffix(".json"), lambda fh: fh.write(meta.encode()))
         return path
 
     @classmethod
@@ -285,30 +282,65 @@ class Cycle:
         """
         path = Path(path)
         try:
+            with path.open("rb") as fh:
+                magic = fh.read(4)
+        except OSError as exc:
+            raise ValueError(f"cannot read cycle file {str(path)!r}: "
+                             f"{exc.strerror or exc}") from None
+        if magic not in _ZIP_MAGIC:
+            raise ValueError(f"{path}: not a cycle file (not a NumPy .npz archive)")
+        try:
             with np.load(path, allow_pickle=False) as z:
                 arrays = {k: z[k] for k in z.files}
-        except (OSError, ValueError) as exc:
-            raise ValueError(f"cannot read cycle file {str(path)!r}: {exc}") from None
+        except ValueError as exc:  # object arrays: never unpickled
+            why = "it holds Python objects, which are never loaded" if "pickle" in str(exc) \
+                else f"a damaged .npz archive: {exc}"
+            raise ValueError(f"{path}: not a cycle file ({why})") from None
+        except (OSError, EOFError, zipfile.BadZipFile) as exc:
+            raise ValueError(f"{path}: not a cycle file (a damaged .npz archive: {exc})") \
+                from None
         missing = {"t", "x", "u", "phase", "P", "interval_tau", "metadata_json"} - set(arrays)
         if missing:
-            raise ValueError(f"cycle file {str(path)!r} lacks {', '.join(sorted(missing))}")
-        meta = json.loads(str(arrays["metadata_json"]))
+            raise ValueError(f"{path}: not a cycle file (it lacks the arrays "
+                             f"{', '.join(sorted(missing))})")
+        try:
+            meta = json.loads(str(arrays["metadata_json"]))
+        except ValueError:
+            meta = None
+        if not isinstance(meta, dict):
+            raise ValueError(f"{path}: not a cycle file (its metadata_json is not a JSON "
+                             "object)")
         if meta.get("format_version") != FORMAT_VERSION:
             raise ValueError(f"cycle file {str(path)!r} has format version "
                              f"{meta.get('format_version')!r}; expected {FORMAT_VERSION}")
-        cyc = cls(
-            t=arrays["t"], x=arrays["x"], u=arrays["u"], phase=arrays["phase"].astype(int),
-            phase_labels=tuple(meta["phase_labels"]),
-            phase_durations_s=tuple(meta["phase_durations_s"]), P=arrays["P"],
-            interval_tau=arrays["interval_tau"], average_power_W=meta["average_power_W"],
-            net_objective_W=meta["net_objective_W"], energy_J=meta["energy_J"],
-            penalty_J=meta["penalty_J"], solver=meta["solver"], metadata=meta["metadata"],
-        )
-        if expected_params is not None:
-            _check_same("params", cyc.metadata["params"], expected_params.to_dict(), path)
-        if expected_limits is not None:
-            _check_same("limits", cyc.limits.to_dict(), expected_limits.to_dict(), path)
+        try:
+            cyc = cls(
+                t=arrays["t"], x=arrays["x"], u=arrays["u"],
+                phase=arrays["phase"].astype(int), phase_labels=tuple(meta["phase_labels"]),
+                phase_durations_s=tuple(meta["phase_durations_s"]), P=arrays["P"],
+                interval_tau=arrays["interval_tau"], average_power_W=meta["average_power_W"],
+                net_objective_W=meta["net_objective_W"], energy_J=meta["energy_J"],
+                penalty_J=meta["penalty_J"], solver=meta["solver"], metadata=meta["metadata"],
+            )
+            if expected_params is not None:
+                _check_same("params", cyc.metadata["params"], expected_params.to_dict(), path)
+            if expected_limits is not None:
+                _check_same("limits", cyc.limits.to_dict(), expected_limits.to_dict(), path)
+        except KeyError as exc:
+            raise ValueError(f"{path}: not a cycle file (its metadata lacks {exc})") from None
         return cyc
+
+
+def _write_atomic(path: Path, write: Callable[[Any], object]) -> None:
+    """``write(binary file)`` to a temporary file, give it the umask's mode, rename to ``path``."""
+    fd, tmp = mkstemp_shared(path.parent, f".{path.name}.", ".tmp")
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            write(fh)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
 
 
 def _check_same(what: str, stored: dict[str, float], expected: dict[str, float],

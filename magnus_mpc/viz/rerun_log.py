@@ -15,9 +15,9 @@ Modes (``RerunLogger(mode)`` or ``rerun_logger_from_arg(text)``):
     or ``WAYLAND_DISPLAY`` on Linux) or when the viewer cannot start, say so on
     stderr and save to ``fallback_path`` instead.
 ``serve`` / ``serve:WEB_PORT[:GRPC_PORT]``
-    Serve the data over gRPC and host rerun's web viewer on localhost; the URL
-    is printed on stderr. ``keep_alive()`` keeps the process (and the servers)
-    alive until Ctrl+C.
+    Serve the data over gRPC and host rerun's web viewer (both listen on all network
+    interfaces, 0.0.0.0); the URL, on localhost, is printed on stderr.
+    ``keep_alive()`` keeps the process (and the servers) alive until Ctrl+C.
 
 What is logged, on the timeline ``sim_time`` (a duration, s):
 
@@ -67,7 +67,6 @@ from __future__ import annotations
 import math
 import os
 import sys
-import tempfile
 import time
 import urllib.parse
 from collections.abc import Callable, Sequence
@@ -76,6 +75,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from magnus_mpc.files import mkstemp_shared
 
 __all__ = [
     "MODES",
@@ -409,10 +410,8 @@ class RerunLogger:
         if kind == "save":
             self.path = self.mode.path if self.mode.kind == "save" else self.fallback_path
             self.path.parent.mkdir(parents=True, exist_ok=True)
-            fd, tmp = tempfile.mkstemp(dir=self.path.parent, prefix=f".{self.path.name}.",
-                                       suffix=".tmp")
+            fd, tmp = mkstemp_shared(self.path.parent, f".{self.path.name}.", ".tmp")
             os.close(fd)
-            os.chmod(tmp, 0o644)  # mkstemp makes it private; a recording is for sharing
             self._tmp = Path(tmp)
             self.rec.save(self._tmp, default_blueprint=bp)
         elif kind == "serve":
@@ -809,4 +808,5 @@ def add_rerun_argument(parser: Any) -> None:
         "--rerun", type=rerun_mode_arg, default="off", metavar="MODE",
         help="rerun visualization: off (default), spawn (native viewer; saves to "
              "out/rerun/run.rrd without a display), save:PATH.rrd, serve[:WEB_PORT[:GRPC_PORT]] "
-             "(web viewer on localhost, default ports 9090 and 9876, URL printed; Ctrl+C stops)")
+             "(web viewer listening on 0.0.0.0, default ports 9090 and 9876, its localhost URL "
+             "printed; Ctrl+C stops)")

@@ -1,0 +1,31 @@
+"""Files written for sharing: ``tempfile.mkstemp`` with the mode a plain ``open`` gives.
+
+The atomic writes (a temporary file, then a rename) go through ``mkstemp``, whose file is
+private (``0o600``), and the rename keeps that mode: results a team shares came out
+unreadable to the others. ``mkstemp_shared`` gives the file ``0o666`` less the umask.
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+import tempfile
+from pathlib import Path
+
+__all__ = ["mkstemp_shared", "shared_file_mode"]
+
+
+@functools.cache
+def shared_file_mode() -> int:
+    """``0o666`` less the process umask, read once (reading the umask means setting it)."""
+    mask = os.umask(0)
+    os.umask(mask)
+    return 0o666 & ~mask
+
+
+def mkstemp_shared(folder: str | Path, prefix: str = "", suffix: str = "") -> tuple[int, str]:
+    """``tempfile.mkstemp(dir=folder, prefix=prefix, suffix=suffix)``, the file given
+    ``shared_file_mode()``; returns ``(fd, path)``."""
+    fd, tmp = tempfile.mkstemp(dir=folder, prefix=prefix, suffix=suffix)
+    os.chmod(tmp, shared_file_mode())
+    return fd, tmp

@@ -1,0 +1,235 @@
+"""CLI boundary: bad flags exit 2 with one line naming flag and value; help, paths, modes."""
+
+from __future__ import annotations
+
+import math
+import os
+import socket
+import stat
+
+import numpy as np
+import pytest
+
+from magnus_mpc.cli import main
+
+
+def _one_line_error(capsys, *needles: str) -> str:
+    out, err = capsys.readouterr()
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert "Traceback" not in err
+    for needle in needles:
+        assert needle in lines[0], lines[0]
+    return out
+
+
+def _exit_code(args: list[str]) -> int:
+    """``main(args)``'s exit code, whether argparse exits or ``main`` returns."""
+    try:
+        return main(args)
+    except SystemExit as exc:
+        return int(exc.code)
+
+
+@pytest.mark.parametrize(("args", "needles"), [
+    (["optimize", "--intervals", "0"], ["argument --intervals", "'0'", ">= 2"]),
+    (["optimize", "--intervals", "-5"], ["argument --intervals", "'-5'", ">= 2"]),
+    (["optimize", "--seed", "-1"], ["argument --seed", "'-1'", ">= 0"]),
+    (["optimize", "--n-starts", "0"], ["argument --n-starts", "'0'", ">= 1"]),
+    (["optimize", "--wind-speed", "0"],
+     ["--wind-speed = 0.0 is outside the allowed range (0, 60] m/s"]),
+    (["optimize", "--wind-slope-deg", "90"], ["--wind-slope-deg = 90.0", "[-45, 45]"]),
+    (["optimize", "--case", "7"], ["--case = 7", "1, 2, 3", "--formulation 4"]),
+    (["optimize", "--homotopy", "10"], ["--homotopy = '10'", "ending with 1"]),
+    (["optimize", "--sweep", "spin-limit", "--sweep-rpm", "-25,50"],
+     ["--sweep-rpm = -25.0 is outside the allowed range (0, 100000] rpm"]),
+    (["optimize", "--sweep", "spin-limit", "--sweep-rpm=-25,50"], ["--sweep-rpm = -25.0"]),
+    (["optimize", "--sweep", "spin-limit", "--sweep-rpm=50,25"],
+     ["--sweep-rpm = '50,25'", "ascending"]),
+    (["optimize", "--sweep-rpm", "25,50"], ["--sweep-rpm needs --sweep spin-limit"]),
+    (["demo", "--seed", "-1"], ["argument --seed", "'-1'", ">= 0"]),
+    (["wind", "--scenario", "turbulent-10", "--height", "5000"],
+     ["--height = 5000.0", "[0, 1000] m", "turbulent-10"]),
+    (["wind", "--scenario", "turbulent-10", "--x=1e9"], ["--x = 1000000000.0", "[-100, 1700]"]),
+    (["wind", "--scenario", "turbulent-10", "--x", "-1e6"], ["--x = -1000000.0", "[-100, 1700]"]),
+    (["wind", "--scenario", "turbulent-10", "--seed", "-1"], ["argument --seed", "'-1'"]),
+    (["view", "x.rrd", "--web-port", "99999"],
+     ["argument --web-port", "'99999'", "[1, 65535]"]),
+    (["view", "x.rrd", "--grpc-port", "0"], ["argument --grpc-port", "'0'", "[1, 65535]"]),
+])
+def test_bad_flag_exits_2_with_one_line_naming_flag_and_value(args, needles, capsys):
+    assert _exit_code(args) == 2
+    out = _one_line_error(capsys, *needles)
+    assert out == ""  # nothing printed before the error
+
+
+def test_demo_rejects_a_file_as_out_before_printing(tmp_path, capsys):
+    f = tmp_path / "file"
+    f.write_text("x")
+    assert main(["demo", "--out", str(f)]) == 2
+    assert _one_line_error(capsys, "--out", str(f)) == ""
+
+
+@pytest.fixture
+def tiny_cycle():
+    """A two-interval cycle built by hand (no optimization)."""
+    from magnus_mpc.cycle import Cycle
+
+    n = 3
+    return Cycle(t=np.linspace(0.0, 10.0, n), x=np.zeros((n, 4)), u=np.zeros((n, 2)),
+                 phase=np.zeros(n, int), phase_labels=("A",), phase_durations_s=(10.0,),
+                 P=np.zeros(n), interval_tau=np.array([0.0, 1.0]), average_power_W=1.0e3,
+                 net_objective_W=1.0e3, energy_J=1.0e4, penalty_J=0.0,
+                 solver={"status": "Solve_Succeeded", "accepted": True, "iterations": 1,
+                         "solve_time_s": 0.1, "total_solve_time_s": 0.1, "n_starts": 1},
+                 metadata={"formulation": {"name": "4-3"}, "format_version": 1})
+
+
+@pytest.mark.parametrize("content", [b"hello\n", b"", b"\x93NUMPY"])
+def test_a_file_that_is_not_a_cycle_says_so(content, tmp_path, capsys):
+    from magnus_mpc.cycle import Cycle
+
+    bogus = tmp_path / "bogus.npz"
+    bogus.write_bytes(content)
+    with pytest.raises(ValueError, match="not a cycle file") as exc:
+        Cycle.load(bogus)
+    assert str(exc.value).startswith(f"{bogus}: not a cycle file (")
+    assert "allow_pickle" not in str(exc.value)
+    assert main(["optimize", "--warm-start", str(bogus)]) == 2
+    _one_line_error(capsys, "--warm-start", str(bogus), "not a cycle file")
+    assert main(["simulate", "--controller", "mpc", "--cycle", str(bogus)]) == 2
+    _one_line_error(capsys, str(bogus), "not a cycle file")
+
+
+def test_object_arrays_and_other_npz_are_not_cycle_files(tmp_path, tiny_cycle):
+    from magnus_mpc.cycle import Cycle
+
+    obj = tmp_path / "obj.npz"
+    np.savez(obj, a=np.array([{"a": 1}], dtype=object))
+    with pytest.raises(ValueError, match="not a cycle file") as exc:
+        Cycle.load(obj)
+    assert "allow_pickle" not in str(exc.value)
+    other = tmp_path / "other.npz"
+    np.savez(other, a=np.zeros(3))
+    with pytest.raises(ValueError, match=r"not a cycle file \(it lacks the arrays P, "):
+        Cycle.load(other)
+    back = Cycle.load(tiny_cycle.save(tmp_path / "c.npz"))
+    assert back.average_power_W == tiny_cycle.average_power_W
+
+
+@pytest.fixture
+def umask_027():
+    """Run with umask 027 (the cached file mode re-read); restored afterwards."""
+    from magnus_mpc.files import shared_file_mode
+
+    old = os.umask(0o027)
+    shared_file_mode.cache_clear()
+    yield 0o640
+    os.umask(old)
+    shared_file_mode.cache_clear()
+
+
+def _mode(path) -> int:
+    return stat.S_IMODE(os.stat(path).st_mode)
+
+
+def test_written_files_honour_the_umask(umask_027, tmp_path, tiny_cycle):
+    """``mkstemp`` made every atomic write private (0600): the summaries, cycles and
+    campaign tables a team shares, unlike the figures."""
+    from magnus_mpc.cli.common import write_json_atomic, write_text_atomic
+    from magnus_mpc.files import shared_file_mode
+    from sim.campaign import _save_trace, _write_table
+
+    assert _mode(write_json_atomic(tmp_path / "summary.json", {"a": 1})) == umask_027
+    assert _mode(write_text_atomic(tmp_path / "t.csv", "a,b\n")) == umask_027
+    npz = tiny_cycle.save(tmp_path / "cycle.npz")
+    assert _mode(npz) == umask_027 and _mode(npz.with_suffix(".json")) == umask_027
+    _write_table(tmp_path / "results.csv", [{"run_id": "a", "status": "ok"}])
+    _save_trace(tmp_path / "trace.npz", {"t": [0.0, 1.0]})
+    assert _mode(tmp_path / "results.csv") == _mode(tmp_path / "trace.npz") == umask_027
+    assert sorted(p.name for p in tmp_path.iterdir()) == [
+        "cycle.json", "cycle.npz", "results.csv", "summary.json", "t.csv", "trace.npz"]
+    os.umask(0o022)
+    shared_file_mode.cache_clear()
+    assert _mode(write_text_atomic(tmp_path / "u.txt", "x")) == 0o644
+
+
+def test_optimize_prints_the_paths_it_wrote(tmp_path, tiny_cycle, monkeypatch, capsys):
+    import magnus_mpc.viz.plots
+    from magnus_mpc.cli import optimize as opt
+
+    monkeypatch.setattr(opt, "optimize", lambda *a, **k: tiny_cycle)
+    monkeypatch.setattr(opt, "replay_cycle", lambda c: {
+        "replayed_average_power_W": 1.0e3, "replay_power_error_rel": 0.0,
+        "closure_error": 0.0, "closure_error_velocity_m_s": 0.0, "replay_completed": 1.0})
+    monkeypatch.setattr(magnus_mpc.viz.plots, "plot_cycle",
+                        lambda c, path: open(path, "wb").close())
+    out, png = tmp_path / "c.npz", tmp_path / "c.png"
+    assert main(["optimize", "--out", str(out), "--plot", str(png), "--quiet"]) == 0
+    text = capsys.readouterr().out
+    for p in (out, out.with_suffix(".json"), png):
+        assert p.exists() and f"written: {p}" in text
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_view_checks_path_and_ports_before_starting(tmp_path, capsys):
+    bogus = tmp_path / "bogus.npz"
+    bogus.write_text("x")
+    assert main(["view", str(bogus), "--web"]) == 2
+    assert _one_line_error(capsys, str(bogus), ".rrd") == ""
+    rrd = tmp_path / "r.rrd"
+    rrd.write_bytes(b"RRF2")
+    web, grpc = _free_port(), _free_port()
+    assert main(["view", str(rrd), "--web", "--web-port", str(web), "--grpc-port",
+                 str(web)]) == 2
+    _one_line_error(capsys, f"--grpc-port = {web}", "--web-port")
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", web))
+        busy.listen()
+        assert main(["view", str(rrd), "--web", "--web-port", str(web), "--grpc-port",
+                     str(grpc)]) == 2
+        assert _one_line_error(capsys, f"--web-port = {web} is already in use") == ""
+
+
+def test_campaign_progress_shows_absent_axes_as_a_dash():
+    from sim.campaign import _axis
+
+    assert [_axis(v) for v in (math.nan, 10.0, 0.1, "calm")] == ["-", "10", "0.1", "calm"]
+
+
+COMMANDS = ("demo", "simulate", "optimize", "scenarios", "wind", "view", "campaign")
+
+
+@pytest.mark.parametrize("command", [None, *COMMANDS])
+def test_help_is_user_text(command, capsys):
+    with pytest.raises(SystemExit) as exc:
+        main(["--help"] if command is None else [command, "--help"])
+    assert exc.value.code == 0
+    text = capsys.readouterr().out
+    assert "``" not in text and "This module" not in text and "see sim." not in text
+
+
+def _help(command: str, capsys) -> str:
+    with pytest.raises(SystemExit):
+        main([command, "--help"])
+    return " ".join(capsys.readouterr().out.split())
+
+
+def test_help_names_ranges_defaults_presets_and_bind_address(capsys):
+    from magnus_mpc.cli.campaign import PRESETS, preset_path
+
+    opt = _help("optimize", capsys)
+    assert "1-4 for formulation 1, 1-2 for 2, 1 for 3, 1-3 for 4 (default 3" in opt
+    assert ">= 2 (default: 300 for formulation 1" in opt
+    assert "seed of the random starts, >= 0 (default 0)" in opt
+    camp = _help("campaign", capsys)
+    assert "docs/campaign.md" in camp
+    for name in PRESETS:
+        assert f"{name} (" in camp and preset_path(name).is_file()
+    view = _help("view", capsys)
+    assert "localhost" not in view and "all network interfaces (0.0.0.0)" in view
