@@ -367,3 +367,26 @@ def test_quiet_workers_reach_late_workers_and_overlapping_campaigns() -> None:
         client.unregister_worker_plugin(b.name)  # the last one: every worker as it was
         for w in (first, late):
             assert _housekeeping(w) == before
+
+
+def test_a_second_pass_reuses_the_folder_s_optimal_cycles(tmp_path: Path,
+                                                          monkeypatch: pytest.MonkeyPatch
+                                                          ) -> None:
+    """Speeds already in ``optimal_cycles.json`` are not optimized again (a finished
+    power-curve campaign re-run spent 92 s re-optimizing its 9 cycles); a missing one is."""
+    import magnus_mpc.cycle as cyc
+    from magnus_mpc.cli.campaign import _optimal_cycles
+
+    path = tmp_path / "optimal_cycles.json"
+    path.write_text(json.dumps({"8": {"optimal_average_power_W": 123.0}}))
+    asked: list[float] = []
+
+    def fake_optimize(problem: object) -> object:
+        asked.append(problem.wind.speed_m_s)
+        raise RuntimeError("not converged")
+
+    monkeypatch.setattr(cyc, "optimize", fake_optimize)
+    out = _optimal_cycles([8.0, 10.0], path)
+    assert out == {8.0: {"optimal_average_power_W": 123.0}}
+    assert asked == [10.0]
+

@@ -14,8 +14,16 @@ from magnus_mpc.cli.common import positive_int, write_json_atomic
 __all__ = ["PRESETS", "add_parser", "campaign_row_extras", "preset_path"]
 
 
-#: Named grids (``--preset``): shipped grid files ``sim/data/grid_<name>.toml``.
-PRESETS: tuple[str, ...] = ("power-curve", "fault-matrix", "campaign-200")
+#: Named grids (``--preset``) and what they fly: shipped grid files
+#: ``sim/data/grid_<name>.toml``.
+PRESET_HELP: dict[str, str] = {
+    "power-curve": "calm wind 4-20 m/s, MPC and baseline, perfect state, 600 s runs, plus "
+                   "the optimal cycles",
+    "fault-matrix": "every fault case x {mpc, baseline} on turbulent-10 with the UKF, 90 s runs",
+    "campaign-200": "MPC + UKF on turbulent-10, 8-16 m/s x turbulence intensity 0.05-0.2 x "
+                    "10 seeds, 600 s runs",
+}
+PRESETS: tuple[str, ...] = tuple(PRESET_HELP)
 
 
 def preset_path(name: str) -> Path:
@@ -38,10 +46,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "Units: s, m/s, W, N.",
     )
     src = p.add_mutually_exclusive_group(required=True)
-    src.add_argument("--grid", metavar="FILE.toml", help="grid file (see sim.campaign)")
+    src.add_argument("--grid", metavar="FILE.toml",
+                     help="grid file (its keys: see docs/campaign.md)")
     src.add_argument("--preset", choices=sorted(PRESETS),
-                     help="a named grid: power-curve (4-20 m/s, MPC and baseline, plus the "
-                     "optimal cycles) or fault-matrix (every fault case x {mpc, baseline})")
+                     help="a named grid: " + "; ".join(f"{k} ({v})"
+                                                       for k, v in PRESET_HELP.items()))
     p.add_argument("--out", metavar="DIR", required=True,
                    help="output folder: spec.json, results.csv, summary.csv, figures")
     p.add_argument("--workers", type=positive_int, default=None, metavar="N",
@@ -57,7 +66,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
     p.add_argument("--viz", type=rerun_mode_arg, default="off", metavar="MODE",
                    help="with --rerun: rerun visualization mode, as simulate's --rerun "
-                   "(off, spawn, save:PATH.rrd, serve[:PORT])")
+                   "(off, spawn, save:PATH.rrd, serve[:WEB_PORT[:GRPC_PORT]])")
     p.add_argument("--no-figures", action="store_true", help="skip the figures")
     p.add_argument("--json", action="store_true",
                    help="print exactly one JSON object (the campaign summary) on stdout")
@@ -128,13 +137,28 @@ def _load_spec(args: argparse.Namespace) -> Any:
     return spec
 
 
-def _optimal_cycles(speeds: list[float]) -> dict[float, dict[str, float]]:
-    """Optimal 4-3 cycle Pavg at the true limits per wind speed (W); failures left out."""
+def _optimal_cycles(speeds: list[float], path: Path | None = None
+                    ) -> dict[float, dict[str, float]]:
+    """Optimal 4-3 cycle Pavg at the true limits per wind speed (W); failures left out.
+
+    Speeds already in ``path`` (the ``optimal_cycles.json`` of an earlier pass over the
+    same campaign folder) are taken from it, not optimized again.
+    """
     from magnus_mpc.cycle import formulation, optimize
     from magnus_mpc.site import WindProfile
 
     out: dict[float, dict[str, float]] = {}
+    known: dict[str, Any] = {}
+    if path is not None and path.is_file():
+        try:
+            known = json.loads(path.read_text())
+        except (OSError, ValueError):
+            known = {}
     for v in speeds:
+        row = known.get(f"{v:g}")
+        if isinstance(row, dict) and "optimal_average_power_W" in row:
+            out[v] = row
+            continue
         try:
             c = optimize(formulation(4, 3, wind=WindProfile(speed_m_s=v)))
         except Exception as exc:  # a failed optimization is reported, not fatal
@@ -172,7 +196,8 @@ def _main(args: argparse.Namespace) -> int:
     figures: list[str] = []
     optimal: dict[float, dict[str, float]] = {}
     if args.preset == "power-curve" or spec.name == "power-curve":
-        optimal = _optimal_cycles(sorted(set(spec.wind_speeds_m_s or ())))
+        optimal = _optimal_cycles(sorted(set(spec.wind_speeds_m_s or ())),
+                                  out / "optimal_cycles.json")
         write_json_atomic(out / "optimal_cycles.json",
                           _clean({f"{k:g}": v for k, v in optimal.items()}))
         _write_power_curve(out, res.rows, optimal)
