@@ -104,3 +104,23 @@ def test_run_figure_has_estimator_panels_when_an_estimator_flew(tmp_path):
     titles = [a.get_title() for a in fig.axes]
     assert "estimator: wind" in titles and "estimator: state error" in titles
     assert (tmp_path / "r.png").stat().st_size > 10_000
+
+
+@pytest.mark.parametrize("text, needle", [
+    ("horizon_s = 8.0\n", "horizon_s must sit in a table ([mpc], [ukf] or [envelope])"),
+    ("[mcp]\nhorizon_s = 8.0\n", "unknown table(s) mcp; allowed: mpc, ukf, envelope"),
+])
+def test_a_misplaced_config_setting_exits_2_naming_it(text, needle, tmp_path, capsys):
+    path = tmp_path / "cfg.toml"
+    path.write_text(text)
+    assert main(["simulate", "--config", str(path), "--duration", "1"]) == 2
+    err = capsys.readouterr().err
+    assert needle in err and len(err.strip().splitlines()) == 1
+
+
+def test_a_config_file_that_is_not_toml_is_named_in_the_error(tmp_path, capsys):
+    path = tmp_path / "cfg.toml"
+    path.write_text("[mpc\nhorizon_s = 8.0\n")
+    assert main(["simulate", "--config", str(path), "--duration", "1"]) == 2
+    err = capsys.readouterr().err
+    assert f"invalid TOML file {str(path)!r}: Expected ']'" in err

@@ -142,8 +142,10 @@ def summary_table(s: dict[str, Any]) -> str:
     broken = {k: v for k, v in s["violations"].items() if v["seconds_beyond"] > 0}
     if broken:
         for k, v in broken.items():
+            unit = _LIMIT_UNITS.get(k, "")
             rows.append((f"LIMIT {k}", f"{v['seconds_beyond']:.2f} s beyond, worst "
-                                       f"{v['worst_excess']:.4g} past {v['limit']:g}"))
+                                       f"{v['worst_excess']:.4g}{unit} past "
+                                       f"{v['limit']:g}{unit}"))
     else:
         rows.append(("limits", "all held at the plant rate"))
     for e in s["events"][:5]:
@@ -214,6 +216,14 @@ def stack_summary(run: Any, stack: Any) -> dict[str, Any]:
     return out
 
 
+#: Units of the limits in ``summary_table``'s LIMIT lines.
+_LIMIT_UNITS: dict[str, str] = {
+    "altitude_min": " m", "rope_speed_min": " m/s", "rope_speed_max": " m/s",
+    "rope_force_abm_max": " N", "winch_force_min": " N", "omega_max": "",
+    "rope_length_max": " m", "spin_max": " rad/s", "winch_force_max": " N",
+}
+
+
 def _load_configs(path: str | None) -> tuple[Any, Any, Any]:
     from magnus_mpc.cli.stack import DEFAULT_ENVELOPE
     from magnus_mpc.control.supervisor import EnvelopeConfig
@@ -225,6 +235,10 @@ def _load_configs(path: str | None) -> tuple[Any, Any, Any]:
     from magnus_mpc.params import load_toml_section
 
     doc = load_toml_section(path)
+    loose = sorted(k for k, v in doc.items() if not isinstance(v, dict))
+    if loose:
+        raise ValueError(f"{path}: {', '.join(loose)} must sit in a table ([mpc], [ukf] or "
+                         f"[envelope]), not at the top level")
     unknown = sorted(set(doc) - {"mpc", "ukf", "envelope"})
     if unknown:
         raise ValueError(f"{path}: unknown table(s) {', '.join(unknown)}; allowed: mpc, ukf, "
