@@ -123,3 +123,31 @@ def test_cli_sweep_json(monkeypatch, capsys):
     assert data["saturation_rpm"] == 300.0
     code, out = _cli(monkeypatch, capsys, "--sweep", "spin-limit", "--sweep-rpm", "200,100")
     assert code == 2 and "ascending" in out.err
+
+
+def test_ctrl_c_during_an_ipopt_solve_stops_the_optimization(tmp_path):
+    """CasADi swallowed a Ctrl-C inside IPOPT: the solve went on, and so did every start
+    after it. SIGINT sent as the first solve begins now ends the command with exit code
+    130 before the second start."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    env = dict(os.environ, MAGNUS_MPC_CACHE=str(tmp_path))
+    proc = subprocess.Popen([sys.executable, "-m", "magnus_mpc", "optimize", "--formulation",
+                             "4", "--case", "1"], stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True, env=env)
+    lines = []
+    for line in proc.stderr:
+        lines.append(line)
+        if "start 1/3" in line and "homotopy stage" in line:
+            proc.send_signal(signal.SIGINT)
+            break
+    t0 = time.perf_counter()
+    rest = proc.stderr.read()
+    rc = proc.wait(timeout=60)
+    assert rc == 130, (rc, lines, rest)
+    assert "start 2/3" not in rest and "interrupted" in rest
+    assert time.perf_counter() - t0 < 10.0

@@ -26,6 +26,8 @@ unless ``best_effort=True`` (then the best iterate is returned as a Cycle whose
 from __future__ import annotations
 
 import math
+import signal
+import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -540,7 +542,9 @@ class _Problem:
         timing: dict[str, float] = {}
         for k, fac in enumerate(homotopy):
             say(f"{label}, homotopy stage {k + 1}/{len(homotopy)} (penalty x{fac:g})")
-            sol = solver(x0=w, lbx=tr.lbw, ubx=tr.ubw, lbg=tr.lbg, ubg=tr.ubg, p=fac)
+            with _CtrlC() as ctrl_c:
+                sol = solver(x0=w, lbx=tr.lbw, ubx=tr.ubw, lbg=tr.lbg, ubg=tr.ubg, p=fac)
+            ctrl_c.check()
             st = solver.stats()
             status = str(st["return_status"])
             iters += int(st.get("iter_count", 0))
@@ -559,6 +563,35 @@ class _Problem:
             f"{elapsed:.2f} s, Pavg {pavg / 1e3:.2f} kW, net {net / 1e3:.2f} kW")
         return _StartResult(index, status, ok, iters, elapsed, w, net, pavg, viol, stages,
                             timing)
+
+
+class _CtrlC:
+    """Ctrl-C during an IPOPT solve, kept until the solve returns.
+
+    CasADi catches the ``KeyboardInterrupt`` raised inside IPOPT's callbacks, prints a
+    warning and lets IPOPT go on (a campaign's optimizations then ran to their end). While
+    the context is active, and only in the main thread with Python's default handler in
+    place, SIGINT just sets a flag; ``check`` raises ``KeyboardInterrupt`` after the solve.
+    """
+
+    def __enter__(self) -> _CtrlC:
+        self.hit = False
+        self._old: Any = None
+        if (threading.current_thread() is threading.main_thread()
+                and signal.getsignal(signal.SIGINT) is signal.default_int_handler):
+            self._old = signal.signal(signal.SIGINT, self._on_sigint)
+        return self
+
+    def _on_sigint(self, signum: int, frame: Any) -> None:
+        self.hit = True
+
+    def check(self) -> None:
+        if self.hit:
+            raise KeyboardInterrupt
+
+    def __exit__(self, *exc: object) -> None:
+        if self._old is not None:
+            signal.signal(signal.SIGINT, self._old)
 
 
 def build_cycle(tr: Transcription, w: np.ndarray, solver_summary: dict[str, Any]) -> Cycle:
