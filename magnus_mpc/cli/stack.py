@@ -82,6 +82,12 @@ def _with_actuators(config: MPCConfig | None, scenario: Any) -> MPCConfig:
     read from the scenario's plant description (``plant.spin_drive``, ``plant.spin.tau_s``,
     ``plant.spin.accel_max_rad_s2``) when the settings model no drive of their own
     (``spin_drive_tau_s = 0``). The controller never sees the plant's state.
+
+    With the default settings (``config`` None) the drum damper (``drum_damping``) is
+    switched off on a plant without the drum-rope mode it damps (no elastic rope or no
+    drum inertia: the drum's speed is the rope's). There it only fed the estimate's error
+    back into the winch: on turbulent-10 with the bare model plant and the UKF the loop
+    oscillated, the rope force reaching 61.0 kN in 30 s (49.4 kN without the damper).
     """
     cfg = config if config is not None else MPCConfig()
     plant = getattr(scenario, "plant", None)
@@ -90,6 +96,9 @@ def _with_actuators(config: MPCConfig | None, scenario: Any) -> MPCConfig:
     if not cfg.has_spin_drive and getattr(plant, "spin_drive", False):
         cfg = replace(cfg, spin_drive_tau_s=float(plant.spin.tau_s),
                       spin_drive_accel_max=float(plant.spin.accel_max_rad_s2))
+    if config is None and not (getattr(plant, "rope_elasticity", True)
+                               and getattr(plant, "drum_inertia", True)):
+        cfg = replace(cfg, drum_damping=0.0)
     return cfg
 
 
@@ -183,6 +192,10 @@ def _drive_feasible_reference(params: SystemParams, limits: Limits, profile: Win
     bo = replace(base, z=light_wind_altitude_margin(sigma_u),
                  F_rate_max=config.F_rate_max,
                  spin_rate_max=REFERENCE_SPIN_RATE_FRACTION * config.spin_drive_accel_max)
+    if progress is not None:
+        progress(f"the {profile.speed_m_s:g} m/s cycle reverses the spin: re-optimizing it "
+                 f"within the spin drive's reach ({bo.spin_rate_max:g} rad/s^2, altitude "
+                 f"margin {bo.z:g} m)")
     return tracking_reference(params, limits, profile, backoff=bo, progress=progress)
 
 
