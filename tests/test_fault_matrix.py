@@ -142,3 +142,68 @@ def test_a_lower_spin_reading_gain_rides_out_tachometer_noise() -> None:
     assert r["status"] == twin["status"] == "ok"
     worse = _worse_than_twin(r, twin)
     assert not worse, worse
+
+
+class _Knowing:
+    """The stack's controller with its command replaced by ``law(command)`` from the
+    fault's onset to its end: a controller that knows the fault the moment it strikes."""
+
+    def __init__(self, inner, t0: float, t1: float, law) -> None:
+        self.inner, self.t0, self.t1, self.law = inner, t0, t1, law
+        self.dt = inner.dt
+
+    def reset(self) -> None:
+        self.inner.reset()
+
+    def step(self, t: float, estimate):
+        c = self.inner.step(t, estimate)
+        return self.law(c) if self.t0 <= t < self.t1 else c
+
+
+def _fly_knowing(fault: str, law):
+    from sim.campaign import fault_case, scenario_for
+    from sim.closed_loop import run
+
+    rs = next(r for r in SPEC.runs() if r.controller == "mpc" and r.fault == fault)
+    sc = scenario_for(rs)
+    stack = build_stack("mpc", "ukf", sc)
+    _, _, t0, t1 = fault_case(fault, rs.duration_s)
+    r = run(_Knowing(stack.controller, t0, t1, law), scenario=sc, estimator=stack.estimator,
+            seed=rs.seed, x0=stack.x0)
+    return r, t0, t1
+
+
+def test_the_winch_force_cap_forces_the_drum_overspeed(matrix: dict) -> None:
+    """At the onset the elastic rope holds 47.8 kN on a 400 kg drum whose motor drops to
+    20 kN: the drum runs away within 0.3 s whatever the controller does. Knowing the fault
+    from its onset (the brake at the cap, the spin commanded to zero) the drum still passes
+    v_r_max by 11.3 m/s; the MPC's 11.5 m/s is within 5 % of that. The rope length is not
+    forced: that controller stays at 736.5 m, where the MPC passes 800 m by 26.2 m."""
+    from magnus_mpc.control.base import Command
+    from magnus_mpc.params import Limits
+
+    r, t0, t1 = _fly_knowing("winch.force_cap", lambda c: Command(20_000.0, 0.0, "knowing"))
+    lim = Limits()
+    during = (r.t >= t0) & (r.t <= t1)
+    forced = float(r.outputs["v_d"][during].max()) - lim.v_r_max
+    assert forced > 10.0
+    assert matrix[("mpc", "winch.force_cap")]["rope_speed_max_excess"] <= 1.05 * forced
+    assert float(r.outputs["l_r"].max()) < lim.l_r_max
+
+
+def test_the_rope_snag_s_step_is_forced_but_not_its_length() -> None:
+    """The snag's 5 kN lands on the ABM side at once, on a rope at 49.3 kN: 4.2 kN past the
+    strength before any winch can answer. Knowing it (the winch 5 kN lower while it pulls)
+    the force is back under the strength within 0.3 s; the MPC, which reads the ABM's
+    deceleration as a lull, stays past it for 5.6 s."""
+    from magnus_mpc.control.base import Command
+    from magnus_mpc.params import Limits
+
+    r, t0, t1 = _fly_knowing("rope.snag",
+                             lambda c: Command(max(c.F_rw - 5000.0, 0.0), c.w_cyl, "knowing"))
+    F_max = Limits().F_r_max
+    F = r.outputs["F_r_abm"]
+    during = (r.t >= t0) & (r.t <= t1 + 2.0)
+    assert float(F[during].max()) - F_max > HARD_LIMIT_TOLERANCES["rope_force_abm_max"] + 2000.0
+    past = r.t[during][F[during] > F_max]
+    assert past.size and past.max() - t0 < 0.3
