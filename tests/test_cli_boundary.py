@@ -233,3 +233,13 @@ def test_help_names_ranges_defaults_presets_and_bind_address(capsys):
         assert f"{name} (" in camp and preset_path(name).is_file()
     view = _help("view", capsys)
     assert "localhost" not in view and "all network interfaces (0.0.0.0)" in view
+
+
+@pytest.mark.parametrize("extra, flags", [
+    (["--formulation", "2"], "--formulation"),
+    (["--case", "1", "--homotopy", "10,1"], "--case, --homotopy"),
+    (["--spin-limit-rpm", "50", "--best-effort"], "--spin-limit-rpm, --best-effort"),
+])
+def test_the_sweep_names_the_flags_it_does_not_use(extra, flags, capsys):
+    assert main(["optimize", "--sweep", "spin-limit", *extra]) == 2
+    _one_line_error(capsys, f"{flags}: not used by --sweep spin-limit")

@@ -57,7 +57,7 @@ def add_parser(sub: Any) -> None:
         "average power (case 1: rope <= 800 m, 2: <= 1600 m, 3: <= 800 m with periodic "
         "controls). Exit codes: 0 converged and verified, 1 not converged or the replay "
         "disagrees by more than 1 %, 2 bad input.")
-    p.add_argument("--formulation", type=int, default=4, choices=sorted(CASES),
+    p.add_argument("--formulation", type=int, default=None, choices=sorted(CASES),
                    help="formulation of the study (default 4)")
     p.add_argument("--case", type=int, default=None,
                    help=f"case of the formulation: {_cases_text()} (default 3, or 1 for "
@@ -185,7 +185,22 @@ def _progress(args: argparse.Namespace) -> Any:
 
 
 def _check_args(args: argparse.Namespace) -> None:
-    """Validate the flags (and fill ``--case``, ``--n-starts``) before any work."""
+    """Validate the flags (and fill ``--formulation``, ``--case``, ``--n-starts``) before
+    any work."""
+    if args.sweep is not None:  # the study's sweep, on formulation 4-3
+        unused = [flag for flag, bad in (
+            ("--formulation", args.formulation not in (None, 4)),
+            ("--case", args.case not in (None, 3)),
+            ("--homotopy", args.homotopy != "1"),
+            ("--spin-limit-rpm", args.spin_limit_rpm is not None),
+            ("--penalty-scale", args.penalty_scale != 1.0),
+            ("--penalty-units", args.penalty_units != "SI"),
+            ("--best-effort", args.best_effort)) if bad]
+        if unused:
+            raise ValueError(f"{', '.join(unused)}: not used by --sweep spin-limit (it "
+                             "optimizes formulation 4-3 at each limit of --sweep-rpm)")
+    if args.formulation is None:
+        args.formulation = 4
     if args.case is None:
         args.case = 3 if 3 in CASES[args.formulation] else 1
     cases = CASES[args.formulation]
