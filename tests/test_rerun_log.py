@@ -331,3 +331,35 @@ def test_live_frames_and_reuse(tmp_path):
     assert len(strips) >= m
     assert t[-1] == pytest.approx(r.control["t"][-1], abs=1e-6)
     assert tz.max() == pytest.approx(2.0)  # the second run only
+
+
+def test_the_real_mpc_s_plan_and_reference_reach_the_recording(tmp_path, capsys):
+    """The MPC's ``Command`` carried no plan: the viewer's predicted path and reference
+    stayed empty for every real run (only a fake controller filled them)."""
+    from magnus_mpc.cli import main
+
+    path = tmp_path / "mpc.rrd"
+    assert main(["simulate", "--controller", "mpc", "--duration", "3", "--json",
+                 "--rerun", f"save:{path}"]) == 0
+    capsys.readouterr()
+    with rr.server.Server(datasets={"m": [str(path)]}) as srv:
+        ds = srv.client().get_dataset("m")
+        t_p, pred = _read(ds, "/scene/mpc/predicted", "LineStrips2D:strips")
+        t_r, ref = _read(ds, "/scene/reference", "Points2D:positions")
+        t_a, abm = _read(ds, "/scene/abm", "Points2D:positions")
+        traj = _static(ds, "/scene/trajectory/reference", "LineStrips2D:strips")
+        entities = {c.entity_path for c in ds.schema().component_columns()}
+    # each view holds one kind of quantity (kN set-points were drawn with counters)
+    assert {"/ts/controller/plan/F_plan",
+            "/ts/controller/info/tau_s", "/ts/controller/timing/solve_ms",
+            "/ts/controller/status/qp_accepted", "/ts/controller/status/guard_active"
+            } <= entities
+    assert len(t_p) >= 25 and len(t_r) >= 25  # the scene's 10 Hz over 3 s
+    n = len(pred[0][0])
+    assert n > 10 and all(len(p[0]) == n for p in pred)  # the whole horizon, every frame
+    pos = np.asarray([a[0] for a in abm])
+    for t, p in zip(t_p, pred, strict=True):  # the plan starts where the ABM was
+        np.testing.assert_allclose(p[0][0], pos[np.argmin(np.abs(t_a - t))], atol=2.0)
+    for t, r in zip(t_r, ref, strict=True):  # and the reference it tracks is near (calm)
+        assert np.hypot(*(np.asarray(r[0]) - pos[np.argmin(np.abs(t_a - t))])) < 10.0
+    assert len(traj[0]) > 10

@@ -26,12 +26,20 @@ class Command:
         The controller's own label for what it is doing (``reel-out``, ``reel-in``, ...).
     info : dict
         Diagnostics by name (SI units), recorded by the closed loop.
+    predicted : ndarray or None
+        The state path the controller plans, ``(N, 4)`` rows ``[x, z, vx, vz]`` (m, m/s)
+        at its stage edges, from the plan's start; ``None`` for a controller without one.
+        Read by the visualization, not recorded by the closed loop.
+    reference : ndarray or None
+        The reference states the plan tracks at the same edges, ``(N, 4)`` (m, m/s).
     """
 
     F_rw: float
     w_cyl: float
     mode: str = ""
     info: dict[str, float] = field(default_factory=dict)
+    predicted: np.ndarray | None = None
+    reference: np.ndarray | None = None
 
     @property
     def u(self) -> np.ndarray:

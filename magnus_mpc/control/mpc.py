@@ -985,6 +985,7 @@ class MPCController:
         self._t_last: float | None = None
         self._plan_u: np.ndarray | None = None
         self._plan_x: np.ndarray | None = None
+        self._plan_ref: np.ndarray | None = None
         self._plan_t = 0.0
         self._z_prev: np.ndarray | None = None
         self._u_prev: np.ndarray | None = None
@@ -1191,6 +1192,7 @@ class MPCController:
         if action != REJECTED:
             self._z_prev = self._shift_z(z)
             self._plan_u, self._plan_x, self._plan_t = U.copy(), predicted, t
+            self._plan_ref = xr
             self._shifted_in_row = 0
         sol = MpcSolution(U[0].copy() if ok else np.full(2, np.nan), info.status, action,
                           int(info.iter), time.perf_counter() - tic,
@@ -1539,4 +1541,6 @@ class MPCController:
             info["w_cyl_assumed"] = self._w_act
             self._w_act = self._drive_response(self._w_act, w, self.dt)[0]
         self._u_prev = np.array([F, w])
+        if mode in ("mpc", "shifted"):  # the plan the inputs come from, for the viewer
+            return Command(F, w, mode, info, predicted=self._plan_x, reference=self._plan_ref)
         return Command(F, w, mode, info)

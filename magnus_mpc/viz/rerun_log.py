@@ -37,10 +37,12 @@ What is logged, on the timeline ``sim_time`` (a duration, s):
 Optional diagnostics (logged when present, nothing to configure):
 
 - every ``Command.info`` key becomes a control-rate series, grouped by name:
-  keys ending in ``_s`` or holding ``time`` (e.g. ``solve_time_s``) go to
-  ``ts/controller/timing/<key>`` (beside ``step_s``, the controller's measured
-  wall time per step), keys holding ``status`` (e.g. a solver status code) to
-  ``ts/controller/status/<key>``, the others (e.g. ``slack``) to
+  keys ending in ``_s`` / ``_ms`` or holding ``time`` (e.g. ``solve_ms``; not the
+  cycle progress ``tau_s``) go to ``ts/controller/timing/<key>`` (beside
+  ``step_s``, the controller's measured wall time per step), keys holding
+  ``status`` or starting ``qp_``, ``fallback``, ``guard``, ``estimate_`` (flags and
+  counts) to ``ts/controller/status/<key>``, forces and spins (``F_*``, ``w_*``) to
+  ``ts/controller/plan/<key>``, the others (e.g. ``slack``, ``tau_s``) to
   ``ts/controller/info/<key>``; each group has a view in the default blueprint;
 - ``Command.predicted``: an (N, >= 2) array of predicted states ``[x, z, ...]``
   over the horizon (m), drawn as ``scene/mpc/predicted``;
@@ -50,8 +52,8 @@ Optional diagnostics (logged when present, nothing to configure):
 - ``Estimate.P`` (6 x 6 covariance of ``[x, z, vx, vz, v_wx, v_wz]``) gives
   ``ts/estimator/sigma/<name>`` (square roots of its diagonal, SI units);
   ``Estimate.nis`` gives ``ts/estimator/nis``; ``Estimate.rejected`` gives
-  ``ts/estimator/rejected``; scalar ``Estimate.extra`` keys give
-  ``ts/estimator/<key>``.
+  ``ts/estimator/rejected``; scalar ``Estimate.extra`` keys (readings such as the
+  load cell's) give ``ts/estimator/readings/<key>``.
 
 ``control_step`` only keeps references to what it needs (a few microseconds);
 everything is sent in batches (``send_columns``) at ``finish``. When a viewer
@@ -107,10 +109,13 @@ SERIES_GROUPS: dict[str, str] = {
     "aero": "lift and drag coefficients Cl, Cd [-]",
     "rope_length": "rope length l_r [m]",
     "wind": "wind at the ABM [m/s]: true / estimated",
-    "controller/timing": "controller timing [s]: step wall time, solve time",
-    "controller/status": "controller / solver status",
-    "controller/info": "controller diagnostics (slack, internal set-points, ...)",
+    "controller/timing": "controller timing: step wall time [s], solve time [s or ms]",
+    "controller/status": "controller / solver status, flags and counts [-]",
+    "controller/plan": "controller set-points [N, rad/s]: planned force, winch available, "
+                       "assumed spin",
+    "controller/info": "controller diagnostics (slack, cycle progress, weights, ...)",
     "estimator": "estimator: NIS [-], 1-sigma [SI], rejected",
+    "estimator/readings": "estimator readings passed to the controller [SI]",
 }
 
 _STATE_NAMES = ("x", "z", "vx", "vz", "wind_x", "wind_z")
@@ -209,7 +214,11 @@ def default_blueprint(scene_bounds: Sequence[float] | None = None) -> Any:
                                                       rrb.TimeRangeBoundary.infinite()))
 
     def ts(group: str) -> Any:
+        # a view shows its origin's subtree; a group nested in another is left out of it
+        nested = [g for g in SERIES_GROUPS if g.startswith(f"{group}/")]
         return rrb.TimeSeriesView(origin=f"/ts/{group}", name=SERIES_GROUPS[group],
+                                  contents=["+ $origin/**",
+                                            *(f"- /ts/{g}/**" for g in nested)],
                                   axis_x=whole_run,
                                   plot_legend=rrb.PlotLegend(rrb.components.Corner2D.LeftTop))
 
@@ -225,8 +234,9 @@ def default_blueprint(scene_bounds: Sequence[float] | None = None) -> Any:
     )
     main = rrb.Grid(ts("force"), ts("power"), ts("rope_speed"), ts("spin"),
                     ts("altitude"), ts("omega"), grid_columns=2)
-    more = rrb.Tabs(ts("controller/timing"), ts("controller/status"), ts("controller/info"),
-                    ts("estimator"), ts("wind"), ts("aero"), ts("rope_length"))
+    more = rrb.Tabs(ts("controller/plan"), ts("controller/timing"), ts("controller/status"),
+                    ts("controller/info"), ts("estimator"), ts("estimator/readings"),
+                    ts("wind"), ts("aero"), ts("rope_length"))
     right = rrb.Vertical(main, more, row_shares=[3, 1])
     return rrb.Blueprint(
         rrb.Horizontal(left, right, column_shares=[2, 3]),
@@ -237,13 +247,19 @@ def default_blueprint(scene_bounds: Sequence[float] | None = None) -> Any:
     )
 
 
+#: ``Command.info`` keys that are durations of the cycle, not wall times (``info``).
+_NOT_TIMING = ("tau_s",)
+
+
 def _info_group(key: str) -> str:
-    """Folder of a ``Command.info`` key under ``ts/controller/``."""
+    """Folder of a ``Command.info`` key under ``ts/controller/`` (see the module doc)."""
     k = key.lower()
-    if k.endswith("_s") or "time" in k:
+    if k not in _NOT_TIMING and (k.endswith(("_s", "_ms")) or "time" in k):
         return "timing"
-    if "status" in k:
+    if "status" in k or k.startswith(("qp_", "fallback", "guard", "estimate_")):
         return "status"
+    if key.startswith(("F_", "w_")):  # forces (N) and spins (rad/s) the controller sets
+        return "plan"
     return "info"
 
 
@@ -634,7 +650,7 @@ class RerunLogger:
                          _C_LIMIT, 1.0)
             for i, (key, vals) in enumerate(self._extra.items()):
                 a = np.asarray(vals, dtype=float)
-                self._series(f"ts/estimator/{key}", a[:, 0], a[:, 1], key,
+                self._series(f"ts/estimator/readings/{key}", a[:, 0], a[:, 1], key,
                              _C_EXTRA[i % len(_C_EXTRA)], 1.0)
 
         # --- scene
