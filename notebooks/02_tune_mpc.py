@@ -23,6 +23,10 @@
 # `magnus-mpc simulate --config` accepts it and reproduces the notebook's run.
 #
 # `FAST_MODE` (`MAGNUS_MPC_FAST=1` or the parameter cell) shortens the runs and the sweeps.
+#
+# The tuning found here is for steady wind: check it where the machine will fly before you
+# adopt it (the last cell shows how), and tune the economic term in turbulence (see the
+# weight sweep).
 
 # %% tags=["parameters"]
 import os
@@ -64,8 +68,11 @@ print(f"FAST_MODE={FAST_MODE}: {DURATION_S:g} s per run on {scenario.name} (mode
 
 # %% [markdown]
 # One closed-loop run per setting. Figures: the whole-cycle average power, the mean power
-# over the run, the time spent beyond any limit (summed over the limits), and the QP
-# solve time per MPC step (median and 95th percentile, ms).
+# over the run (it includes a partial cycle, so it can sit above the reference), the time
+# spent beyond any limit (summed over the limits), and the QP solve time per MPC step
+# (median and 95th percentile, ms). The runs are deterministic (steady wind, perfect
+# state): power differences are real, however small; solve times are wall times on a
+# shared machine, so differences of a millisecond or less in the 95th percentile are noise.
 
 # %%
 #: Unit of each limit's excess, and the excess below which the choice rule ignores it
@@ -113,7 +120,8 @@ def show_table(rows: list[dict]) -> None:
 def tradeoff_plot(rows: list[dict], x: list[float], xlabel: str, name: str) -> None:
     fig, ax = plt.subplots(1, 3, figsize=(13, 3.8))
     ax[0].plot(x, [w["Pavg_kW"] for w in rows], "o-", label="whole-cycle Pavg")
-    ax[0].plot(x, [w["Pmean_kW"] for w in rows], "s--", label="mean over run")
+    ax[0].plot(x, [w["Pmean_kW"] for w in rows], "s--",
+               label="mean over the run (a partial cycle included)")
     ax[0].axhline(rows[0]["ref_kW"], color="k", ls=":", label="reference cycle")
     ax[0].set(xlabel=xlabel, ylabel="power [kW]", title="power")
     ax[0].legend(fontsize=8)
@@ -136,9 +144,13 @@ def tradeoff_plot(rows: list[dict], x: list[float], xlabel: str, name: str) -> N
 # The economic weight `w_econ` (per 100 kW) pulls the plan toward more power than the
 # reference promises; the tracking weights `q_position = q_velocity` pull it back onto
 # the reference. By default the economic term is scheduled by the estimated turbulence
-# and is off in steady wind (`econ_sigma_lo`, `econ_sigma_hi`), so this sweep switches
-# the schedule off (`econ_sigma_hi = 0`: the full weight always) to show what the term
-# does here.
+# (`econ_sigma_lo`, `econ_sigma_hi`): off in steady wind, the full `w_econ` (default
+# 80) from 0.75 m/s of turbulence. This sweep switches the schedule off (`econ_sigma_hi =
+# 0`: the weight always on) to show what small weights do in steady wind. It is an
+# illustration, not a tuning: these settings do not enter the choice below, because a
+# weight that suits calm air says nothing of gusts (the calm winner, 1 always on, flew
+# turbulent-10 at 0.72 of the reference against 0.87 with the defaults, 120 s, seed 0).
+# Tune the economic term in turbulence (e.g. `turbulent-10` with the UKF).
 
 # %%
 W_ECON = [0.0, 1.0] if FAST_MODE else [0.0, 0.25, 0.5, 1.0, 2.0]
@@ -170,13 +182,14 @@ tradeoff_plot(h_rows, HORIZONS, "horizon [s]", "sweep_horizon")
 #
 # Rule: no limit exceeded by more than a small tolerance (`TOLERANCE`: 1 N of rope
 # force, 1 mm/s of rope speed, 1 cm of altitude or rope length), a 95th-percentile solve
-# time within the QP period `dt_fine` (real time with margin), then the highest
-# whole-cycle average power. Each sweep varied one knob around the defaults, so the chosen
-# setting is the best single change; the default is a candidate too (it is in the sweeps
-# where a swept value equals it, and is evaluated here otherwise).
+# time within the QP period `dt_fine` (the solve must end before the next one starts),
+# then the highest whole-cycle average power. The tracking and horizon sweeps varied one
+# knob around the defaults, so the chosen setting is the best single change among them;
+# the default is a candidate too (it is in the sweeps where a swept value equals it, and
+# is evaluated here otherwise). The economic sweep is left out (see above).
 
 # %%
-all_rows = [*econ_rows, *q_rows, *h_rows]
+all_rows = [*q_rows, *h_rows]
 default_row = next((w for w in all_rows if w["cfg"] == BASE), None)
 if default_row is None:
     default_row = evaluate(BASE, "default")
@@ -200,7 +213,7 @@ plt.close(fig)
 # The swept knobs are written explicitly; every other field keeps its default.
 
 # %%
-TUNED_KEYS = ("w_econ", "econ_sigma_hi", "q_position", "q_velocity", "horizon_s")
+TUNED_KEYS = ("q_position", "q_velocity", "horizon_s")
 cfg = chosen["cfg"]
 toml_path = out / "mpc_tuned.toml"
 doc = {"mpc": {k: getattr(cfg, k) for k in TUNED_KEYS}}
@@ -231,3 +244,18 @@ print(f"CLI run with {toml_path.name}: Pavg {cli_kw:.2f} kW over {cli['cycles']}
       f"notebook run of the chosen setting: {chosen['Pavg_kW']:.2f} kW")
 if not math.isclose(cli_kw, chosen["Pavg_kW"], rel_tol=1e-3):
     raise RuntimeError("the CLI run with the saved config does not reproduce the notebook's")
+
+# %% [markdown]
+# ## Before adopting the tuning
+#
+# It was chosen in steady wind with the bare model and perfect state. Fly it where the
+# machine will fly, against the defaults in the same seeded wind, e.g.
+#
+# ```sh
+# .venv/bin/magnus-mpc simulate --controller mpc --scenario turbulent-10 --duration 600 \
+#     --seed 0 --config out/notebooks/02_tune_mpc/mpc_tuned.toml
+# .venv/bin/magnus-mpc simulate --controller mpc --scenario turbulent-10 --duration 600 --seed 0
+# ```
+#
+# `simulate --config` reads one file with `[mpc]`, `[ukf]` and `[envelope]` tables: to fly
+# this tuning with the UKF tuning of `03_tune_ukf`, put both tables in one file.

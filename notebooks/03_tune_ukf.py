@@ -155,6 +155,8 @@ def sweep_plot(rows, x, xlabel, name):
     ax[2].set(xlabel=xlabel, ylabel="wind RMSE [m/s]", title="wind error")
     for a in ax:
         a.set_xscale("log")
+        a.set_xticks(x, [f"{v:.3g}" for v in x], rotation=30)  # the swept values only
+        a.minorticks_off()
         a.grid(alpha=0.3)
     fig.tight_layout()
     fig.savefig(out / f"{name}.png", dpi=110)
@@ -170,7 +172,7 @@ lo, hi = chi2.ppf([0.025, 0.975], NEES_DOF)
 fig, ax = plt.subplots(1, 2, figsize=(13, 4))
 ax[0].semilogy(default["t"], default["nees"], lw=0.7)
 ax[0].axhspan(lo, hi, color="tab:green", alpha=0.2, label="95 % chi-square band (6 dof)")
-ax[0].axvline(WARM_S, color="k", ls=":", lw=0.8)
+ax[0].axvline(WARM_S, color="k", ls=":", lw=0.8, label="end of the start-up (left out)")
 ax[0].set(xlabel="t [s]", ylabel="NEES", title="NEES of state and wind")
 ax[0].legend(fontsize=8)
 for ch, v in default["nis"].items():
@@ -190,21 +192,23 @@ plt.close(fig)
 # ## Sweep of the acceleration noise (model error)
 
 # %%
-A_FACTORS = [0.3, 3.0] if FAST_MODE else [0.1, 0.3, 1.0, 3.0, 10.0]
+A_FACTORS = [0.3, 1.0, 3.0] if FAST_MODE else [0.1, 0.3, 1.0, 3.0, 10.0]
 acc_rows = [evaluate(replace(BASE, accel_psd_m2_s3=sig(BASE.accel_psd_m2_s3 * k)),
                      f"accel_psd x{k:g}") if k != 1.0 else default for k in A_FACTORS]
 show(acc_rows)
-sweep_plot(acc_rows, A_FACTORS, "factor on accel_psd_m2_s3", "sweep_accel_psd")
+sweep_plot(acc_rows, [w["cfg"].accel_psd_m2_s3 for w in acc_rows],
+           "accel_psd_m2_s3 [m^2/s^3]", "sweep_accel_psd")
 
 # %% [markdown]
 # ## Sweep of the wind process (standard deviation around the mean)
 
 # %%
-W_FACTORS = [0.5, 2.0] if FAST_MODE else [0.25, 0.5, 1.0, 2.0, 4.0]
+W_FACTORS = [0.5, 1.0, 2.0] if FAST_MODE else [0.25, 0.5, 1.0, 2.0, 4.0]
 wind_rows = [evaluate(replace(BASE, wind_std_m_s=sig(BASE.wind_std_m_s * k)),
                       f"wind_std x{k:g}") if k != 1.0 else default for k in W_FACTORS]
 show(wind_rows)
-sweep_plot(wind_rows, W_FACTORS, "factor on wind_std_m_s", "sweep_wind_std")
+sweep_plot(wind_rows, [w["cfg"].wind_std_m_s for w in wind_rows], "wind_std_m_s [m/s]",
+           "sweep_wind_std")
 
 # %% [markdown]
 # ## Summary
@@ -212,6 +216,14 @@ sweep_plot(wind_rows, W_FACTORS, "factor on wind_std_m_s", "sweep_wind_std")
 # The most consistent setting of each sweep (mean NEES / dof closest to 1 on a log
 # scale), next to the default. Consistency is not accuracy: a filter can become honest
 # about its error by admitting a larger one, so the errors are printed alongside.
+#
+# NEES (against the truth, a simulator's privilege) and NIS (against the measurements)
+# can point opposite ways: NEES / dof above 1 says the state covariance is smaller than
+# the real error, NIS / dof below 1 that the innovations are smaller than the filter
+# expects, i.e. its measurement noise is set above the sensors' real noise. The choice
+# below follows NEES; a setting that lowers NEES by widening the process noise
+# can push NIS further below 1 and cost accuracy, so read the NIS columns and the errors
+# before adopting it.
 
 # %%
 for name, rows in (("accel_psd_m2_s3", acc_rows), ("wind_std_m_s", wind_rows)):

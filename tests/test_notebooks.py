@@ -73,9 +73,10 @@ def test_notebook_runs_in_fast_mode(script: Path, venv_kernel: str, tmp_path: Pa
     figures = list((out / script.stem).glob("*.png"))
     assert figures, f"{script.stem} wrote no figure to {out}"
     if script.stem == "02_tune_mpc":
-        # the saved tuning loads, and holds exactly the knobs the notebook swept
+        # the saved tuning loads, and holds exactly the knobs the choice was made over
+        # (not the economic term's: its calm sweep is an illustration, and the calm winner
+        # cost turbulent-10 a sixth of its power)
         path = out / script.stem / "mpc_tuned.toml"
         MPCConfig.from_toml(path)
-        assert set(load_toml_section(path, "mpc")) == {"w_econ", "econ_sigma_hi",
-                                                        "q_position", "q_velocity",
+        assert set(load_toml_section(path, "mpc")) == {"q_position", "q_velocity",
                                                         "horizon_s"}
