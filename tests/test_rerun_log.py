@@ -226,7 +226,13 @@ def test_events_log_plant_events_and_mode_changes(recorded):
     assert sum(s.startswith("mode: ") for s in lines) == changes
     assert lines[0] == f"mode: {modes[0]}"
     assert [e.kind for e in r.events] == ["negative_force_request"]
-    assert len(lines) == changes + 1
+    # the fake controller's run overruns the reel-out speed once, from its first sample
+    # above 4 m/s to the end of that stretch
+    over = np.flatnonzero(r.outputs["v_r"] > r.limits.v_r_max)
+    assert over.size and np.all(np.diff(over) == 1)
+    stretch = [i for i, s in enumerate(lines) if s.startswith("rope speed above v_r_max: ")]
+    assert len(stretch) == 1 and t[stretch[0]] == pytest.approx(r.t[over[0]], abs=1e-6)
+    assert len(lines) == changes + 2
     i = next(i for i, s in enumerate(lines) if s.startswith("negative_force_request"))
     assert t[i] == pytest.approx(5.0, abs=1e-6) and level[i] == ["WARN"]
     assert "-10.0 N" in lines[i]
@@ -363,3 +369,25 @@ def test_the_real_mpc_s_plan_and_reference_reach_the_recording(tmp_path, capsys)
     for t, r in zip(t_r, ref, strict=True):  # and the reference it tracks is near (calm)
         assert np.hypot(*(np.asarray(r[0]) - pos[np.argmin(np.abs(t_a - t))])) < 10.0
     assert len(traj[0]) > 10
+
+
+def test_limit_stretches_become_events_with_their_length_and_worst_excess():
+    """A stretch beyond a limit was in no view but the time series: the events now list
+    each one (hand-made trace: two stretches above 4 m/s, one below 32 m)."""
+    from types import SimpleNamespace
+
+    from magnus_mpc.params import Limits
+    from magnus_mpc.viz.rerun_log import _limit_episodes
+
+    t = np.arange(0.0, 10.0, 0.01)
+    v_r = np.where((t >= 2.0) & (t < 2.5), 4.3, 3.0)
+    v_r[(t >= 7.0) & (t < 7.1)] = 4.05
+    z = np.where(t >= 9.0, 31.0, 100.0)
+    x = np.column_stack([t, z, t, t])
+    y = {"v_r": v_r, "F_r_abm": np.full_like(t, 40e3), "Omega": np.full_like(t, 3.0),
+         "l_r": np.full_like(t, 500.0)}
+    ev = _limit_episodes(SimpleNamespace(t=t, x=x, outputs=y, limits=Limits()))
+    assert [round(a, 2) for a, _ in ev] == [9.0, 2.0, 7.0]
+    assert ev[0][1] == "altitude below z_min: 0.99 s, worst 1 m past 32"
+    assert ev[1][1] == "rope speed above v_r_max: 0.50 s, worst 0.3 m/s past 4"
+    assert ev[2][1].startswith("rope speed above v_r_max: 0.10 s, worst 0.05 m/s")

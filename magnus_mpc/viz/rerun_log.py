@@ -32,7 +32,8 @@ What is logged, on the timeline ``sim_time`` (a duration, s):
 - ``ts/<group>/<series>`` scalar time series at the plant rate (or the control
   rate for commands and diagnostics); see ``SERIES_GROUPS``. Limits are drawn
   as grey two-point series.
-- ``events``: text log of plant/scenario events and controller mode changes.
+- ``events``: text log of plant/scenario events, controller mode changes and each
+  stretch of the run beyond an operating limit (its length and worst excess).
 
 Optional diagnostics (logged when present, nothing to configure):
 
@@ -261,6 +262,39 @@ def _info_group(key: str) -> str:
     if key.startswith(("F_", "w_")):  # forces (N) and spins (rad/s) the controller sets
         return "plan"
     return "info"
+
+
+#: Most episodes beyond one limit that become events (the rest are counted in one).
+MAX_LIMIT_EVENTS = 50
+
+
+def _limit_episodes(run: Any) -> list[tuple[float, str]]:
+    """``(start s, text)`` of each stretch of the run beyond an operating limit (plant rate),
+    with its length and worst excess; past ``MAX_LIMIT_EVENTS`` per limit, one line counts
+    the rest."""
+    lim, y, t = run.limits, run.outputs, np.asarray(run.t, dtype=float)
+    checks = [("altitude below z_min", run.x[:, 1], lim.z_min, -1.0, "m"),
+              ("rope speed above v_r_max", y.get("v_r"), lim.v_r_max, 1.0, "m/s"),
+              ("rope speed below v_r_min", y.get("v_r"), lim.v_r_min, -1.0, "m/s"),
+              ("ABM-side rope force above F_r_max", y.get("F_r_abm"), lim.F_r_max, 1.0, "N"),
+              ("Omega above omega_max", y.get("Omega"), lim.omega_max, 1.0, ""),
+              ("rope length above l_r_max", y.get("l_r"), lim.l_r_max, 1.0, "m")]
+    out: list[tuple[float, str]] = []
+    for name, v, bound, sign, unit in checks:
+        if v is None or not math.isfinite(bound):
+            continue
+        excess = sign * (np.asarray(v, dtype=float) - bound)
+        over = np.concatenate([[False], excess > 0.0, [False]])
+        starts = np.flatnonzero(~over[:-1] & over[1:])
+        ends = np.flatnonzero(over[:-1] & ~over[1:])  # exclusive
+        for k, (a, b) in enumerate(zip(starts, ends, strict=True)):
+            if k == MAX_LIMIT_EVENTS:
+                out.append((float(t[a]), f"{name}: {len(starts) - k} more stretches"))
+                break
+            dur = float(t[min(b, len(t) - 1)] - t[a])
+            out.append((float(t[a]), f"{name}: {dur:.2f} s, worst {excess[a:b].max():.4g}"
+                                     f"{' ' + unit if unit else ''} past {bound:g}"))
+    return out
 
 
 def _decimate_idx(t: np.ndarray, rate_hz: float) -> np.ndarray:
@@ -656,7 +690,7 @@ class RerunLogger:
         # --- scene
         self._log_scene(run)
 
-        # --- events: plant / scenario events and controller mode changes
+        # --- events: plant / scenario events, limit stretches, controller mode changes
         ev_t: list[float] = []
         ev_text: list[str] = []
         ev_level: list[str] = []
@@ -667,6 +701,10 @@ class RerunLogger:
             ev_text.append(f"{getattr(e, 'kind', 'event')}: {detail}"
                            + (" (run ended)" if terminal else ""))
             ev_level.append("ERROR" if terminal else "WARN")
+        for t0, text in _limit_episodes(run):  # each stretch beyond an operating limit
+            ev_t.append(t0)
+            ev_text.append(text)
+            ev_level.append("WARN")
         prev = None
         ct_all = np.asarray(run.control["t"], dtype=float)
         for k, m in enumerate(run.modes[: len(ct_all)]):
