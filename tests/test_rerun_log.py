@@ -197,6 +197,10 @@ def test_estimator_diagnostics(recorded):
     np.testing.assert_allclose(sig, expected, rtol=1e-12)
     _, nis = _read(ds, "/ts/estimator/nis", "Scalars:scalars")
     np.testing.assert_allclose([v[0] for v in nis], 2.0 + np.sin(ct), rtol=1e-12)
+    # the estimate here is the truth itself: its error series is zero at every sample
+    _, err = _read(ds, "/ts/estimator/error", "Scalars:scalars")
+    assert np.asarray(err).shape == (len(ct), 3)
+    np.testing.assert_allclose(np.asarray(err), 0.0, atol=1e-12)
 
 
 def test_scene_matches_the_run(recorded):

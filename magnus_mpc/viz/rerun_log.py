@@ -53,8 +53,9 @@ Optional diagnostics (logged when present, nothing to configure):
 - ``Estimate.P`` (6 x 6 covariance of ``[x, z, vx, vz, v_wx, v_wz]``) gives
   ``ts/estimator/sigma/<name>`` (square roots of its diagonal, SI units);
   ``Estimate.nis`` gives ``ts/estimator/nis``; ``Estimate.rejected`` gives
-  ``ts/estimator/rejected``; scalar ``Estimate.extra`` keys (readings such as the
-  load cell's) give ``ts/estimator/readings/<key>``.
+  ``ts/estimator/rejected``; with an estimate, ``ts/estimator/error`` holds its
+  position, velocity and wind errors against the truth; scalar ``Estimate.extra`` keys
+  (readings such as the load cell's) give ``ts/estimator/readings/<key>``.
 
 ``control_step`` only keeps references to what it needs (a few microseconds);
 everything is sent in batches (``send_columns``) at ``finish``. When a viewer
@@ -117,6 +118,8 @@ SERIES_GROUPS: dict[str, str] = {
     "controller/info": "controller diagnostics (slack, cycle progress, weights, ...)",
     "estimator": "estimator: NIS [-], 1-sigma [SI], rejected",
     "estimator/readings": "estimator readings passed to the controller [SI]",
+    "estimator/error": "estimation error |estimate - truth|: position [m], velocity and "
+                       "wind [m/s]",
 }
 
 _STATE_NAMES = ("x", "z", "vx", "vz", "wind_x", "wind_z")
@@ -236,7 +239,8 @@ def default_blueprint(scene_bounds: Sequence[float] | None = None) -> Any:
     main = rrb.Grid(ts("force"), ts("power"), ts("rope_speed"), ts("spin"),
                     ts("altitude"), ts("omega"), grid_columns=2)
     more = rrb.Tabs(ts("controller/plan"), ts("controller/timing"), ts("controller/status"),
-                    ts("controller/info"), ts("estimator"), ts("estimator/readings"),
+                    ts("controller/info"), ts("estimator"), ts("estimator/error"),
+                    ts("estimator/readings"),
                     ts("wind"), ts("aero"), ts("rope_length"))
     right = rrb.Vertical(main, more, row_shares=[3, 1])
     return rrb.Blueprint(
@@ -682,6 +686,16 @@ class RerunLogger:
                 self._series("ts/estimator/nis", et, nis, "NIS", _C_EST)
             self._series("ts/estimator/rejected", et, self._rejected, "rejected measurements",
                          _C_LIMIT, 1.0)
+            # the estimate against the truth at the control samples (a simulator's view)
+            tt, xt, wt = (np.asarray(a, dtype=float) for a in (run.t, run.x, run.wind))
+            idx = np.minimum(np.searchsorted(tt, ct - 1e-9), len(tt) - 1)
+            xe = np.asarray(c["x_est"], dtype=float)
+            err = np.stack([np.linalg.norm(xe[:, :2] - xt[idx, :2], axis=1),
+                            np.linalg.norm(xe[:, 2:4] - xt[idx, 2:4], axis=1),
+                            np.linalg.norm(we - wt[idx], axis=1)], axis=1)
+            self._series("ts/estimator/error", ct, err,
+                         ["position error [m]", "velocity error [m/s]", "wind error [m/s]"],
+                         [_C_TRUE, _C_EST, _C_WIND], 1.0)
             for i, (key, vals) in enumerate(self._extra.items()):
                 a = np.asarray(vals, dtype=float)
                 self._series(f"ts/estimator/readings/{key}", a[:, 0], a[:, 1], key,
