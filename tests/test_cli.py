@@ -4,6 +4,7 @@ import json
 import subprocess
 import sys
 
+import numpy as np
 import pytest
 
 from magnus_mpc.cli import main
@@ -124,3 +125,26 @@ def test_a_config_file_that_is_not_toml_is_named_in_the_error(tmp_path, capsys):
     assert main(["simulate", "--config", str(path), "--duration", "1"]) == 2
     err = capsys.readouterr().err
     assert f"invalid TOML file {str(path)!r}: Expected ']'" in err
+
+
+def test_run_figure_draws_the_reference_and_marks_the_stretches_beyond_a_limit(tmp_path):
+    """The baseline rule on turbulent-10 passes the reel-out speed: those samples, and only
+    those, are drawn in red; the reference passed in is drawn in the x-z panel."""
+    from magnus_mpc.cli.stack import build_stack
+    from magnus_mpc.control.reference_cache import tracking_reference
+    from magnus_mpc.viz.run_plot import plot_run
+    from sim.closed_loop import run
+    from sim.scenarios import load_scenario
+
+    sc = load_scenario("turbulent-10").with_(duration_s=60.0)
+    st = build_stack("baseline", "truth", sc)
+    r = run(st.controller, scenario=sc, x0=st.x0)
+    ref = tracking_reference()
+    fig = plot_run(r, tmp_path / "r.png", reference=ref)
+    lines = {ln.get_label(): ln for a in fig.axes for ln in a.get_lines()}
+    np.testing.assert_array_equal(lines["reference cycle"].get_xdata(), ref.x[:, 0])
+    v = r.outputs["v_r"]
+    outside = (v > r.limits.v_r_max) | (v < r.limits.v_r_min)
+    assert outside.any()
+    drawn = np.isfinite(np.asarray(lines["beyond a limit"].get_ydata(), float))
+    np.testing.assert_array_equal(drawn, outside)

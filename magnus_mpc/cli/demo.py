@@ -77,7 +77,8 @@ def _main(args: argparse.Namespace) -> int:
     from magnus_mpc.cli.simulate import _clean
 
     write_json_atomic(out / "summary.json", _clean(summary))
-    plot_run(r, out / "run.png", title=f"MPC + UKF, {sc.name}, seed {args.seed}")
+    plot_run(r, out / "run.png", title=f"MPC + UKF, {sc.name}, seed {args.seed}",
+             reference=stack.reference)
     print(f"summary: {out / 'summary.json'}")
     print(f"figure:  {out / 'run.png'}")
     print(f"rerun:   {rrd}  (open it with `magnus-mpc view {rrd}` or `rerun {rrd}`)")

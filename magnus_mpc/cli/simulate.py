@@ -329,7 +329,7 @@ def _main(args: argparse.Namespace) -> int:
     if args.plot:
         from magnus_mpc.viz.run_plot import plot_run
 
-        plot_run(r, args.plot)
+        plot_run(r, args.plot, reference=getattr(stack, "reference", None))
     if args.json:
         json.dump(summary, sys.stdout, allow_nan=False, default=_json_default)
         sys.stdout.write("\n")
