@@ -127,8 +127,10 @@ def test_cli_sweep_json(monkeypatch, capsys):
 
 def test_ctrl_c_during_an_ipopt_solve_stops_the_optimization(tmp_path):
     """CasADi swallowed a Ctrl-C inside IPOPT: the solve went on, and so did every start
-    after it. SIGINT sent as the first solve begins now ends the command with exit code
-    130 before the second start."""
+    after it; a flag checked after the solve still waited for it to end. SIGINT sent
+    0.5 s into a solve of seconds (formulation 1-1's first start: 104 iterations in 3.1 s
+    on the development machine) now stops IPOPT at its next iteration, and the command
+    exits with code 130 within a second."""
     import os
     import signal
     import subprocess
@@ -137,17 +139,20 @@ def test_ctrl_c_during_an_ipopt_solve_stops_the_optimization(tmp_path):
 
     env = dict(os.environ, MAGNUS_MPC_CACHE=str(tmp_path))
     proc = subprocess.Popen([sys.executable, "-m", "magnus_mpc", "optimize", "--formulation",
-                             "4", "--case", "1"], stdout=subprocess.DEVNULL,
-                            stderr=subprocess.PIPE, text=True, env=env)
+                             "1", "--case", "1", "--n-starts", "1"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                            env=env)
     lines = []
     for line in proc.stderr:
         lines.append(line)
-        if "start 1/3" in line and "homotopy stage" in line:
+        if "start 1/1" in line and "homotopy stage" in line:
+            time.sleep(0.5)
             proc.send_signal(signal.SIGINT)
             break
     t0 = time.perf_counter()
     rest = proc.stderr.read()
-    rc = proc.wait(timeout=60)
+    rc = proc.wait(timeout=120)
+    waited = time.perf_counter() - t0
     assert rc == 130, (rc, lines, rest)
-    assert "start 2/3" not in rest and "interrupted" in rest
-    assert time.perf_counter() - t0 < 10.0
+    assert "Solve_Succeeded" not in rest and "interrupted" in rest
+    assert waited < 1.0, waited

@@ -517,6 +517,8 @@ class _Problem:
         self.opts = opts
         self._solvers: dict[bool, Any] = {}
         self.gfun = ca.Function("g", [self.tr.w, self.tr.p], [self.tr.g])
+        tr = self.tr
+        self._stop = _StopRequest("cycle_stop", tr.w.numel(), tr.g.numel(), tr.p.numel())
         #: Time spent building the transcription and its solvers, s.
         self.build_s = time.perf_counter() - t0
 
@@ -526,7 +528,7 @@ class _Problem:
             tr = self.tr
             self._solvers[warm] = ca.nlpsol(
                 "cycle", "ipopt", {"x": tr.w, "f": tr.J, "g": tr.g, "p": tr.p},
-                self.opts.ipopt(warm=warm))
+                self.opts.ipopt(warm=warm) | {"iteration_callback": self._stop})
             self.build_s += time.perf_counter() - t0
         return self._solvers[warm]
 
@@ -542,7 +544,7 @@ class _Problem:
         timing: dict[str, float] = {}
         for k, fac in enumerate(homotopy):
             say(f"{label}, homotopy stage {k + 1}/{len(homotopy)} (penalty x{fac:g})")
-            with _CtrlC() as ctrl_c:
+            with _CtrlC(self._stop) as ctrl_c:
                 sol = solver(x0=w, lbx=tr.lbw, ubx=tr.ubw, lbg=tr.lbg, ubg=tr.ubg, p=fac)
             ctrl_c.check()
             st = solver.stats()
@@ -565,17 +567,46 @@ class _Problem:
                             timing)
 
 
+class _StopRequest(ca.Callback):
+    """IPOPT iteration callback that asks IPOPT to stop (``User_Requested_Stop``) at its
+    next iteration once ``stop`` is set; it reads nothing of the iterate."""
+
+    def __init__(self, name: str, nx: int, ng: int, np_: int) -> None:
+        ca.Callback.__init__(self)
+        self.stop = False
+        self._n = {"x": nx, "lam_x": nx, "g": ng, "lam_g": ng, "f": 1, "lam_p": np_}
+        self.construct(name, {})
+
+    def get_n_in(self) -> int:
+        return ca.nlpsol_n_out()
+
+    def get_n_out(self) -> int:
+        return 1
+
+    def get_sparsity_in(self, i: int) -> Any:
+        return ca.Sparsity.dense(self._n.get(ca.nlpsol_out(i), 0), 1)
+
+    def eval(self, arg: Any) -> list[int]:
+        return [1 if self.stop else 0]
+
+
 class _CtrlC:
-    """Ctrl-C during an IPOPT solve, kept until the solve returns.
+    """Ctrl-C during an IPOPT solve: the solve stops at its next iteration, then
+    ``check`` raises ``KeyboardInterrupt``.
 
     CasADi catches the ``KeyboardInterrupt`` raised inside IPOPT's callbacks, prints a
     warning and lets IPOPT go on (a campaign's optimizations then ran to their end). While
     the context is active, and only in the main thread with Python's default handler in
-    place, SIGINT just sets a flag; ``check`` raises ``KeyboardInterrupt`` after the solve.
+    place, SIGINT sets a flag and the solver's ``_StopRequest``.
     """
+
+    def __init__(self, stop: _StopRequest | None = None) -> None:
+        self._stop = stop
 
     def __enter__(self) -> _CtrlC:
         self.hit = False
+        if self._stop is not None:
+            self._stop.stop = False
         self._old: Any = None
         if (threading.current_thread() is threading.main_thread()
                 and signal.getsignal(signal.SIGINT) is signal.default_int_handler):
@@ -584,6 +615,8 @@ class _CtrlC:
 
     def _on_sigint(self, signum: int, frame: Any) -> None:
         self.hit = True
+        if self._stop is not None:
+            self._stop.stop = True
 
     def check(self) -> None:
         if self.hit:
