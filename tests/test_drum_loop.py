@@ -86,7 +86,7 @@ def test_damper_compares_the_drum_with_its_own_low_pass_without_a_velocity_fix(r
     demand = np.array([F_hold, 0.0])
     F0 = mpc._inner_loop(45.0, x, demand, wind, track=False)[0]
     F1 = mpc._inner_loop(45.0, x, demand, wind, track=False, v_d=2.2, v_abm=2.0)[0]
-    assert F1 - F0 == pytest.approx(c.drum_damping * 0.2, rel=1e-9)
+    assert F1 - F0 == pytest.approx(c.effective_drum_damping * 0.2, rel=1e-9)
 
 
 def test_guard_holds_the_drum_speed_when_it_is_nearer_the_limit(reference):

@@ -199,7 +199,8 @@ def test_config_toml_round_trip_and_unknown_key():
     cfg = MPCConfig(q_position=2.5, horizon_s=8.0)
     text = "[mpc]\n" + "\n".join(f"{k} = {v!r}".replace("'", '"').replace("True", "true")
                                  .replace("False", "false")
-                                 for k, v in cfg.to_dict().items())
+                                 for k, v in cfg.to_dict().items()
+                                 if v is not None)  # TOML has no null: absent = automatic
     assert MPCConfig.from_toml(text) == cfg
     with pytest.raises(ValueError, match="q_postion"):
         MPCConfig.from_toml("[mpc]\nq_postion = 1.0\n")

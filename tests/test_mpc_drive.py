@@ -85,21 +85,25 @@ def test_stack_takes_the_drive_from_the_scenario():
 def test_the_stack_drops_the_drum_damper_on_a_plant_without_the_drum_rope_mode():
     """On the bare model plant the drum's speed is the rope's: the damper had only the
     UKF's error to act on, and turbulent-10 (30 s, seed 0) oscillated to 61.0 kN of rope
-    force with it, 49.4 kN without."""
+    force with it, 49.4 kN without. The automatic damper is dropped there, also under
+    settings that change other fields (a tuning file); a damping given is kept."""
+    from magnus_mpc.control.mpc import DRUM_DAMPING_N_S_M
+
     sc = get_scenario("turbulent-10").with_(duration_s=30.0)
-    assert build_stack("mpc", "ukf", sc).controller.config.drum_damping > 0.0
+    assert build_stack("mpc", "ukf", sc).controller.config.effective_drum_damping == \
+        DRUM_DAMPING_N_S_M
     bare = sc.with_(plant=TruthConfig.model_only())
+    tuned = build_stack("mpc", "ukf", bare, mpc_config=MPCConfig(q_position=3.0))
+    assert tuned.controller.config.effective_drum_damping == 0.0
     peaks = {}
-    for damping in (None, MPCConfig().drum_damping):  # defaults, or the damper given
-        cfg = None if damping is None else MPCConfig(drum_damping=damping)
-        st = build_stack("mpc", "ukf", bare, mpc_config=cfg)
-        if damping is None:
-            assert st.controller.config.drum_damping == 0.0
+    for damping in (None, DRUM_DAMPING_N_S_M):  # automatic, or the damper given
+        st = build_stack("mpc", "ukf", bare, mpc_config=MPCConfig(drum_damping=damping))
+        assert st.controller.config.effective_drum_damping == (damping or 0.0)
         r = run(st.controller, scenario=bare, estimator=st.estimator, seed=0, x0=st.x0)
         peaks[damping] = float(np.max(r.outputs["F_r_abm"]))
     limit = Limits().F_r_max
     assert peaks[None] <= limit
-    assert peaks[MPCConfig().drum_damping] > limit + 5000.0
+    assert peaks[DRUM_DAMPING_N_S_M] > limit + 5000.0
 
 
 def test_drive_model_recovers_the_power_a_lagging_spin_drive_costs(reference):

@@ -83,9 +83,9 @@ def _with_actuators(config: MPCConfig | None, scenario: Any) -> MPCConfig:
     ``plant.spin.accel_max_rad_s2``) when the settings model no drive of their own
     (``spin_drive_tau_s = 0``). The controller never sees the plant's state.
 
-    With the default settings (``config`` None) the drum damper (``drum_damping``) is
-    switched off on a plant without the drum-rope mode it damps (no elastic rope or no
-    drum inertia: the drum's speed is the rope's). There it only fed the estimate's error
+    An automatic drum damper (``drum_damping = None``, the default) is switched off on a
+    plant without the drum-rope mode it damps (no elastic rope or no drum inertia: the
+    drum's speed is the rope's); a value given is kept. There it only fed the estimate's error
     back into the winch: on turbulent-10 with the bare model plant and the UKF the loop
     oscillated, the rope force reaching 61.0 kN in 30 s (49.4 kN without the damper).
     """
@@ -96,8 +96,8 @@ def _with_actuators(config: MPCConfig | None, scenario: Any) -> MPCConfig:
     if not cfg.has_spin_drive and getattr(plant, "spin_drive", False):
         cfg = replace(cfg, spin_drive_tau_s=float(plant.spin.tau_s),
                       spin_drive_accel_max=float(plant.spin.accel_max_rad_s2))
-    if config is None and not (getattr(plant, "rope_elasticity", True)
-                               and getattr(plant, "drum_inertia", True)):
+    if cfg.drum_damping is None and not (getattr(plant, "rope_elasticity", True)
+                                         and getattr(plant, "drum_inertia", True)):
         cfg = replace(cfg, drum_damping=0.0)
     return cfg
 

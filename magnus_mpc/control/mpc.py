@@ -137,6 +137,10 @@ _OSQP_INF = 1e30
 _BOUND_MAX = 1e20
 
 
+#: The drum damper's gain where ``MPCConfig.drum_damping`` is automatic, N s/m.
+DRUM_DAMPING_N_S_M: float = 4500.0
+
+
 @dataclass(frozen=True)
 class MPCConfig:
     """Settings of the MPC. Weights act on scaled deviations (state scales 10 m, 10 m,
@@ -305,8 +309,11 @@ class MPCConfig:
         sample when ``Estimate.extra["w_cyl_t"]`` changes (every control step without
         it); the blend itself acts every control step, so a sample read on 2-3 steps
         weighs more than the gain.
-    drum_damping : float
-        Damping of the drum-rope-ABM mode, N s/m: between solves the winch force gains
+    drum_damping : float or None
+        Damping of the drum-rope-ABM mode, N s/m; ``None`` (the default): automatic,
+        ``DRUM_DAMPING_N_S_M`` (4500) unless the stack knows the plant has no such mode
+        (``magnus_mpc.cli.stack``: no elastic rope or no drum inertia, where it is 0);
+        ``effective_drum_damping`` is the value used. Between solves the winch force gains
         ``drum_damping * (v_d - v_ref)``, with ``v_d`` the drum's measured rope speed
         (``Estimate.extra["v_d"]``) and ``v_ref`` the ABM's estimated rope speed clipped
         to the guard's rope-speed band (so the damper never drags the drum past a limit
@@ -412,7 +419,7 @@ class MPCConfig:
     spin_drive_margin: float = 0.9
     spin_reading_gain: float = 1.0
     spin_innovation_std: float = 0.0
-    drum_damping: float = 4500.0
+    drum_damping: float | None = None
     damping_fix_age_s: float = 1.0
     damping_lowpass_s: float = 1.0
     winch_shortfall_N: float = 8000.0
@@ -440,9 +447,11 @@ class MPCConfig:
                      "w_econ", "terminal_weight", "slack_quadratic", "slack_linear",
                      "backoff_z", "backoff_v_r", "backoff_F_r", "backoff_omega", "backoff_l_r",
                      "guard_margin", "time_limit_s", "sync_behind_s",
-                     "guard_margin_per_sigma", "force_margin_per_sigma", "drum_damping",
+                     "guard_margin_per_sigma", "force_margin_per_sigma",
                      "winch_shortfall_N", "winch_shortfall_s", "winch_recovery_N_s"):
             check_range(o, name, getattr(self, name), 0.0, 1e12)
+        if self.drum_damping is not None:
+            check_range(o, "drum_damping", self.drum_damping, 0.0, 1e12)
         check_range(o, "damping_fix_age_s", self.damping_fix_age_s, 0.0, math.inf,
                     allow_inf=True)
         check_range(o, "damping_lowpass_s", self.damping_lowpass_s, 0.0, 1e4, lo_open=True)
@@ -483,6 +492,11 @@ class MPCConfig:
         if self.linearize_along not in ("reference", "prediction"):
             raise ValueError(f"MPCConfig.linearize_along = {self.linearize_along!r} must be "
                              "'reference' or 'prediction'")
+
+    @property
+    def effective_drum_damping(self) -> float:
+        """``drum_damping``, or ``DRUM_DAMPING_N_S_M`` where it is automatic, N s/m."""
+        return DRUM_DAMPING_N_S_M if self.drum_damping is None else float(self.drum_damping)
 
     @property
     def has_spin_drive(self) -> bool:
@@ -1394,7 +1408,7 @@ class MPCController:
         # after the rope-strength cap: zero on average, it must not be clipped one-sided)
         v_ref = min(max(v_r if v_abm is None else v_abm, lim.v_r_min + margin),
                     lim.v_r_max - margin)
-        damp = c.drum_damping * (v_d - v_ref) if v_d is not None else 0.0
+        damp = c.effective_drum_damping * (v_d - v_ref) if v_d is not None else 0.0
         cap = self._winch.force_cap(x, lim.F_r_max - c.force_margin_per_sigma * sigma,
                                     lim.F_rw_max, self.dt)
         if self._F_avail is not None:  # the winch delivers less than asked: ask no more
