@@ -86,11 +86,12 @@ def _type_problem(hint: Any, value: Any) -> str | None:
                               else "")
     if origin is Literal:
         opts = typing.get_args(hint)
-        if any(value == o and type(value) is type(o) for o in opts):
+        if any(isinstance(value, type(o)) and not isinstance(value, np.ndarray)
+               and value == o for o in opts):
             return None
         return f"is not one of {', '.join(str(o) for o in opts)}"
     if hint is bool:
-        return None if isinstance(value, (bool, np.bool_)) else "must be true or false"
+        return None if isinstance(value, bool) else "must be true or false"
     if hint is int:
         ok = isinstance(value, (int, np.integer)) and not isinstance(value, bool)
         return None if ok else "must be an integer"

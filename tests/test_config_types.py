@@ -80,7 +80,7 @@ def test_every_scalar_field_rejects_a_wrong_type_naming_field_and_value(
 
 
 @pytest.mark.parametrize(("cls", "kw"), [
-    (MPCConfig, {"w_econ": 80, "n_fine": np.int64(10), "speed_tracking": np.bool_(False)}),
+    (MPCConfig, {"w_econ": 80, "n_fine": np.int64(10), "speed_tracking": False}),
     (MPCConfig, {"horizon_s": np.float64(8.0)}),
     (EnvelopeConfig, {"l_resume_m": None, "spin_accel_rad_s2": 3}),
     (UKFConfig, {"rope_EA_N": float("inf"), "latency_model": "rk4"}),
@@ -197,3 +197,15 @@ def test_simulate_config_wrong_type_in_a_subprocess(tmp_path) -> None:
     assert p.returncode == 2, p.stderr
     assert "Traceback" not in p.stderr and p.stderr.count("\n") == 1, p.stderr
     assert "MPCConfig.n_fine = 2.5 must be an integer" in p.stderr
+
+
+def test_a_numpy_bool_is_refused_where_the_config_must_round_trip_through_toml() -> None:
+    """A NumPy bool passed the check and then broke ``to_toml`` (TOML cannot write it)."""
+    with pytest.raises(ValueError, match=r"MPCConfig.speed_tracking = .* must be true or false"):
+        MPCConfig(speed_tracking=np.bool_(False))
+
+
+def test_a_literal_field_takes_a_numpy_string_and_names_an_array() -> None:
+    assert MPCConfig(linearize_along=np.str_("prediction")).linearize_along == "prediction"
+    with pytest.raises(ValueError, match="linearize_along"):
+        MPCConfig(linearize_along=np.array(["reference", "prediction"]))

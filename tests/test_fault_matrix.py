@@ -194,8 +194,8 @@ def test_the_winch_force_cap_forces_the_drum_overspeed(matrix: dict) -> None:
 def test_the_rope_snag_s_step_is_forced_but_not_its_length() -> None:
     """The snag's 5 kN lands on the ABM side at once, on a rope at 49.3 kN: 4.2 kN past the
     strength before any winch can answer. Knowing it (the winch 5 kN lower while it pulls)
-    the force is back under the strength within 0.3 s; the MPC, which reads the ABM's
-    deceleration as a lull, stays past it for 5.6 s."""
+    the force is back under the strength within 0.3 s. (Measured, not asserted here: the
+    MPC, which reads the ABM's deceleration as a lull, stayed past it for 5.6 s.)"""
     from magnus_mpc.control.base import Command
     from magnus_mpc.params import Limits
 

@@ -27,11 +27,12 @@ class Command:
     info : dict
         Diagnostics by name (SI units), recorded by the closed loop.
     predicted : ndarray or None
-        The state path the controller plans, ``(N, 4)`` rows ``[x, z, vx, vz]`` (m, m/s)
-        at its stage edges, from the plan's start; ``None`` for a controller without one.
-        Read by the visualization, not recorded by the closed loop.
+        The state path the controller plans: one row ``[x, z, vx, vz]`` (m, m/s) per
+        stage edge, from the plan's start (the MPC's ``N + 1`` edges); ``None`` for a
+        controller without one. Read-only; read by the visualization, not recorded by
+        the closed loop.
     reference : ndarray or None
-        The reference states the plan tracks at the same edges, ``(N, 4)`` (m, m/s).
+        The reference states the plan tracks at the same edges (m, m/s).
     """
 
     F_rw: float

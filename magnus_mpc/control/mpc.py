@@ -1205,6 +1205,8 @@ class MPCController:
         predicted = np.vstack([x0[None, :], X]) if ok else np.full((N + 1, 4), np.nan)
         if action != REJECTED:
             self._z_prev = self._shift_z(z)
+            predicted.flags.writeable = False  # handed to viewers through Command
+            xr.flags.writeable = False
             self._plan_u, self._plan_x, self._plan_t = U.copy(), predicted, t
             self._plan_ref = xr
             self._shifted_in_row = 0

@@ -274,15 +274,20 @@ MAX_LIMIT_EVENTS = 50
 
 def _limit_episodes(run: Any) -> list[tuple[float, str]]:
     """``(start s, text)`` of each stretch of the run beyond an operating limit (plant rate),
-    with its length and worst excess; past ``MAX_LIMIT_EVENTS`` per limit, one line counts
-    the rest."""
+    with its length (each sample counts until the next, as in ``sim.metrics``) and worst
+    excess; past ``MAX_LIMIT_EVENTS`` per limit, one line counts the rest."""
     lim, y, t = run.limits, run.outputs, np.asarray(run.t, dtype=float)
+    u = np.asarray(run.u, dtype=float)
     checks = [("altitude below z_min", run.x[:, 1], lim.z_min, -1.0, "m"),
               ("rope speed above v_r_max", y.get("v_r"), lim.v_r_max, 1.0, "m/s"),
               ("rope speed below v_r_min", y.get("v_r"), lim.v_r_min, -1.0, "m/s"),
               ("ABM-side rope force above F_r_max", y.get("F_r_abm"), lim.F_r_max, 1.0, "N"),
+              ("winch force below F_rw_min", u[:, 0], lim.F_rw_min, -1.0, "N"),
+              ("winch force above F_rw_max", u[:, 0], lim.F_rw_max, 1.0, "N"),
+              ("spin above w_cyl_max", np.abs(u[:, 1]), lim.w_cyl_max, 1.0, "rad/s"),
               ("Omega above omega_max", y.get("Omega"), lim.omega_max, 1.0, ""),
               ("rope length above l_r_max", y.get("l_r"), lim.l_r_max, 1.0, "m")]
+    dt = np.diff(t, append=t[-1] if len(t) < 2 else 2 * t[-1] - t[-2])
     out: list[tuple[float, str]] = []
     for name, v, bound, sign, unit in checks:
         if v is None or not math.isfinite(bound):
@@ -295,9 +300,9 @@ def _limit_episodes(run: Any) -> list[tuple[float, str]]:
             if k == MAX_LIMIT_EVENTS:
                 out.append((float(t[a]), f"{name}: {len(starts) - k} more stretches"))
                 break
-            dur = float(t[min(b, len(t) - 1)] - t[a])
-            out.append((float(t[a]), f"{name}: {dur:.2f} s, worst {excess[a:b].max():.4g}"
-                                     f"{' ' + unit if unit else ''} past {bound:g}"))
+            out.append((float(t[a]), f"{name}: {float(dt[a:b].sum()):.2f} s, worst "
+                                     f"{excess[a:b].max():.4g}{' ' + unit if unit else ''} "
+                                     f"past {bound:g}"))
     return out
 
 
