@@ -51,6 +51,10 @@ class RunLogger(Protocol):
     def finish(self, run: Run) -> None:
         """Called once with the finished run."""
 
+    # Optional: ``use_world_wind(wind)``, called before ``start`` in a run with a world,
+    # with the world's wind ``wind(t, [x, z])`` (m/s) for a logger that draws the wind
+    # away from the ABM.
+
 
 @dataclass(frozen=True)
 class Run:
@@ -215,6 +219,9 @@ def run(
                             plant.t)
     meta = dict(meta or {})
     if logger is not None:
+        use_wind = getattr(logger, "use_world_wind", None)
+        if world is not None and callable(use_wind):
+            use_wind(wind)
         logger.start(meta)
     i = 0
     ts[0], xs[0] = plant.t, plant.x

@@ -398,3 +398,29 @@ def test_limit_stretches_become_events_with_their_length_and_worst_excess():
     assert ev[0][1] == "altitude below z_min: 1.00 s, worst 1 m past 32"
     assert ev[1][1] == "rope speed above v_r_max: 0.50 s, worst 0.3 m/s past 4"
     assert ev[2][1].startswith("rope speed above v_r_max: 0.10 s, worst 0.05 m/s")
+
+
+def test_a_scenario_run_draws_its_world_s_wind_along_the_rope(tmp_path):
+    """The logger got no wind field in a scenario run, so the arrows along the rope stayed
+    empty; the closed loop now hands it the world's wind, and the arrows are that wind at
+    their points (the same seeded world rebuilt here)."""
+    from magnus_mpc.cli.stack import build_stack
+    from sim.scenarios import load_scenario
+
+    sc = load_scenario("turbulent-10").with_(duration_s=6.0)
+    st = build_stack("baseline", "truth", sc)
+    path = tmp_path / "w.rrd"
+    lg = RerunLogger(f"save:{path}", recording_id="w", out=io.StringIO())
+    r = run(st.controller, scenario=sc, x0=st.x0, seed=4, logger=lg)
+    with rr.server.Server(datasets={"w": [str(path)]}) as srv:
+        ds = srv.client().get_dataset("w")
+        t, arrows = _read(ds, "/scene/wind/rope", "Arrows2D:vectors")
+        _, origins = _read(ds, "/scene/wind/rope", "Arrows2D:origins")
+    assert len(t) >= 6
+    wf = sc.build(4).wind
+    for ti, a, o in zip(t, arrows, origins, strict=True):
+        pts = np.asarray(o) * [1.0, -1.0]  # scene [x, -z] -> [x, z]
+        want = np.array([wf.sample_point(px, pz, ti) for px, pz in pts]) * lg.wind_arrow_scale
+        # rerun stores float32 (points and vectors)
+        np.testing.assert_allclose(np.asarray(a), want * [1.0, -1.0], rtol=1e-5, atol=1e-4)
+    assert r.duration_s == pytest.approx(6.0)

@@ -69,6 +69,13 @@ class TeeLogger:
         for lg in self.loggers:
             lg.start(meta)
 
+    def use_world_wind(self, wind: Any) -> None:
+        """Forward ``use_world_wind`` to the loggers that take it."""
+        for lg in self.loggers:
+            hook = getattr(lg, "use_world_wind", None)
+            if callable(hook):
+                hook(wind)
+
     def control_step(self, *args: Any) -> None:
         """Forward ``control_step``."""
         for lg in self.loggers:

@@ -338,7 +338,9 @@ class RerunLogger:
     wind
         The wind the run flies in (constant ``[v_wx, v_wz]`` m/s or
         ``f(t, position) -> [v_wx, v_wz]``), used for the arrows along the rope;
-        ``None``: arrows only at the ABM (from the recorded wind).
+        ``None``: the world's wind where the run has a world (the closed loop hands it
+        over through ``use_world_wind``), else arrows only at the ABM (from the recorded
+        wind).
     application_id, recording_id
         Rerun identifiers (a fixed ``recording_id`` makes files comparable).
     scene_hz
@@ -401,6 +403,7 @@ class RerunLogger:
                                  f"callable, got {wind!r}")
             wind = w
         self._wind = wind
+        self._wind_given = wind is not None
         self.application_id = application_id
         self.recording_id = recording_id
         self.scene_hz = float(scene_hz)
@@ -486,6 +489,12 @@ class RerunLogger:
             self._live = self.live
 
     # ------------------------------------------------------- RunLogger protocol
+    def use_world_wind(self, wind: WindFn) -> None:
+        """The run's world wind ``wind(t, [x, z])`` (m/s), for the arrows along the rope
+        unless a wind was given to the constructor (called by the closed loop)."""
+        if not self._wind_given:
+            self._wind = wind
+
     def start(self, meta: dict[str, Any]) -> None:
         """Open the recording and log the static parts (styles, labels)."""
         if not self.enabled:
