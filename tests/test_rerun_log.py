@@ -395,8 +395,8 @@ def test_limit_stretches_become_events_with_their_length_and_worst_excess():
     assert [round(a, 2) for a, _ in ev] == [9.0, 2.0, 7.0]
     # the last stretch runs to the run's end: its 100 samples count 0.01 s each, as in
     # sim.metrics' seconds beyond
-    assert ev[0][1] == "altitude below z_min: 1.00 s, worst 1 m past 32"
-    assert ev[1][1] == "rope speed above v_r_max: 0.50 s, worst 0.3 m/s past 4"
+    assert ev[0][1] == "altitude below z_min: 1.00 s, worst 1 m past 32 m"
+    assert ev[1][1] == "rope speed above v_r_max: 0.50 s, worst 0.3 m/s past 4 m/s"
     assert ev[2][1].startswith("rope speed above v_r_max: 0.10 s, worst 0.05 m/s")
 
 

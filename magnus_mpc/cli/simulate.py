@@ -237,7 +237,8 @@ def _load_configs(path: str | None) -> tuple[Any, Any, Any]:
     doc = load_toml_section(path)
     loose = sorted(k for k, v in doc.items() if not isinstance(v, dict))
     if loose:
-        raise ValueError(f"{path}: {', '.join(loose)} must sit in a table ([mpc], [ukf] or "
+        given = ", ".join(f"{k} = {doc[k]!r}" for k in loose)
+        raise ValueError(f"{path}: {given} must sit in a table ([mpc], [ukf] or "
                          f"[envelope]), not at the top level")
     unknown = sorted(set(doc) - {"mpc", "ukf", "envelope"})
     if unknown:

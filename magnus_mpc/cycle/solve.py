@@ -597,7 +597,9 @@ class _CtrlC:
     CasADi catches the ``KeyboardInterrupt`` raised inside IPOPT's callbacks, prints a
     warning and lets IPOPT go on (a campaign's optimizations then ran to their end). While
     the context is active, and only in the main thread with Python's default handler in
-    place, SIGINT sets a flag and the solver's ``_StopRequest``.
+    place, SIGINT sets a flag and the solver's ``_StopRequest``. Outside a solve Python's
+    own handler acts, once the running call returns: building a solver for the finest
+    mesh (one CasADi call, about 3 s for formulation 1) finishes first.
     """
 
     def __init__(self, stop: _StopRequest | None = None) -> None:

@@ -300,9 +300,9 @@ def _limit_episodes(run: Any) -> list[tuple[float, str]]:
             if k == MAX_LIMIT_EVENTS:
                 out.append((float(t[a]), f"{name}: {len(starts) - k} more stretches"))
                 break
+            u_txt = f" {unit}" if unit else ""
             out.append((float(t[a]), f"{name}: {float(dt[a:b].sum()):.2f} s, worst "
-                                     f"{excess[a:b].max():.4g}{' ' + unit if unit else ''} "
-                                     f"past {bound:g}"))
+                                     f"{excess[a:b].max():.4g}{u_txt} past {bound:g}{u_txt}"))
     return out
 
 

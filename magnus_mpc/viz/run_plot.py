@@ -63,8 +63,8 @@ def plot_run(run: Any, path: str | Path | None = None, title: str | None = None,
     a.plot(t, y["v_r"], lw=0.8)
     a.plot(t, _beyond(y["v_r"], lim.v_r_min, lim.v_r_max), color="r", lw=1.2,
            label="beyond a limit")
-    for v in (lim.v_r_min, lim.v_r_max):
-        a.axhline(v, color="k", ls="--", lw=0.8)
+    for v, name in ((lim.v_r_min, "v_r_min"), (lim.v_r_max, "v_r_max")):
+        a.axhline(v, color="k", ls="--", lw=0.8, label=f"{name} = {v:g} m/s")
     a.set(xlabel="t [s]", ylabel="v_r [m/s]", title="rope speed at the drum (limits dashed)")
     a.legend(fontsize=8)
 
