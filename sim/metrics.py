@@ -16,7 +16,15 @@ import numpy as np
 
 from magnus_mpc.params import Limits
 
-__all__ = ["LimitViolation", "Metrics", "compute_metrics", "cycle_starts", "winch_energy"]
+__all__ = ["LIMIT_UNITS", "LimitViolation", "Metrics", "compute_metrics", "cycle_starts",
+           "winch_energy"]
+
+#: Unit of each limit's quantity (``Metrics.violations`` keys; ``""``: dimensionless).
+LIMIT_UNITS: dict[str, str] = {
+    "altitude_min": "m", "rope_speed_min": "m/s", "rope_speed_max": "m/s",
+    "rope_force_abm_max": "N", "winch_force_min": "N", "omega_max": "",
+    "rope_length_max": "m", "spin_max": "rad/s", "winch_force_max": "N",
+}
 
 
 @dataclass(frozen=True)
@@ -31,11 +39,18 @@ class LimitViolation:
         Time spent beyond the limit, s.
     worst_excess : float
         Largest amount by which the limit was exceeded (0 if never), SI unit of the quantity.
+    unit : str
+        The quantity's unit (``LIMIT_UNITS``).
+    stretches : tuple of (float, float, float)
+        Each unbroken stretch beyond the limit: ``(start s, length s, worst excess)``; the
+        lengths add up to ``seconds_beyond``. Not in ``Metrics.to_dict``.
     """
 
     limit: float
     seconds_beyond: float
     worst_excess: float
+    unit: str = ""
+    stretches: tuple[tuple[float, float, float], ...] = ()
 
 
 @dataclass(frozen=True)
@@ -74,6 +89,8 @@ class Metrics:
             return v
 
         d = asdict(self)
+        for v in d["violations"].values():  # the summary's figures; stretches stay here
+            del v["unit"], v["stretches"]
         return clean(d)
 
     def limits_seen(self) -> dict[str, Any]:
@@ -129,12 +146,18 @@ def winch_energy(t: np.ndarray, F_rw: np.ndarray, v_r: np.ndarray) -> np.ndarray
     return np.concatenate([[0.0], np.cumsum(dE)])
 
 
-def _violation(value: np.ndarray, limit: float, upper: bool, dt: np.ndarray) -> LimitViolation:
+def _violation(key: str, value: np.ndarray, limit: float, upper: bool, t: np.ndarray,
+               dt: np.ndarray) -> LimitViolation:
     excess = (value - limit) if upper else (limit - value)
     beyond = excess > 0.0
-    seconds = float(np.sum(dt[beyond])) if beyond.any() else 0.0
-    worst = float(np.max(excess)) if beyond.any() else 0.0
-    return LimitViolation(float(limit), seconds, worst)
+    if not beyond.any():
+        return LimitViolation(float(limit), 0.0, 0.0, LIMIT_UNITS[key])
+    edges = np.diff(np.concatenate([[0], beyond.view(np.int8), [0]]))
+    starts, ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)  # ends exclusive
+    stretches = tuple((float(t[a]), float(np.sum(dt[a:b])), float(np.max(excess[a:b])))
+                      for a, b in zip(starts, ends, strict=True))
+    return LimitViolation(float(limit), float(np.sum(dt[beyond])), float(np.max(excess)),
+                          LIMIT_UNITS[key], stretches)
 
 
 def compute_metrics(
@@ -171,19 +194,18 @@ def compute_metrics(
     else:
         e_whole, p_avg, durations, cycle_time = 0.0, math.nan, (), math.nan
     dt = np.diff(t, append=t[-1] if len(t) < 2 else 2 * t[-1] - t[-2])
-    viol = {
-        "altitude_min": _violation(x[:, 1], limits.z_min, False, dt),
-        "rope_speed_min": _violation(v_r, limits.v_r_min, False, dt),
-        "rope_speed_max": _violation(v_r, limits.v_r_max, True, dt),
-        "rope_force_abm_max": _violation(outputs["F_r_abm"], limits.F_r_max, True, dt),
-        "winch_force_min": _violation(u[:, 0], limits.F_rw_min, False, dt),
-        "omega_max": _violation(outputs["Omega"], limits.omega_max, True, dt),
-        "rope_length_max": _violation(outputs["l_r"], limits.l_r_max, True, dt),
-    }
+    checks = [("altitude_min", x[:, 1], limits.z_min, False),
+              ("rope_speed_min", v_r, limits.v_r_min, False),
+              ("rope_speed_max", v_r, limits.v_r_max, True),
+              ("rope_force_abm_max", outputs["F_r_abm"], limits.F_r_max, True),
+              ("winch_force_min", u[:, 0], limits.F_rw_min, False),
+              ("omega_max", outputs["Omega"], limits.omega_max, True),
+              ("rope_length_max", outputs["l_r"], limits.l_r_max, True)]
     if math.isfinite(limits.w_cyl_max):
-        viol["spin_max"] = _violation(np.abs(u[:, 1]), limits.w_cyl_max, True, dt)
+        checks.append(("spin_max", np.abs(u[:, 1]), limits.w_cyl_max, True))
     if math.isfinite(limits.F_rw_max):
-        viol["winch_force_max"] = _violation(u[:, 0], limits.F_rw_max, True, dt)
+        checks.append(("winch_force_max", u[:, 0], limits.F_rw_max, True))
+    viol = {k: _violation(k, v, lim, upper, t, dt) for k, v, lim, upper in checks}
     return Metrics(
         average_power_W=float(p_avg),
         energy_J=float(E[-1]),

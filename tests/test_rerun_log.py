@@ -234,7 +234,7 @@ def test_events_log_plant_events_and_mode_changes(recorded):
     # above 4 m/s to the end of that stretch
     over = np.flatnonzero(r.outputs["v_r"] > r.limits.v_r_max)
     assert over.size and np.all(np.diff(over) == 1)
-    stretch = [i for i, s in enumerate(lines) if s.startswith("rope speed above v_r_max: ")]
+    stretch = [i for i, s in enumerate(lines) if s.startswith("rope_speed_max: ")]
     assert len(stretch) == 1 and t[stretch[0]] == pytest.approx(r.t[over[0]], abs=1e-6)
     assert len(lines) == changes + 2
     i = next(i for i, s in enumerate(lines) if s.startswith("negative_force_request"))
@@ -382,6 +382,7 @@ def test_limit_stretches_become_events_with_their_length_and_worst_excess():
 
     from magnus_mpc.params import Limits
     from magnus_mpc.viz.rerun_log import _limit_episodes
+    from sim.metrics import compute_metrics
 
     t = np.arange(0.0, 10.0, 0.01)
     v_r = np.where((t >= 2.0) & (t < 2.5), 4.3, 3.0)
@@ -391,13 +392,16 @@ def test_limit_stretches_become_events_with_their_length_and_worst_excess():
     y = {"v_r": v_r, "F_r_abm": np.full_like(t, 40e3), "Omega": np.full_like(t, 3.0),
          "l_r": np.full_like(t, 500.0)}
     u = np.column_stack([np.full_like(t, 30e3), np.full_like(t, 20.0)])
-    ev = _limit_episodes(SimpleNamespace(t=t, x=x, u=u, outputs=y, limits=Limits()))
+    m = compute_metrics(t, x, u, y, Limits())
+    ev = _limit_episodes(SimpleNamespace(metrics=m))
     assert [round(a, 2) for a, _ in ev] == [9.0, 2.0, 7.0]
-    # the last stretch runs to the run's end: its 100 samples count 0.01 s each, as in
-    # sim.metrics' seconds beyond
-    assert ev[0][1] == "altitude below z_min: 1.00 s, worst 1 m past 32 m"
-    assert ev[1][1] == "rope speed above v_r_max: 0.50 s, worst 0.3 m/s past 4 m/s"
-    assert ev[2][1].startswith("rope speed above v_r_max: 0.10 s, worst 0.05 m/s")
+    # the last stretch runs to the run's end: its 100 samples count 0.01 s each; the
+    # stretches add up to the metrics' seconds beyond
+    assert ev[0][1] == "altitude_min: 1.00 s, worst 1 m past 32 m"
+    assert ev[1][1] == "rope_speed_max: 0.50 s, worst 0.3 m/s past 4 m/s"
+    assert ev[2][1].startswith("rope_speed_max: 0.10 s, worst 0.05 m/s")
+    v = m.violations["rope_speed_max"]
+    assert sum(s[1] for s in v.stretches) == pytest.approx(v.seconds_beyond, abs=1e-12)
 
 
 def test_a_scenario_run_draws_its_world_s_wind_along_the_rope(tmp_path):

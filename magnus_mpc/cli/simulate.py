@@ -141,8 +141,10 @@ def summary_table(s: dict[str, Any]) -> str:
         rows.append(("NIS inside 95 % band", f"{100 * s['nis_in_band_fraction']:.1f} %"))
     broken = {k: v for k, v in s["violations"].items() if v["seconds_beyond"] > 0}
     if broken:
+        from sim.metrics import LIMIT_UNITS
+
         for k, v in broken.items():
-            unit = _LIMIT_UNITS.get(k, "")
+            unit = f" {LIMIT_UNITS[k]}" if LIMIT_UNITS.get(k) else ""
             rows.append((f"LIMIT {k}", f"{v['seconds_beyond']:.2f} s beyond, worst "
                                        f"{v['worst_excess']:.4g}{unit} past "
                                        f"{v['limit']:g}{unit}"))
@@ -214,14 +216,6 @@ def stack_summary(run: Any, stack: Any) -> dict[str, Any]:
         out["estimator_counts"] = _clean(json.loads(json.dumps(getattr(est, "counts", {}),
                                                            default=int)))
     return out
-
-
-#: Units of the limits in ``summary_table``'s LIMIT lines.
-_LIMIT_UNITS: dict[str, str] = {
-    "altitude_min": " m", "rope_speed_min": " m/s", "rope_speed_max": " m/s",
-    "rope_force_abm_max": " N", "winch_force_min": " N", "omega_max": "",
-    "rope_length_max": " m", "spin_max": " rad/s", "winch_force_max": " N",
-}
 
 
 def _load_configs(path: str | None) -> tuple[Any, Any, Any]:

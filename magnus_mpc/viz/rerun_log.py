@@ -273,36 +273,18 @@ MAX_LIMIT_EVENTS = 50
 
 
 def _limit_episodes(run: Any) -> list[tuple[float, str]]:
-    """``(start s, text)`` of each stretch of the run beyond an operating limit (plant rate),
-    with its length (each sample counts until the next, as in ``sim.metrics``) and worst
+    """``(start s, text)`` of each stretch of the run beyond an operating limit, from the
+    run's metrics (``LimitViolation.stretches``: plant rate), with its length and worst
     excess; past ``MAX_LIMIT_EVENTS`` per limit, one line counts the rest."""
-    lim, y, t = run.limits, run.outputs, np.asarray(run.t, dtype=float)
-    u = np.asarray(run.u, dtype=float)
-    checks = [("altitude below z_min", run.x[:, 1], lim.z_min, -1.0, "m"),
-              ("rope speed above v_r_max", y.get("v_r"), lim.v_r_max, 1.0, "m/s"),
-              ("rope speed below v_r_min", y.get("v_r"), lim.v_r_min, -1.0, "m/s"),
-              ("ABM-side rope force above F_r_max", y.get("F_r_abm"), lim.F_r_max, 1.0, "N"),
-              ("winch force below F_rw_min", u[:, 0], lim.F_rw_min, -1.0, "N"),
-              ("winch force above F_rw_max", u[:, 0], lim.F_rw_max, 1.0, "N"),
-              ("spin above w_cyl_max", np.abs(u[:, 1]), lim.w_cyl_max, 1.0, "rad/s"),
-              ("Omega above omega_max", y.get("Omega"), lim.omega_max, 1.0, ""),
-              ("rope length above l_r_max", y.get("l_r"), lim.l_r_max, 1.0, "m")]
-    dt = np.diff(t, append=t[-1] if len(t) < 2 else 2 * t[-1] - t[-2])
     out: list[tuple[float, str]] = []
-    for name, v, bound, sign, unit in checks:
-        if v is None or not math.isfinite(bound):
-            continue
-        excess = sign * (np.asarray(v, dtype=float) - bound)
-        over = np.concatenate([[False], excess > 0.0, [False]])
-        starts = np.flatnonzero(~over[:-1] & over[1:])
-        ends = np.flatnonzero(over[:-1] & ~over[1:])  # exclusive
-        for k, (a, b) in enumerate(zip(starts, ends, strict=True)):
+    for key, v in run.metrics.violations.items():
+        unit = f" {v.unit}" if v.unit else ""
+        for k, (t0, length, worst) in enumerate(v.stretches):
             if k == MAX_LIMIT_EVENTS:
-                out.append((float(t[a]), f"{name}: {len(starts) - k} more stretches"))
+                out.append((t0, f"{key}: {len(v.stretches) - k} more stretches"))
                 break
-            u_txt = f" {unit}" if unit else ""
-            out.append((float(t[a]), f"{name}: {float(dt[a:b].sum()):.2f} s, worst "
-                                     f"{excess[a:b].max():.4g}{u_txt} past {bound:g}{u_txt}"))
+            out.append((t0, f"{key}: {length:.2f} s, worst {worst:.4g}{unit} past "
+                            f"{v.limit:g}{unit}"))
     return out
 
 
