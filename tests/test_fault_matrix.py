@@ -46,8 +46,8 @@ HARD_FAILS = {(c, f): (_NOMINAL_MPC if c == "mpc" else _NOMINAL_BASE)
 ADDED_FAILS = {
     ("mpc", "winch.force_cap"): "MPC: drum speed 11.5 m/s past v_r_max within 0.3 s of the "
                                 "onset (the motor drops from 47 to 20 kN under full tension; "
-                                "nothing is left to brake the drum), rope length +26 m "
-                                "(+68 m before the winch watch; twin within)",
+                                "nothing is left to brake the drum; forced, see "
+                                "test_the_winch_force_cap_forces_the_drum_overspeed)",
     ("mpc", "rope.snag"): "MPC: rope force excess 4.2 kN vs 0.84 kN without the fault: the "
                           "5 kN pull, unseen by the load cell, lands on a rope at 49.3 kN "
                           "and stays 51-53.5 kN for the snag's 5 s (the UKF reads the "
@@ -115,14 +115,31 @@ def test_fault_adds_no_violation(matrix: dict, controller: str, fault: str) -> N
     assert not worse, worse
 
 
-def test_mpc_sheds_spin_when_the_winch_cannot_deliver(matrix: dict) -> None:
+def test_mpc_holds_the_rope_length_when_the_winch_cannot_deliver(matrix: dict) -> None:
     """The MPC's winch watch (``MPCConfig.winch_shortfall_N``) sees the load cell trail the
-    command under the 20 kN force cap and sheds spin: the rope overran 800 m by 67.7 m
-    without it (before the refined spin cut), 26.2 m with it (and the tachometer's spin
-    passed to the MPC)."""
+    command under the 20 kN force cap, and the rope-length stop (``MPCConfig.stop_check_s``)
+    sheds the spin in time to stop the ABM before 800 m with the 20 kN the winch has. The
+    rope overran 800 m by 67.7 m without the watch (before the refined spin cut) and by
+    26.2 m with the watch alone; the stop holds it (measured 0.0 m)."""
     r, twin = matrix[("mpc", "winch.force_cap")], matrix[("mpc", "none")]
-    assert r["rope_length_max_excess"] < 30.0
+    assert r["rope_length_max_excess"] <= HARD_LIMIT_TOLERANCES["rope_length_max"]
     assert twin["rope_length_max_excess"] == 0.0
+
+
+def test_without_the_rope_length_stop_the_force_capped_winch_lets_the_rope_overrun() -> None:
+    """The same row with the stop off (``stop_check_s = 0``): the rope overruns 800 m by
+    tens of metres (27.8 m measured), as before the stop. Shows the stop is what holds
+    the length in the row above."""
+    import functools
+
+    from magnus_mpc.control.mpc import MPCConfig
+    from sim.campaign import execute_run
+
+    rs = next(r for r in SPEC.runs() if r.controller == "mpc" and r.fault == "winch.force_cap")
+    row = execute_run(rs, functools.partial(build_stack,
+                                            mpc_config=MPCConfig(stop_check_s=0.0)))
+    assert row["status"] == "ok"
+    assert row["rope_length_max_excess"] > 10.0
 
 
 def test_a_lower_spin_reading_gain_rides_out_tachometer_noise() -> None:
@@ -178,7 +195,8 @@ def test_the_winch_force_cap_forces_the_drum_overspeed(matrix: dict) -> None:
     20 kN: the drum runs away within 0.3 s whatever the controller does. Knowing the fault
     from its onset (the brake at the cap, the spin commanded to zero) the drum still passes
     v_r_max by 11.3 m/s; the MPC's 11.5 m/s is within 5 % of that. The rope length is not
-    forced: that controller stays at 736.5 m, where the MPC passes 800 m by 26.2 m."""
+    forced: that controller stays at 736.5 m, and the MPC, with its rope-length stop, within
+    800 m (it passed 800 m by 26.2 m before the stop)."""
     from magnus_mpc.control.base import Command
     from magnus_mpc.params import Limits
 

@@ -47,7 +47,9 @@ Between solves (every ``dt_guard``, default 0.02 s)
 The planned input is held, and an inter-sample guard built on the same model
 (``magnus_mpc.control.winch``) raises or lowers the winch force just enough
 to keep ``v_r`` inside its limits (the ABM's estimated rope speed, or the drum's
-measured one when the estimate carries it and it is nearer a limit), caps it at
+measured one when the estimate carries it and it is nearer a limit), lowers the
+reel-out ceiling where the ABM could no longer stop before the rope-length limit
+with the force the winch has (``MPCConfig.stop_check_s``), caps it at
 the rope strength, and caps the spin at the speed-ratio limit; a damping term
 on the drum's speed relative to the ABM's (``MPCConfig.drum_damping``) keeps the
 elastic rope's mode from ringing. The reference sits on several limits at once
@@ -342,14 +344,34 @@ class MPCConfig:
         sheds spin so that the pull fits (the rope-speed guard's spin cut), instead of
         letting the ABM run out. The drive's lag and the drum's inertia make the tension
         trail a force ramp by ~3 kN for a fraction of a second, hence the margin and the
-        delay. ``winch_shortfall_N = 0`` turns the watch off. Measured on the fault
-        matrix's ``winch.force_cap`` row (20 kN for 20 s): the rope overran 800 m by 22.7 m
-        instead of 67.7 m (26.2 m with the refined spin cut of ``RopeForceSolver``); the
-        drum's 11.3 m/s overspeed (11.5) in the first 0.3 s after the motor drops from 47
-        to 20 kN is the drum's own (no force is left to brake it). A plan bounded at the
-        watched force instead overran by 99.9 m (the plan then keeps its spin and the
-        inner loop has nothing to cut). On turbulent-10 (UKF, 600 s, seeds 0-4) it never
-        triggers.
+        delay. Once watched, the cap follows the load cell down only after the same
+        ``winch_shortfall_s`` of shortfall, and not while the rope-length stop brakes (a
+        decelerating drum takes tension from the rope: read at once, the cap ratcheted
+        down to 1 kN while the ABM stopped, and the rope then ran out 150 m).
+        ``winch_shortfall_N = 0`` turns the watch off. Measured on the fault matrix's
+        ``winch.force_cap`` row (20 kN for 20 s): the rope overran 800 m by 22.7 m instead
+        of 67.7 m (26.2 m with the refined spin cut of ``RopeForceSolver``; 0 with the
+        rope-length stop, ``stop_check_s``); the drum's 11.3 m/s overspeed (11.5) in the
+        first 0.3 s after the motor drops from 47 to 20 kN is the drum's own (no force is
+        left to brake it). A plan bounded at the watched force instead overran by 99.9 m
+        (the plan then keeps its spin and the inner loop has nothing to cut). On
+        turbulent-10 (UKF, 600 s, seeds 0-4) it never triggers.
+    stop_check_s : float
+        Rope-length stop, s (0 = off): within this much reel-out of ``l_r_max -
+        backoff_l_r`` the inner loop integrates how far the ABM would still pay out if the
+        winch braked now at its cap (the watched one under a winch fault) while the spin
+        is shed at the drive's limit, and lowers its reel-out speed ceiling so that it
+        stops within half the room left; where even that only just stops it before
+        ``l_r_max - backoff_l_r / 4`` it brakes at the cap and sheds the spin at once
+        (``Command.info["rope_stop"]``: 1 ceiling, 2 brake). The QP's rope-length bound
+        assumes the full winch force; this holds the limit when the winch has less.
+        Measured: the fault matrix's ``winch.force_cap`` row 0.0 m past 800 m (26.2 m
+        without; the knowing controller of ``tests/test_fault_matrix.py`` stays at 736.5
+        m); turbulent-10 (UKF, 600 s) seeds 0-4 0.8976 / 0.8974 / 0.8942 / 0.9025 / 0.8751
+        of the reference (without: 0.8976 / 0.8961 / 0.8942 / 0.9051 / 0.8788), rope at
+        most 799.4 m (without: 802.2 m, seed 4), the ceiling binding 0-1.8 s and the
+        brake 0-0.44 s per run; calm, model plant: 1.0022 (1.0019); the power curve's MPC
+        runs (4-20 m/s) within 0.3 kW of ``docs/campaign.md``'s table.
     winch_recovery_N_s : float
         Rate at which the watched cap rises again once the load cell follows the command,
         N/s (it is dropped when it passes the rope-strength cap).
@@ -425,6 +447,7 @@ class MPCConfig:
     winch_shortfall_N: float = 8000.0
     winch_shortfall_s: float = 0.5
     winch_recovery_N_s: float = 2000.0
+    stop_check_s: float = 10.0
     reference_window_s: float = 60.0
     reference_hysteresis: float = 0.25
 
@@ -448,7 +471,8 @@ class MPCConfig:
                      "backoff_z", "backoff_v_r", "backoff_F_r", "backoff_omega", "backoff_l_r",
                      "guard_margin", "time_limit_s", "sync_behind_s",
                      "guard_margin_per_sigma", "force_margin_per_sigma",
-                     "winch_shortfall_N", "winch_shortfall_s", "winch_recovery_N_s"):
+                     "winch_shortfall_N", "winch_shortfall_s", "winch_recovery_N_s",
+                     "stop_check_s"):
             check_range(o, name, getattr(self, name), 0.0, 1e12)
         if self.drum_damping is not None:
             check_range(o, "drum_damping", self.drum_damping, 0.0, 1e12)
@@ -1017,7 +1041,9 @@ class MPCController:
         self._last: MpcSolution | None = None
         self._fallback.reset()
         self._F_avail: float | None = None  # what the winch is seen to deliver, N
-        self._short_s = 0.0
+        self._short_s = self._low_s = 0.0
+        self._stopping = False  # the rope-length stop acted at the last guard step
+        self._stop_mode = 0.0  # 0 off, 1 its speed ceiling binds, 2 it brakes with all
         if u_last is not None:
             self._u_prev = np.asarray(u_last, dtype=float).copy()
         if w_actual is not None:
@@ -1355,8 +1381,14 @@ class MPCController:
         # watched: the cap probes upward while the winch follows, and drops back to what
         # it delivers as soon as it does not (within a tenth of the detection margin)
         if gap > 0.1 * c.winch_shortfall_N:
-            self._F_avail = max(min(self._F_avail, F_meas), self.limits.F_rw_min)
+            # a decelerating drum takes tension from the rope for a moment: only a shortfall
+            # that lasts, outside the rope-length stop's braking, lowers the cap
+            if not self._stopping:
+                self._low_s += self.dt
+            if self._low_s >= c.winch_shortfall_s:
+                self._F_avail = max(min(self._F_avail, F_meas), self.limits.F_rw_min)
         else:
+            self._low_s = 0.0
             self._F_avail += c.winch_recovery_N_s * self.dt
             if self._F_avail >= self.limits.F_r_max:
                 self._F_avail, self._short_s = None, 0.0
@@ -1401,7 +1433,20 @@ class MPCController:
         v_hi = v_lo = v_r
         if v_d is not None:  # the judged speed is the drum's: guard whichever is nearer
             v_hi, v_lo = max(v_r, v_d), min(v_r, v_d)
-        a_up = c.guard_gain * (lim.v_r_max - margin - v_hi)
+        cap = self._winch.force_cap(x, lim.F_r_max - c.force_margin_per_sigma * sigma,
+                                    lim.F_rw_max, self.dt)
+        if self._F_avail is not None:  # the winch delivers less than asked: ask no more
+            cap = min(cap, self._F_avail)
+        # the rope-length stop: no faster than the ABM can still stop at, before the limit
+        v_top = lim.v_r_max - margin
+        v_stop, hard = (self._rope_stop(x, v_r, l_r, w_eff, wind, cap) if v_r > 0.0
+                        else (math.inf, False))
+        self._stopping = v_stop < v_top
+        self._stop_mode = 2.0 if hard else 1.0 if self._stopping else 0.0
+        if hard:  # braking with everything now barely stops it in time
+            w_cmd, _ = delivered(min(w_eff, 0.0))
+            return max(cap, lim.F_rw_min), w_cmd, True
+        a_up = c.guard_gain * (min(v_top, v_stop) - v_hi)
         a_dn = c.guard_gain * (lim.v_r_min + margin - v_lo)
         F_lo, F_hi = F0 - m * a_up, F0 - m * a_dn
         F_g = min(max(F, F_lo), F_hi)
@@ -1411,10 +1456,6 @@ class MPCController:
         v_ref = min(max(v_r if v_abm is None else v_abm, lim.v_r_min + margin),
                     lim.v_r_max - margin)
         damp = c.effective_drum_damping * (v_d - v_ref) if v_d is not None else 0.0
-        cap = self._winch.force_cap(x, lim.F_r_max - c.force_margin_per_sigma * sigma,
-                                    lim.F_rw_max, self.dt)
-        if self._F_avail is not None:  # the winch delivers less than asked: ask no more
-            cap = min(cap, self._F_avail)
         if F_g > cap:
             acted = True
             if F_lo > cap and w_eff > 0:  # holding the speed needs more than the rope may take
@@ -1428,6 +1469,46 @@ class MPCController:
                 w_cmd, _ = delivered(w_cut)
             F_g = cap
         return max(F_g + damp, lim.F_rw_min), w_cmd, acted
+
+    def _rope_stop(self, x: np.ndarray, v_r: float, l_r: float, w_eff: float,
+                   wind: np.ndarray, F_brake: float) -> tuple[float, bool]:
+        """The rope-length stop: a reel-out speed ceiling (m/s; ``inf`` while the limit
+        is out of reach) and whether to brake with everything now.
+
+        The stopping distance from ``v_r`` (m/s) is integrated with the winch braking at
+        ``F_brake`` (N) and the spin shed from ``w_eff`` (rad/s) to zero at the drive's
+        acceleration limit (at once without a modelled drive), after the command's delay
+        (one guard step plus the drive's lag); the pull at each spin comes from the model
+        (``RopeForceSolver``) on the estimated state and wind. Once that distance passes
+        half the room left to ``l_r_max - backoff_l_r``, the ceiling scales ``v_r`` down to
+        stop within half of it; once it passes the room left to ``l_r_max - backoff_l_r /
+        4``, the winch must brake at ``F_brake`` with the spin shed at once. (The model's
+        mass leaves out the added mass and the drum: the spin cut that the ceiling asks
+        for decelerates the machine several times more slowly than the model says, hence
+        the hard stop.) Checked only within ``MPCConfig.stop_check_s`` of reel-out from
+        the limit.
+        """
+        c = self.config
+        room = self.limits.l_r_max - c.backoff_l_r - l_r
+        if c.stop_check_s <= 0.0 or room > v_r * c.stop_check_s:
+            return math.inf, False
+        d = v_r * (self.dt + (c.spin_drive_tau_s if c.has_spin_drive else 0.0))
+        w0 = max(w_eff, 0.0)
+        solver = self._winch
+        pull = solver.forces(x, np.linspace(w0, 0.0, solver.batch), wind, 0.0)  # N
+        rate = c.spin_drive_accel_max if c.has_spin_drive else math.inf
+        h, t, v, m = 0.05, 0.0, v_r, solver.m
+        last, t_zero = solver.batch - 1, w0 / rate  # s: when the spin reaches zero
+        while v > 0.0 and t < c.stop_check_s:
+            # grid index of the spin max(w0 - rate t, 0): 0 at w0, the last one at zero
+            k = last if t >= t_zero else min(round(t / t_zero * last), last)
+            v += (float(pull[k]) - F_brake) / m * h
+            d += max(v, 0.0) * h
+            t += h
+        hard = d >= room + 0.75 * c.backoff_l_r
+        if d <= 0.5 * room:
+            return math.inf, hard
+        return (0.5 * v_r * room / d if room > 0.0 else 0.0), hard
 
     def _spin_floor(self, x: np.ndarray) -> float:
         """Lowest spin allowed at estimated state ``x`` (rad/s; see
@@ -1549,7 +1630,9 @@ class MPCController:
                                            v_d=v_d, v_abm=self._damper_reference(estimate, v_d))
         else:
             F, w, acted = float(u[0]), float(u[1]), False
+            self._stop_mode = 0.0
         info["guard_active"] = float(acted)
+        info["rope_stop"] = self._stop_mode
         info["F_plan"] = float(u[0])
         if self.config.has_spin_drive:
             if self._w_act is None:  # the drive starts settled at the first command
