@@ -13,7 +13,7 @@ from typing import Any, Literal
 import casadi as ca
 import numpy as np
 
-from magnus_mpc.params import check_range
+from magnus_mpc.params import check_range, check_types
 
 __all__ = ["PROFILE_KINDS", "WindProfile"]
 
@@ -54,6 +54,7 @@ class WindProfile:
 
     def __post_init__(self) -> None:
         o = "WindProfile"
+        check_types(self)
         check_range(o, "speed_m_s", self.speed_m_s, 0.0, 60.0, lo_open=True)
         check_range(o, "slope_deg", self.slope_deg, -45.0, 45.0)
         if self.kind not in PROFILE_KINDS:

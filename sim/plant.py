@@ -18,7 +18,7 @@ import numpy as np
 from magnus_mpc.integrators import rk4_function
 from magnus_mpc.model import Model
 from magnus_mpc.packed import PackedFunction
-from magnus_mpc.params import Limits, check_range
+from magnus_mpc.params import Limits, check_range, check_types
 
 __all__ = ["Event", "Plant", "PlantConfig", "rk4_function"]
 
@@ -43,6 +43,7 @@ class PlantConfig:
     overload_factor: float = 1.5
 
     def __post_init__(self) -> None:
+        check_types(self)
         check_range("PlantConfig", "rate_hz", self.rate_hz, 1.0, 10_000.0)
         check_range("PlantConfig", "overload_factor", self.overload_factor, 1.0, 100.0)
 

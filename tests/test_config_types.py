@@ -1,7 +1,8 @@
 """Config dataclasses reject values of the wrong type at the boundary: one clear line.
 
 Every field annotated ``int``, ``float``, ``bool``, ``str`` or a ``Literal`` (also
-``X | None``) of each TOML-loadable config class is fed values of other types, directly,
+``X | None``) of each TOML-loadable config class (and of ``WindProfile`` and
+``PlantConfig``, which users also build directly) is fed values of other types, directly,
 through the TOML loaders and through ``magnus-mpc simulate --config FILE``.
 """
 
@@ -25,7 +26,9 @@ from magnus_mpc.control.mpc import MPCConfig
 from magnus_mpc.control.supervisor import EnvelopeConfig
 from magnus_mpc.estimation.ukf import UKFConfig
 from magnus_mpc.params import Limits, SystemParams, check_range, check_types
+from magnus_mpc.site import WindProfile
 from sim.faults import Fault
+from sim.plant import PlantConfig
 from sim.scenarios import Scenario
 from sim.sensors import SensorConfig, SensorSpec
 from sim.truth import RopeParams, SpinDriveParams, TruthConfig, WinchDriveParams
@@ -38,7 +41,7 @@ CLASSES: dict[type, dict[str, Any]] = {
     Fault: {"component": "gnss_pos", "kind": "dropout", "start_s": 1.0},
     SensorSpec: {"rate_hz": 10.0, "noise_std": (0.1,), "bias": (0.0,)}, SensorConfig: {},
     TruthConfig: {}, WinchDriveParams: {}, SpinDriveParams: {}, RopeParams: {},
-    Scenario: {"name": "s"},
+    Scenario: {"name": "s"}, WindProfile: {}, PlantConfig: {},
 }
 WRONG: dict[Any, tuple[tuple[Any, ...], str]] = {
     int: ((2.5, 10.0, True, "3", None), "must be an integer"),
