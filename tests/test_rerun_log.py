@@ -72,7 +72,9 @@ class _WithCovariance:
 
     def control_step(self, t, x_true, estimate, command, wind_true):
         P = np.diag([1.0, 4.0, 0.25, 0.01, 9.0, 16.0]) * (1.0 + t)
-        est = replace(estimate, P=P, nis=2.0 + np.sin(t), rejected=int(t))
+        dof = 2.0 if int(t) % 2 else 4.0  # the UKF's updates have 2 or 4 dimensions
+        est = replace(estimate, P=P, nis=2.0 + np.sin(t), rejected=int(t),
+                      extra={**estimate.extra, "nis_dof": dof})
         self.inner.control_step(t, x_true, est, command, wind_true)
 
     def finish(self, r):
@@ -196,7 +198,15 @@ def test_estimator_diagnostics(recorded):
     expected = np.sqrt(np.outer(1.0 + ct, [1.0, 4.0, 0.25, 0.01, 9.0, 16.0]))
     np.testing.assert_allclose(sig, expected, rtol=1e-12)
     _, nis = _read(ds, "/ts/estimator/nis", "Scalars:scalars")
-    np.testing.assert_allclose([v[0] for v in nis], 2.0 + np.sin(ct), rtol=1e-12)
+    nis = np.asarray(nis)
+    np.testing.assert_allclose(nis[:, 0], 2.0 + np.sin(ct), rtol=1e-12)
+    # each sample's 95 % chi-square band is that of its own update dimension
+    from scipy.stats import chi2
+
+    dof = np.where(ct.astype(int) % 2, 2.0, 4.0)
+    np.testing.assert_allclose(nis[:, 1], chi2.ppf(0.025, dof), rtol=1e-12)
+    np.testing.assert_allclose(nis[:, 2], chi2.ppf(0.975, dof), rtol=1e-12)
+    assert nis[dof == 2, 2].max() < 7.4 < nis[dof == 4, 2].min()  # 7.38 and 11.14
     # the estimate here is the truth itself: its error series is zero at every sample
     _, err = _read(ds, "/ts/estimator/error", "Scalars:scalars")
     assert np.asarray(err).shape == (len(ct), 3)

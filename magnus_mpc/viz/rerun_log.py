@@ -52,7 +52,9 @@ Optional diagnostics (logged when present, nothing to configure):
   builds ``scene/reference`` and ``scene/trajectory/reference``;
 - ``Estimate.P`` (6 x 6 covariance of ``[x, z, vx, vz, v_wx, v_wz]``) gives
   ``ts/estimator/sigma/<name>`` (square roots of its diagonal, SI units);
-  ``Estimate.nis`` gives ``ts/estimator/nis``; ``Estimate.rejected`` gives
+  ``Estimate.nis`` gives ``ts/estimator/nis`` (with the chi-square 95 % band of each
+  sample's update dimension beside it when ``Estimate.extra["nis_dof"]`` carries it: the
+  UKF's updates have 2 or 4); ``Estimate.rejected`` gives
   ``ts/estimator/rejected``; with an estimate, ``ts/estimator/error`` holds its
   position, velocity and wind errors against the truth; scalar ``Estimate.extra`` keys
   (readings such as the load cell's) give ``ts/estimator/readings/<key>``.
@@ -420,6 +422,7 @@ class RerunLogger:
         self._est_t: list[float] = []
         self._P: list[np.ndarray] = []
         self._nis: list[float] = []
+        self._nis_dof: list[float] = []
         self._rejected: list[float] = []
         self._extra: dict[str, list[tuple[float, float]]] = {}
         self._last_live = -math.inf
@@ -522,6 +525,8 @@ class RerunLogger:
             self._est_t.append(t)
             self._P.append(np.diag(P).copy() if P is not None else np.full(6, np.nan))
             self._nis.append(math.nan if nis is None else float(nis))
+            dof = extra.get("nis_dof") if extra else None
+            self._nis_dof.append(float(dof) if isinstance(dof, (int, float)) else math.nan)
             self._rejected.append(float(getattr(estimate, "rejected", 0)))
             if extra:
                 for key, val in extra.items():
@@ -678,7 +683,19 @@ class RerunLogger:
                              [f"sigma {n}" for n in names],
                              [_C_EXTRA[j % len(_C_EXTRA)] for j in range(len(names))], 1.0)
             nis = np.asarray(self._nis)
-            if np.any(np.isfinite(nis)):
+            dof = np.asarray(self._nis_dof)
+            if np.any(np.isfinite(nis)) and np.any(dof > 0):
+                # the updates have 2 or 4 dimensions: each sample gets its own 95 % band
+                from scipy.stats import chi2
+
+                ok = dof > 0
+                d = np.where(ok, dof, 1.0)
+                lo = np.where(ok, chi2.ppf(0.025, d), np.nan)
+                hi = np.where(ok, chi2.ppf(0.975, d), np.nan)
+                self._series("ts/estimator/nis", et, np.stack([nis, lo, hi], axis=1),
+                             ["NIS", "95 % band, low", "95 % band, high"],
+                             [_C_EST, _C_LIMIT, _C_LIMIT])
+            elif np.any(np.isfinite(nis)):
                 self._series("ts/estimator/nis", et, nis, "NIS", _C_EST)
             self._series("ts/estimator/rejected", et, self._rejected, "rejected measurements",
                          _C_LIMIT, 1.0)
