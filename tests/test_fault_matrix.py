@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 
 from magnus_mpc.cli.campaign import preset_path
@@ -124,6 +125,24 @@ def test_mpc_holds_the_rope_length_when_the_winch_cannot_deliver(matrix: dict) -
     r, twin = matrix[("mpc", "winch.force_cap")], matrix[("mpc", "none")]
     assert r["rope_length_max_excess"] <= HARD_LIMIT_TOLERANCES["rope_length_max"]
     assert twin["rope_length_max_excess"] == 0.0
+
+
+def test_the_watched_winch_cap_does_not_ratchet_down_while_the_stop_brakes() -> None:
+    """Under the 20 kN cap the stop brakes the ABM near 800 m; the decelerating drum takes
+    tension from the rope, so the load cell reads less than the winch delivers. The watch
+    waits out ``winch_shortfall_s`` and is frozen while the stop acts: its cap stays above
+    13 kN after the onset's transient (measured 13.6 kN), where reading the load cell at
+    once took it down to 0.5 kN."""
+    from sim.campaign import execute_run
+
+    rs = next(r for r in SPEC.runs() if r.controller == "mpc" and r.fault == "winch.force_cap")
+    row, run = execute_run(rs, build_stack, return_run=True)
+    c = run.control
+    t, cap = c["t"], c["F_winch_available"]
+    assert (c["rope_stop"] > 0).any()  # the stop acted in this row
+    assert np.isfinite(cap[(t > 37.0) & (t < 56.0)]).all()  # watched through the fault
+    assert np.nanmin(cap[t > 40.0]) > 10_000.0
+    assert row["rope_length_max_excess"] <= HARD_LIMIT_TOLERANCES["rope_length_max"]
 
 
 def test_without_the_rope_length_stop_the_force_capped_winch_lets_the_rope_overrun() -> None:

@@ -143,6 +143,11 @@ _BOUND_MAX = 1e20
 DRUM_DAMPING_N_S_M: float = 4500.0
 
 
+#: Longest braking the rope-length stop integrates, s (a machine that has not stopped by
+#: then counts the distance run so far, already far past any room it checks).
+_STOP_HORIZON_S = 20.0
+
+
 @dataclass(frozen=True)
 class MPCConfig:
     """Settings of the MPC. Weights act on scaled deviations (state scales 10 m, 10 m,
@@ -345,9 +350,11 @@ class MPCConfig:
         letting the ABM run out. The drive's lag and the drum's inertia make the tension
         trail a force ramp by ~3 kN for a fraction of a second, hence the margin and the
         delay. Once watched, the cap follows the load cell down only after the same
-        ``winch_shortfall_s`` of shortfall, and not while the rope-length stop brakes (a
-        decelerating drum takes tension from the rope: read at once, the cap ratcheted
-        down to 1 kN while the ABM stopped, and the rope then ran out 150 m).
+        ``winch_shortfall_s`` of shortfall, and not while the rope-length stop acts (a
+        decelerating drum takes tension from the rope: read at once, as before, the cap
+        ratcheted down to 0.5 kN in the fault matrix's force-cap row while the ABM
+        stopped, from where it climbs back at ``winch_recovery_N_s``). A capacity that
+        falls further while the stop acts is followed once it releases.
         ``winch_shortfall_N = 0`` turns the watch off. Measured on the fault matrix's
         ``winch.force_cap`` row (20 kN for 20 s): the rope overran 800 m by 22.7 m instead
         of 67.7 m (26.2 m with the refined spin cut of ``RopeForceSolver``; 0 with the
@@ -363,15 +370,19 @@ class MPCConfig:
         is shed at the drive's limit, and lowers its reel-out speed ceiling so that it
         stops within half the room left; where even that only just stops it before
         ``l_r_max - backoff_l_r / 4`` it brakes at the cap and sheds the spin at once
-        (``Command.info["rope_stop"]``: 1 ceiling, 2 brake). The QP's rope-length bound
+        (``Command.info["rope_stop"]``: 1 ceiling, 2 brake; the brake keeps the spin floor
+        and leaves the drum damper out). At most 60 s. The QP's rope-length bound
         assumes the full winch force; this holds the limit when the winch has less.
         Measured: the fault matrix's ``winch.force_cap`` row 0.0 m past 800 m (26.2 m
-        without; the knowing controller of ``tests/test_fault_matrix.py`` stays at 736.5
-        m); turbulent-10 (UKF, 600 s) seeds 0-4 0.8976 / 0.8974 / 0.8942 / 0.9025 / 0.8751
-        of the reference (without: 0.8976 / 0.8961 / 0.8942 / 0.9051 / 0.8788), rope at
-        most 799.4 m (without: 802.2 m, seed 4), the ceiling binding 0-1.8 s and the
-        brake 0-0.44 s per run; calm, model plant: 1.0022 (1.0019); the power curve's MPC
-        runs (4-20 m/s) within 0.3 kW of ``docs/campaign.md``'s table.
+        before the stop, 27.8 m with it off; the knowing controller of
+        ``tests/test_fault_matrix.py`` stays at 736.5 m); turbulent-10 (UKF, 600 s)
+        seeds 0-4 0.8976 / 0.8974 / 0.8942 / 0.9025 / 0.8751 of the reference (without:
+        0.8976 / 0.8961 / 0.8942 / 0.9051 / 0.8788), rope at most 799.4 m (without:
+        802.2 m, seed 4), the ceiling binding 0-1.8 s and the brake 0-0.44 s per run;
+        calm, model plant: 1.0022 (1.0019); the power curve's MPC runs (4-20 m/s) within
+        0.3 kW of ``docs/campaign.md``'s table. Re-run after the brake kept the spin floor
+        and the watch froze its drop as well as its timer: the row and seeds 0-4 the
+        same.
     winch_recovery_N_s : float
         Rate at which the watched cap rises again once the load cell follows the command,
         N/s (it is dropped when it passes the rope-strength cap).
@@ -471,9 +482,9 @@ class MPCConfig:
                      "backoff_z", "backoff_v_r", "backoff_F_r", "backoff_omega", "backoff_l_r",
                      "guard_margin", "time_limit_s", "sync_behind_s",
                      "guard_margin_per_sigma", "force_margin_per_sigma",
-                     "winch_shortfall_N", "winch_shortfall_s", "winch_recovery_N_s",
-                     "stop_check_s"):
+                     "winch_shortfall_N", "winch_shortfall_s", "winch_recovery_N_s"):
             check_range(o, name, getattr(self, name), 0.0, 1e12)
+        check_range(o, "stop_check_s", self.stop_check_s, 0.0, 60.0)
         if self.drum_damping is not None:
             check_range(o, "drum_damping", self.drum_damping, 0.0, 1e12)
         check_range(o, "damping_fix_age_s", self.damping_fix_age_s, 0.0, math.inf,
@@ -1385,8 +1396,8 @@ class MPCController:
             # that lasts, outside the rope-length stop's braking, lowers the cap
             if not self._stopping:
                 self._low_s += self.dt
-            if self._low_s >= c.winch_shortfall_s:
-                self._F_avail = max(min(self._F_avail, F_meas), self.limits.F_rw_min)
+                if self._low_s >= c.winch_shortfall_s:
+                    self._F_avail = max(min(self._F_avail, F_meas), self.limits.F_rw_min)
         else:
             self._low_s = 0.0
             self._F_avail += c.winch_recovery_N_s * self.dt
@@ -1444,7 +1455,7 @@ class MPCController:
         self._stopping = v_stop < v_top
         self._stop_mode = 2.0 if hard else 1.0 if self._stopping else 0.0
         if hard:  # braking with everything now barely stops it in time
-            w_cmd, _ = delivered(min(w_eff, 0.0))
+            w_cmd, _ = delivered(max(min(w_eff, 0.0), self._spin_floor(x)))
             return max(cap, lim.F_rw_min), w_cmd, True
         a_up = c.guard_gain * (min(v_top, v_stop) - v_hi)
         a_dn = c.guard_gain * (lim.v_r_min + margin - v_lo)
@@ -1499,7 +1510,7 @@ class MPCController:
         rate = c.spin_drive_accel_max if c.has_spin_drive else math.inf
         h, t, v, m = 0.05, 0.0, v_r, solver.m
         last, t_zero = solver.batch - 1, w0 / rate  # s: when the spin reaches zero
-        while v > 0.0 and t < c.stop_check_s:
+        while v > 0.0 and t < _STOP_HORIZON_S:
             # grid index of the spin max(w0 - rate t, 0): 0 at w0, the last one at zero
             k = last if t >= t_zero else min(round(t / t_zero * last), last)
             v += (float(pull[k]) - F_brake) / m * h
@@ -1630,7 +1641,7 @@ class MPCController:
                                            v_d=v_d, v_abm=self._damper_reference(estimate, v_d))
         else:
             F, w, acted = float(u[0]), float(u[1]), False
-            self._stop_mode = 0.0
+            self._stopping, self._stop_mode = False, 0.0
         info["guard_active"] = float(acted)
         info["rope_stop"] = self._stop_mode
         info["F_plan"] = float(u[0])
