@@ -149,3 +149,23 @@ def test_run_figure_draws_the_reference_and_marks_the_stretches_beyond_a_limit(t
     assert outside.any()
     drawn = np.isfinite(np.asarray(lines["beyond a limit"].get_ydata(), float))
     np.testing.assert_array_equal(drawn, outside)
+
+
+def test_simulate_with_a_wind_speed_flies_the_mpc_on_that_wind_s_reference(capsys):
+    """Without a scenario, ``--wind-speed`` sets the wind the MPC's reference is optimized
+    for. It used to keep the study's 10 m/s reference: at 12 m/s that flew the 89.6 kW
+    cycle in a 12 m/s wind, and at 14 m/s the run harvested a negative ratio (-0.22)."""
+    from magnus_mpc.control.reference_cache import tracking_reference
+    from magnus_mpc.site import WindProfile
+
+    assert main(["simulate", "--controller", "mpc", "--wind-speed", "12", "--duration", "250",
+                 "--json"]) == 0
+    s = json.loads(capsys.readouterr().out)
+    ref12 = tracking_reference(wind=WindProfile(speed_m_s=12.0)).average_power_W
+    ref10 = tracking_reference().average_power_W
+    assert s["reference_average_power_W"] == pytest.approx(ref12, rel=1e-12)
+    assert ref12 > ref10 + 3000.0  # 94.2 against 89.6 kW
+    assert s["cycles"] >= 2
+    assert s["power_ratio_to_reference"] > 0.99  # measured 0.9989
+    lo, hi = s["rope_speed_range_m_s"]
+    assert -6.1 < lo and hi < 4.1 and s["max_rope_force_N"] < 50_500.0

@@ -53,8 +53,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--duration", type=positive_float, default=None, metavar="S",
                    help="simulated time in s (default 600, or the scenario's)")
     p.add_argument("--wind-speed", type=positive_float, default=None, metavar="V",
-                   help="uniform horizontal wind speed in m/s (default 10, the study's); "
-                   "not with --scenario")
+                   help="uniform horizontal wind speed in m/s, in (0, 60] (default 10, "
+                   "the study's); the MPC's reference is optimized for it; not with "
+                   "--scenario")
     p.add_argument("--scenario", metavar="NAME|PATH", default=None,
                    help="fly a world scenario: a built-in name (see 'magnus-mpc scenarios') "
                    "or a scenario TOML file; full truth plant, wind field, sensors, faults")
@@ -298,10 +299,18 @@ def _main(args: argparse.Namespace) -> int:
                              "[0, 2] m/s")
         if args.controller != "mpc" or cycle is not None:
             raise ValueError("--reference-speed-margin needs --controller mpc and no --cycle")
+    wind = None
+    if sc is None and args.wind_speed is not None:  # the reference is made for this wind
+        from magnus_mpc.cli.common import check_flag
+        from magnus_mpc.site import WindProfile
+
+        check_flag("--wind-speed", args.wind_speed, 0.0, 60.0, lo_open=True, unit="m/s")
+        wind = WindProfile(speed_m_s=args.wind_speed)
     stack = build_stack(args.controller, estimator, sc, cycle=cycle, mpc_config=mpc_cfg,
                         reference_family=args.reference_family, envelope=env_cfg,
                         reference_speed_margin=args.reference_speed_margin,
-                        ukf_config=ukf_cfg, progress=None if args.json else _progress)
+                        ukf_config=ukf_cfg, progress=None if args.json else _progress,
+                        wind=wind)
     if sc is not None:
         logger = rerun_logger_from_arg(args.rerun)
         r = run(stack.controller, scenario=sc, seed=args.seed,

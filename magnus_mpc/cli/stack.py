@@ -213,6 +213,7 @@ def build_stack(
     reference_family: bool = False,
     envelope: EnvelopeConfig | None = DEFAULT_ENVELOPE,
     reference_speed_margin: float | None = None,
+    wind: WindProfile | None = None,
 ) -> Stack:
     """Build ``controller`` (see ``CONTROLLERS``) with ``estimator`` (see ``ESTIMATORS``).
 
@@ -239,6 +240,10 @@ def build_stack(
     envelope
         The operating envelope: the controller is wrapped in an ``EnvelopeSupervisor``
         that reels the machine in safely beyond it; ``None`` flies the bare controller.
+    wind
+        The site's mean wind profile without a scenario (default the study's 10 m/s
+        uniform wind): the MPC's reference is optimized for it. Not with ``scenario``,
+        whose own profile is used.
     """
     if controller not in CONTROLLERS:
         raise ValueError(f"controller {controller!r} is not one of {', '.join(CONTROLLERS)}")
@@ -246,7 +251,10 @@ def build_stack(
         raise ValueError(f"estimator {estimator!r} is not one of {', '.join(ESTIMATORS)}")
     model = Model(params)
     limits = limits if limits is not None else Limits()
-    profile = _profile_of(scenario)
+    if wind is not None and scenario is not None:
+        raise ValueError("build_stack: give the wind profile through the scenario or "
+                         "through wind, not both")
+    profile = _profile_of(scenario) if wind is None else wind
     x0 = np.asarray(scenario.x0 if scenario is not None else (40.0, 40.0, 0.0, 0.0), float)
     reference = None
     backoff = None
