@@ -379,8 +379,8 @@ class MPCConfig:
         seeds 0-4 0.8976 / 0.8974 / 0.8942 / 0.9025 / 0.8751 of the reference (without:
         0.8976 / 0.8961 / 0.8942 / 0.9051 / 0.8788), rope at most 799.4 m (without:
         802.2 m, seed 4), the ceiling binding 0-1.8 s and the brake 0-0.44 s per run;
-        calm, model plant: 1.0022 (1.0019); the power curve's MPC runs (4-20 m/s) within
-        0.3 kW of ``docs/campaign.md``'s table. Re-run after the brake kept the spin floor
+        calm, model plant: 1.0022 (1.0019); the power curve's MPC runs (4-20 m/s) the same
+        except 16 m/s, 87.38 against 87.34 kW. Re-run after the brake kept the spin floor
         and the watch froze its drop as well as its timer: the row and seeds 0-4 the
         same.
     winch_recovery_N_s : float
