@@ -1,6 +1,7 @@
 """The LTV-MPC: tracking on the model, synchronization, failure handling, bad input."""
 
 import ctypes
+import itertools
 import math
 
 import numpy as np
@@ -241,3 +242,47 @@ def test_spin_reading_weight_adapts_to_a_noisy_tachometer(reference, noise):
         err_read = np.sqrt(np.mean((r - w_true)[500:] ** 2))
         err_ad = np.sqrt(np.mean((w_ad - w_true)[500:] ** 2))
         assert err_read > 0.9 and err_ad < 0.4 * err_read, (err_read, err_ad)
+
+
+def _reel_out_state(reference, l_target):
+    """A reference state on the reel-out at rope length ~``l_target`` (m), its spin and
+    wind: ``(x, v_r, l_r, w, wind)``."""
+    x, u = np.asarray(reference.x), np.asarray(reference.u)
+    l_r = np.hypot(x[:, 0], x[:, 1])
+    v_r = (x[:, 0] * x[:, 2] + x[:, 1] * x[:, 3]) / l_r
+    k = int(np.argmin(np.where(v_r > 2.0, np.abs(l_r - l_target), np.inf)))
+    wind = reference.wind.velocity(x[k:k + 1, 1])[0]
+    return x[k], float(v_r[k]), float(l_r[k]), float(u[k, 1]), np.asarray(wind, float)
+
+
+def test_the_rope_length_stop_checks_only_within_reach_and_brakes_past_the_limit(reference):
+    mpc = MPCController(reference)
+    x, v, l_r, w, wind = _reel_out_state(reference, 700.0)
+    assert mpc._rope_stop(x, v, l_r, w, wind, 50_000.0) == (math.inf, False)  # 98 m to go
+    # past the back-off line (798 m) no room is left: the ceiling is zero; within half a
+    # metre of the limit itself (799.5 m) it brakes with everything
+    x, v, l_r, w, wind = _reel_out_state(reference, 790.0)
+    assert mpc._rope_stop(x, v, 798.5, w, wind, 50_000.0) == (0.0, False)
+    assert mpc._rope_stop(x, v, 799.6, w, wind, 50_000.0) == (0.0, True)
+    off = MPCController(reference, config=MPCConfig(stop_check_s=0.0))
+    assert off._rope_stop(x, v, 799.6, w, wind, 50_000.0) == (math.inf, False)
+
+
+def test_the_rope_length_stop_asks_less_speed_of_a_weaker_winch(reference):
+    """The same state near the limit: the less force the winch has to brake with, the
+    lower the reel-out ceiling, and with no force left in a strong wind (the machine cannot
+    stop) it brakes with what it has, after a bounded integration. The spin drive is
+    modelled (5 rad/s^2): shedding the lift takes seconds."""
+    import time
+
+    mpc = MPCController(reference, config=MPCConfig(spin_drive_tau_s=0.3,
+                                                    spin_drive_accel_max=5.0))
+    x, v, _, w, wind = _reel_out_state(reference, 780.0)
+    l_r = 790.0  # 8 m of room to the back-off line
+    ceilings = [mpc._rope_stop(x, v, l_r, w, wind, F)[0] for F in (50e3, 30e3, 20e3, 10e3)]
+    assert ceilings[0] == math.inf  # the full winch stops it well within the room
+    assert all(a >= b for a, b in itertools.pairwise(ceilings)), ceilings
+    assert ceilings[-1] < v  # a 10 kN winch must slow down here
+    tic = time.perf_counter()
+    ceiling, hard = mpc._rope_stop(x, v, l_r, w, 1.5 * wind, 0.0)
+    assert hard and ceiling < v and time.perf_counter() - tic < 0.5
