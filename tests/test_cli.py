@@ -169,3 +169,30 @@ def test_simulate_with_a_wind_speed_flies_the_mpc_on_that_wind_s_reference(capsy
     assert s["power_ratio_to_reference"] > 0.99  # measured 0.9989
     lo, hi = s["rope_speed_range_m_s"]
     assert -6.1 < lo and hi < 4.1 and s["max_rope_force_N"] < 50_500.0
+
+
+def test_the_table_says_why_power_is_missing_names_envelope_trips_and_reads_forces_in_kn(
+        capsys):
+    from magnus_mpc.cli.simulate import summary_table
+
+    assert main(["simulate", "--controller", "baseline", "--duration", "60"]) == 0
+    out = capsys.readouterr().out
+    assert "n/a (no whole cycle in 60 s)" in out  # the rule's cycle is ~250 s
+    assert main(["simulate", "--controller", "baseline", "--duration", "60", "--json"]) == 0
+    s = json.loads(capsys.readouterr().out)
+    s |= {"envelope_trips": 1, "safe_time_s": 42.0}
+    s["violations"]["rope_force_abm_max"] |= {"seconds_beyond": 0.5, "worst_excess": 2748.0}
+    table = summary_table(s)
+    line = next(ln for ln in table.splitlines() if "envelope supervisor" in ln)
+    assert line.endswith("1 trip(s) past the operating envelope, safe reel-in for 42.0 s")
+    assert "0.50 s beyond, worst 2.748 kN past 50 kN" in table
+
+
+def test_a_cycle_for_a_heuristic_rule_is_an_error(tmp_path, capsys):
+    from magnus_mpc.control.reference_cache import tracking_reference
+
+    path = tmp_path / "c.npz"
+    tracking_reference().save(path)
+    assert main(["simulate", "--controller", "baseline", "--cycle", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert "--cycle needs --controller mpc" in err and err.count("\n") == 1

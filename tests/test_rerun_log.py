@@ -438,3 +438,19 @@ def test_a_scenario_run_draws_its_world_s_wind_along_the_rope(tmp_path):
         # rerun stores float32 (points and vectors)
         np.testing.assert_allclose(np.asarray(a), want * [1.0, -1.0], rtol=1e-5, atol=1e-4)
     assert r.duration_s == pytest.approx(6.0)
+
+
+@pytest.mark.parametrize("content", [b"", b"not a recording at all"])
+def test_view_rejects_a_file_that_is_not_a_recording(tmp_path, capsys, content):
+    from magnus_mpc.cli import main
+
+    path = Path(tmp_path) / "x.rrd"
+    path.write_bytes(content)
+    assert main(["view", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert "is not a rerun recording" in err and err.count("\n") == 1
+
+
+def test_view_s_file_check_accepts_a_real_recording(recorded):
+    _, path, _ = recorded
+    assert path.read_bytes()[:3] == b"RRF"  # the magic the check reads

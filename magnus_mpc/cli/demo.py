@@ -70,8 +70,9 @@ def _main(args: argparse.Namespace) -> int:
     mpc_mean = r.metrics.energy_J / r.duration_s
     summary["run_mean_power_W"] = mpc_mean
     print("  same seeded wind, the study's heuristic rule:")
+    why = "" if pb == pb else f" (its ~250 s cycle: no whole one in {args.duration:g} s)"
     print(f"    whole-cycle average  MPC {_kw(r.metrics.average_power_W)}   "
-          f"baseline {_kw(pb)}")
+          f"baseline {_kw(pb)}{why}")
     print(f"    energy / duration    MPC {_kw(mpc_mean)}   "
           f"baseline {_kw(summary['baseline_run_mean_power_W'])}  (partial cycles included)")
     from magnus_mpc.cli.simulate import _clean
@@ -79,6 +80,8 @@ def _main(args: argparse.Namespace) -> int:
     write_json_atomic(out / "summary.json", _clean(summary))
     plot_run(r, out / "run.png", title=f"MPC + UKF, {sc.name}, seed {args.seed}",
              reference=stack.reference)
+    print(f"the same run: magnus-mpc simulate --controller mpc --scenario {sc.name} "
+          f"--duration {args.duration:g} --seed {args.seed}")
     print(f"summary: {out / 'summary.json'}")
     print(f"figure:  {out / 'run.png'}")
     print(f"rerun:   {rrd}  (open it with `magnus-mpc view {rrd}` or `rerun {rrd}`)")

@@ -365,8 +365,10 @@ def _run_sweep(args: argparse.Namespace, wind: WindProfile) -> int:
         print(f"  inf {free_row['average_power_W'] / 1e3:9.3f} "
               f"{free_row['net_objective_W'] / 1e3:9.3f} {free.cycle_time_s:7.1f} "
               f"{free_row['max_spin_rpm']:8.1f}  (no spin limit)")
+        reach = (f"from {sat:g} rpm" if sat is not None
+                 else "at none of the limits swept")
         print(f"net objective non-decreasing: {monotone}; within 0.5 % of the unlimited "
-              f"optimum from: {sat if sat is not None else 'none of the limits'} rpm")
+              f"optimum {reach}")
         if args.plot:
             print(f"  written: {args.plot}")
     return EXIT_OK if monotone else EXIT_FAILED

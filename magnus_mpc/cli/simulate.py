@@ -108,8 +108,11 @@ def _fmt(v: Any, unit: str = "", scale: float = 1.0, digits: int = 2) -> str:
 def summary_table(s: dict[str, Any]) -> str:
     """Human-readable table of a run summary."""
     lo, hi = s["rope_speed_range_m_s"]
+    avg = _fmt(s["average_power_W"], "kW", 1e3)
+    if avg == "n/a" and not s["cycles"]:
+        avg = f"n/a (no whole cycle in {s['duration_s']:.0f} s)"
     rows = [
-        ("average power (whole cycles)", _fmt(s["average_power_W"], "kW", 1e3)),
+        ("average power (whole cycles)", avg),
         ("cycles", str(s["cycles"])),
         ("cycle time", _fmt(s["cycle_time_s"], "s", digits=1)),
         ("energy (whole run)", _fmt(s["energy_J"], "MJ", 1e6, 3)),
@@ -131,6 +134,9 @@ def summary_table(s: dict[str, Any]) -> str:
         fb = s.get("fallbacks", {})
         rows.append(("QP solves / fallbacks", f"{s.get('qp_solves', 0)} / shifted "
                      f"{fb.get('shifted', 0)}, baseline {fb.get('baseline', 0)}"))
+    if s.get("envelope_trips"):
+        rows.append(("envelope supervisor", f"{s['envelope_trips']} trip(s) past the "
+                     f"operating envelope, safe reel-in for {s['safe_time_s']:.1f} s"))
     if s.get("ukf_step_ms"):
         u = s["ukf_step_ms"]
         rows.append(("UKF step (median / p99)", f"{u['median']:.3f} / {u['p99']:.3f} ms"))
@@ -145,10 +151,13 @@ def summary_table(s: dict[str, Any]) -> str:
         from sim.metrics import LIMIT_UNITS
 
         for k, v in broken.items():
-            unit = f" {LIMIT_UNITS[k]}" if LIMIT_UNITS.get(k) else ""
+            unit, scale = LIMIT_UNITS.get(k, ""), 1.0
+            if unit == "N":  # forces read in kN, as in the rows above
+                unit, scale = "kN", 1e3
+            unit = f" {unit}" if unit else ""
             rows.append((f"LIMIT {k}", f"{v['seconds_beyond']:.2f} s beyond, worst "
-                                       f"{v['worst_excess']:.4g}{unit} past "
-                                       f"{v['limit']:g}{unit}"))
+                                       f"{v['worst_excess'] / scale:.4g}{unit} past "
+                                       f"{v['limit'] / scale:g}{unit}"))
     else:
         rows.append(("limits", "all held at the plant rate"))
     for e in s["events"][:5]:
@@ -290,6 +299,9 @@ def _main(args: argparse.Namespace) -> int:
         if estimator == "ukf":
             raise ValueError("--estimator ukf needs --scenario (the sensors are part of the "
                              "world)")
+    if cycle is not None and args.controller != "mpc":
+        raise ValueError("--cycle needs --controller mpc (the heuristic rules track no "
+                         "cycle)")
     if args.reference_family and (args.controller != "mpc" or cycle is not None):
         raise ValueError("--reference-family needs --controller mpc and no --cycle")
     if args.reference_speed_margin is not None:

@@ -94,6 +94,10 @@ def _main(args: argparse.Namespace) -> int:
         raise ValueError(f"PATH {str(path)!r} is not a file (expected a .rrd recording)")
     if path.suffix != ".rrd":
         raise ValueError(f"PATH {str(path)!r} is not a .rrd recording")
+    with path.open("rb") as fh:  # a recording starts with rerun's file magic
+        if not fh.read(4).startswith(b"RRF"):
+            raise ValueError(f"PATH {str(path)!r} is not a rerun recording (empty, or not "
+                             "written by rerun)")
     web = args.web or not has_display()
     if web:
         if args.web_port == args.grpc_port:
