@@ -54,8 +54,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="simulated time in s (default 600, or the scenario's)")
     p.add_argument("--wind-speed", type=positive_float, default=None, metavar="V",
                    help="uniform horizontal wind speed in m/s, in (0, 60] (default 10, "
-                   "the study's); the MPC's reference is optimized for it; not with "
-                   "--scenario")
+                   "the study's); the MPC's reference is optimized for it; past the "
+                   "envelope's 25 m/s cut-out the supervisor reels in instead (see "
+                   "--no-envelope); not with --scenario")
     p.add_argument("--scenario", metavar="NAME|PATH", default=None,
                    help="fly a world scenario: a built-in name (see 'magnus-mpc scenarios') "
                    "or a scenario TOML file; full truth plant, wind field, sensors, faults")
