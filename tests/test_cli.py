@@ -196,3 +196,23 @@ def test_a_cycle_for_a_heuristic_rule_is_an_error(tmp_path, capsys):
     assert main(["simulate", "--controller", "baseline", "--cycle", str(path)]) == 2
     err = capsys.readouterr().err
     assert "--cycle needs --controller mpc" in err and err.count("\n") == 1
+
+
+def test_simulate_json_of_the_mpc_with_the_ukf_carries_the_closed_loop_figures(capsys):
+    """The keys the closed loop's summary promises, each checked against what it counts."""
+    assert main(["simulate", "--controller", "mpc", "--scenario", "turbulent-10",
+                 "--duration", "30", "--json"]) == 0
+    s = json.loads(capsys.readouterr().out)
+    assert s["reference_average_power_W"] > 80e3
+    assert "power_ratio_to_reference" in s  # None here: 30 s hold no whole cycle
+    m = s["mpc_step_ms"]
+    assert 0.0 < m["median"] <= m["p99"] <= m["max"]
+    u = s["ukf_step_ms"]
+    assert 0.0 < u["median"] <= u["p99"]
+    assert set(s["fallbacks"]) == {"shifted", "baseline"}
+    assert sum(s["qp_status_counts"].values()) == s["qp_solves"] == 300  # 10 Hz for 30 s
+    e = s["estimation_rmse"]
+    assert 0.0 < e["position_m"] < 1.0 and 0.0 < e["wind_m_s"] < 2.0
+    assert 0.0 <= s["nis_in_band_fraction"] <= 1.0
+    stop = s["rope_stop_s"]  # 30 s of reel-out from 600 m: the rope-length stop is idle
+    assert stop == {"ceiling": 0.0, "brake": 0.0}

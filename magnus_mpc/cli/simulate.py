@@ -135,6 +135,10 @@ def summary_table(s: dict[str, Any]) -> str:
         fb = s.get("fallbacks", {})
         rows.append(("QP solves / fallbacks", f"{s.get('qp_solves', 0)} / shifted "
                      f"{fb.get('shifted', 0)}, baseline {fb.get('baseline', 0)}"))
+        stop = s.get("rope_stop_s") or {}
+        if stop.get("ceiling") or stop.get("brake"):
+            rows.append(("rope-length stop", f"speed ceiling {stop['ceiling']:.2f} s, "
+                         f"brake {stop['brake']:.2f} s"))
     if s.get("envelope_trips"):
         rows.append(("envelope supervisor", f"{s['envelope_trips']} trip(s) past the "
                      f"operating envelope, safe reel-in for {s['safe_time_s']:.1f} s"))
@@ -197,6 +201,11 @@ def stack_summary(run: Any, stack: Any) -> dict[str, Any]:
         out["qp_status_counts"] = dict(ctrl.status_counts)
         out["qp_solves"] = ctrl.counts["solves"]
         out["reference_switches"] = ctrl.counts.get("reference_switches", 0)
+        stop = np.asarray(run.control.get("rope_stop", []), dtype=float)
+        if stop.size:  # the winch loop's rope-length stop (MPCConfig.stop_check_s)
+            dt = float(np.median(np.diff(run.control["t"]))) if stop.size > 1 else 0.0
+            out["rope_stop_s"] = {"ceiling": float(np.sum(stop == 1.0) * dt),
+                                  "brake": float(np.sum(stop == 2.0) * dt)}
     if hasattr(ctrl, "trips"):  # the envelope supervisor
         out["envelope_trips"] = ctrl.trips
         out["safe_time_s"] = ctrl.safe_time_s
