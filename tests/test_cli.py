@@ -216,3 +216,21 @@ def test_simulate_json_of_the_mpc_with_the_ukf_carries_the_closed_loop_figures(c
     assert 0.0 <= s["nis_in_band_fraction"] <= 1.0
     stop = s["rope_stop_s"]  # 30 s of reel-out from 600 m: the rope-length stop is idle
     assert stop == {"ceiling": 0.0, "brake": 0.0}
+
+
+def test_a_reference_that_cannot_be_optimized_is_a_one_line_failure(monkeypatch, capsys):
+    """At 50 m/s IPOPT finds the reference problem infeasible (measured: after 1 min 46 s,
+    a CycleOptimizationError traceback before). The solve is stubbed here to fail at once
+    the same way; simulate must say so in one line and exit 1 (the job failed)."""
+    import magnus_mpc.cli.stack as stack
+    from magnus_mpc.cycle import CycleOptimizationError
+
+    def infeasible(*args, **kwargs):
+        raise CycleOptimizationError("Infeasible_Problem_Detected", None)
+
+    monkeypatch.setattr(stack, "build_stack", infeasible)
+    assert main(["simulate", "--controller", "mpc", "--wind-speed", "50"]) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err, err
+    assert "the MPC's tracking reference for 50 m/s could not be optimized" in err
+    assert "Infeasible_Problem_Detected" in err and "--cycle" in err

@@ -328,11 +328,21 @@ def _main(args: argparse.Namespace) -> int:
 
         check_flag("--wind-speed", args.wind_speed, 0.0, 60.0, lo_open=True, unit="m/s")
         wind = WindProfile(speed_m_s=args.wind_speed)
-    stack = build_stack(args.controller, estimator, sc, cycle=cycle, mpc_config=mpc_cfg,
-                        reference_family=args.reference_family, envelope=env_cfg,
-                        reference_speed_margin=args.reference_speed_margin,
-                        ukf_config=ukf_cfg, progress=None if args.json else _progress,
-                        wind=wind)
+    from magnus_mpc.cli import CliError
+    from magnus_mpc.cycle import CycleOptimizationError
+
+    try:
+        stack = build_stack(args.controller, estimator, sc, cycle=cycle, mpc_config=mpc_cfg,
+                            reference_family=args.reference_family, envelope=env_cfg,
+                            reference_speed_margin=args.reference_speed_margin,
+                            ukf_config=ukf_cfg, progress=None if args.json else _progress,
+                            wind=wind)
+    except CycleOptimizationError as exc:  # a status the user can act on, not a traceback
+        site = (f"scenario {sc.name}" if sc is not None
+                else f"{wind.speed_m_s if wind is not None else 10.0:g} m/s")
+        raise CliError(f"the MPC's tracking reference for {site} could not be optimized "
+                       f"({exc}); give a cycle with --cycle, or fly a heuristic rule "
+                       f"(--controller baseline)") from None
     if sc is not None:
         logger = rerun_logger_from_arg(args.rerun)
         r = run(stack.controller, scenario=sc, seed=args.seed,
