@@ -81,7 +81,7 @@ def _main(args: argparse.Namespace) -> int:
     plot_run(r, out / "run.png", title=f"MPC + UKF, {sc.name}, seed {args.seed}",
              reference=stack.reference)
     print(f"the same run: magnus-mpc simulate --controller mpc --scenario {sc.name} "
-          f"--duration {args.duration:g} --seed {args.seed}")
+          f"--duration {args.duration!r} --seed {args.seed}")
     print(f"summary: {out / 'summary.json'}")
     print(f"figure:  {out / 'run.png'}")
     print(f"rerun:   {rrd}  (open it with `magnus-mpc view {rrd}` or `rerun {rrd}`)")

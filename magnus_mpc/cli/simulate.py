@@ -55,8 +55,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--wind-speed", type=positive_float, default=None, metavar="V",
                    help="uniform horizontal wind speed in m/s, in (0, 60] (default 10, "
                    "the study's); the MPC's reference is optimized for it; past the "
-                   "envelope's 25 m/s cut-out the supervisor reels in instead (see "
-                   "--no-envelope); not with --scenario")
+                   "envelope's 25 m/s cut-out the supervisor takes over and reels in (see "
+                   "--no-envelope; tested to 26 m/s: at 45 m/s the machine is blown to "
+                   "the ground); not with --scenario")
     p.add_argument("--scenario", metavar="NAME|PATH", default=None,
                    help="fly a world scenario: a built-in name (see 'magnus-mpc scenarios') "
                    "or a scenario TOML file; full truth plant, wind field, sensors, faults")
@@ -110,8 +111,8 @@ def summary_table(s: dict[str, Any]) -> str:
     """Human-readable table of a run summary."""
     lo, hi = s["rope_speed_range_m_s"]
     avg = _fmt(s["average_power_W"], "kW", 1e3)
-    if avg == "n/a" and not s["cycles"]:
-        avg = f"n/a (no whole cycle in {s['duration_s']:.0f} s)"
+    if avg == "n/a" and not s.get("cycles") and s.get("duration_s") is not None:
+        avg = f"n/a (no whole cycle in {s['duration_s']:g} s)"
     rows = [
         ("average power (whole cycles)", avg),
         ("cycles", str(s["cycles"])),
@@ -141,7 +142,8 @@ def summary_table(s: dict[str, Any]) -> str:
                          f"brake {stop['brake']:.2f} s"))
     if s.get("envelope_trips"):
         rows.append(("envelope supervisor", f"{s['envelope_trips']} trip(s) past the "
-                     f"operating envelope, safe reel-in for {s['safe_time_s']:.1f} s"))
+                     f"operating envelope, safe reel-in for "
+                     f"{_fmt(s.get('safe_time_s'), 's', digits=1)}"))
     if s.get("ukf_step_ms"):
         u = s["ukf_step_ms"]
         rows.append(("UKF step (median / p99)", f"{u['median']:.3f} / {u['p99']:.3f} ms"))
@@ -203,7 +205,8 @@ def stack_summary(run: Any, stack: Any) -> dict[str, Any]:
         out["reference_switches"] = ctrl.counts.get("reference_switches", 0)
         stop = np.asarray(run.control.get("rope_stop", []), dtype=float)
         if stop.size:  # the winch loop's rope-length stop (MPCConfig.stop_check_s)
-            dt = float(np.median(np.diff(run.control["t"]))) if stop.size > 1 else 0.0
+            dt = (float(np.median(np.diff(run.control["t"]))) if stop.size > 1
+                  else float(getattr(ctrl, "dt", 0.0)))
             out["rope_stop_s"] = {"ceiling": float(np.sum(stop == 1.0) * dt),
                                   "brake": float(np.sum(stop == 2.0) * dt)}
     if hasattr(ctrl, "trips"):  # the envelope supervisor
@@ -341,8 +344,7 @@ def _main(args: argparse.Namespace) -> int:
         site = (f"scenario {sc.name}" if sc is not None
                 else f"{wind.speed_m_s if wind is not None else 10.0:g} m/s")
         raise CliError(f"the MPC's tracking reference for {site} could not be optimized "
-                       f"({exc}); give a cycle with --cycle, or fly a heuristic rule "
-                       f"(--controller baseline)") from None
+                       f"({exc}); give a cycle with --cycle") from None
     if sc is not None:
         logger = rerun_logger_from_arg(args.rerun)
         r = run(stack.controller, scenario=sc, seed=args.seed,
