@@ -271,10 +271,9 @@ def test_the_rope_length_stop_checks_only_within_reach_and_brakes_past_the_limit
 def test_the_rope_length_stop_asks_less_speed_of_a_weaker_winch(reference):
     """The same state near the limit: the less force the winch has to brake with, the
     lower the reel-out ceiling, and with no force left in a strong wind (the machine cannot
-    stop) it brakes with what it has, after a bounded integration. The spin drive is
-    modelled (5 rad/s^2): shedding the lift takes seconds."""
-    import time
-
+    stop) it brakes with what it has: the integration ends at its horizon with a finite
+    distance, hence a positive ceiling. The spin drive is modelled (5 rad/s^2): shedding
+    the lift takes seconds."""
     mpc = MPCController(reference, config=MPCConfig(spin_drive_tau_s=0.3,
                                                     spin_drive_accel_max=5.0))
     x, v, _, w, wind = _reel_out_state(reference, 780.0)
@@ -283,6 +282,5 @@ def test_the_rope_length_stop_asks_less_speed_of_a_weaker_winch(reference):
     assert ceilings[0] == math.inf  # the full winch stops it well within the room
     assert all(a >= b for a, b in itertools.pairwise(ceilings)), ceilings
     assert ceilings[-1] < v  # a 10 kN winch must slow down here
-    tic = time.perf_counter()
     ceiling, hard = mpc._rope_stop(x, v, l_r, w, 1.5 * wind, 0.0)
-    assert hard and ceiling < v and time.perf_counter() - tic < 0.5
+    assert hard and 0.0 < ceiling < v

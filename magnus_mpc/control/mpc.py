@@ -1053,8 +1053,8 @@ class MPCController:
         self._fallback.reset()
         self._F_avail: float | None = None  # what the winch is seen to deliver, N
         self._short_s = self._low_s = 0.0
-        self._stopping = False  # the rope-length stop acted at the last guard step
-        self._stop_mode = 0.0  # 0 off, 1 its speed ceiling binds, 2 it brakes with all
+        self._stop_mode = 0.0  # rope-length stop at the last guard step: 0 off, 1 its
+        #                        speed ceiling binds, 2 it brakes with all
         if u_last is not None:
             self._u_prev = np.asarray(u_last, dtype=float).copy()
         if w_actual is not None:
@@ -1390,11 +1390,11 @@ class MPCController:
                 self._F_avail = max(F_meas, self.limits.F_rw_min)
             return
         # watched: the cap probes upward while the winch follows, and drops back to what
-        # it delivers as soon as it does not (within a tenth of the detection margin)
+        # it delivers once it has not for winch_shortfall_s (within a tenth of the detection
+        # margin); a decelerating drum takes tension from the rope for a moment, so the
+        # rope-length stop's braking does not count
         if gap > 0.1 * c.winch_shortfall_N:
-            # a decelerating drum takes tension from the rope for a moment: only a shortfall
-            # that lasts, outside the rope-length stop's braking, lowers the cap
-            if not self._stopping:
+            if not self._stop_mode:
                 self._low_s += self.dt
                 if self._low_s >= c.winch_shortfall_s:
                     self._F_avail = max(min(self._F_avail, F_meas), self.limits.F_rw_min)
@@ -1452,8 +1452,7 @@ class MPCController:
         v_top = lim.v_r_max - margin
         v_stop, hard = (self._rope_stop(x, v_r, l_r, w_eff, wind, cap) if v_r > 0.0
                         else (math.inf, False))
-        self._stopping = v_stop < v_top
-        self._stop_mode = 2.0 if hard else 1.0 if self._stopping else 0.0
+        self._stop_mode = 2.0 if hard else 1.0 if v_stop < v_top else 0.0
         if hard:  # braking with everything now barely stops it in time
             w_cmd, _ = delivered(max(min(w_eff, 0.0), self._spin_floor(x)))
             return max(cap, lim.F_rw_min), w_cmd, True
@@ -1641,7 +1640,7 @@ class MPCController:
                                            v_d=v_d, v_abm=self._damper_reference(estimate, v_d))
         else:
             F, w, acted = float(u[0]), float(u[1]), False
-            self._stopping, self._stop_mode = False, 0.0
+            self._stop_mode = 0.0
         info["guard_active"] = float(acted)
         info["rope_stop"] = self._stop_mode
         info["F_plan"] = float(u[0])
