@@ -63,6 +63,7 @@ Robustness
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from collections import deque
@@ -74,6 +75,7 @@ import casadi as ca
 import numpy as np
 from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
 from filterpy.kalman import unscented_transform as _unscented_transform
+from scipy.linalg.lapack import dpotrf as _dpotrf
 from scipy.stats import chi2
 
 from magnus_mpc.estimation.base import Estimate
@@ -111,6 +113,7 @@ _WINCH_READINGS = {WINCH_SPEED: "v_d", LOAD_CELL: "F_winch", TACHOMETER: "w_cyl"
 _STUCK_CHANNELS = (GNSS_POS, GNSS_VEL, ANEMOMETER, LOAD_CELL, TACHOMETER, WINCH_SPEED)
 _DIM_X = 6
 _EPS_T = 1e-9
+_EPS = float(np.finfo(float).eps)
 #: A state beyond these is a diverged filter (the rope is < 1 km, the ABM is slow).
 _MAX_RANGE_M = 1e4
 _MAX_SPEED_M_S = 100.0
@@ -352,16 +355,53 @@ class UpdateRecord:
     status: str
 
 
+@functools.cache
+def _eye(n: int) -> np.ndarray:
+    """A read-only ``n x n`` identity."""
+    eye = np.eye(n)
+    eye.flags.writeable = False
+    return eye
+
+
 def _chol_upper(A: np.ndarray) -> np.ndarray:
     """Upper Cholesky factor (filterpy takes the rows of ``U`` with ``U^T U = A``)."""
     return np.linalg.cholesky(A).T
 
 
+def _surely_within(Ps: np.ndarray, floor: float, ceiling: float) -> bool:
+    """Whether the eigenvalues of the finite symmetric ``Ps`` are certainly in ``[floor,
+    ceiling]``, with a margin that covers ``numpy.linalg.eigh``'s rounding (so that
+    ``eigh`` would find them there too); ``False`` means "not certain".
+
+    A Cholesky factorization of ``Ps - (floor + m) I`` that succeeds bounds the smallest
+    eigenvalue from below by ``floor + m`` less the factorization's backward error, and
+    then the trace bounds the largest. The margin ``m = 1024 n eps trace`` exceeds both
+    the factorization's and ``eigh``'s error bounds (a small multiple of
+    ``n eps ||Ps||_2 <= n eps trace``). One 6 x 6 factorization costs a fraction of an
+    eigendecomposition.
+    """
+    n = Ps.shape[0]
+    tr = float(np.trace(Ps))
+    m = 1024.0 * n * _EPS * abs(tr)
+    if not tr + m <= ceiling:  # also False for a NaN trace
+        return False
+    A = Ps - (floor + m) * _eye(n)
+    _, info = _dpotrf(A.T, lower=1, clean=0, overwrite_a=1)  # A is symmetric: A.T is A
+    return info == 0
+
+
 def condition_covariance(P: np.ndarray, floor: float, ceiling: float) -> np.ndarray:
     """Symmetrize ``P`` and clip its eigenvalues to ``[floor, ceiling]`` (a non-finite
-    ``P`` is returned as it is, for the caller to reject)."""
+    ``P`` is returned as it is, for the caller to reject).
+
+    The symmetrized ``P`` is returned as it is when its eigenvalues are already within
+    the bounds: certified by a Cholesky factorization (``_surely_within``) where it can
+    be, by the eigendecomposition otherwise (which then also does the clipping).
+    """
     Ps = 0.5 * (P + P.T)
     if not np.isfinite(Ps).all():
+        return Ps
+    if Ps.ndim == 2 and Ps.shape[0] == Ps.shape[1] and _surely_within(Ps, floor, ceiling):
         return Ps
     w, V = np.linalg.eigh(Ps)
     if w[0] >= floor and w[-1] <= ceiling:
