@@ -410,6 +410,24 @@ def condition_covariance(P: np.ndarray, floor: float, ceiling: float) -> np.ndar
     return (V * w) @ V.T
 
 
+def _unscented(sigmas: np.ndarray, Wm: np.ndarray, Wc: np.ndarray,
+               noise_cov: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """filterpy's ``unscented_transform`` with its default mean and residual: mean and
+    covariance of the sigma points (rows) plus ``noise_cov``.
+
+    Without its ``(N, N)`` diagonal weight matrix: ``np.dot(np.diag(Wc), y)`` is
+    ``Wc[:, None] * y`` exactly (each entry is one product plus zeros), so for finite
+    points the numbers are filterpy's. (With an infinite point filterpy's has NaN where
+    this has an infinity: non-finite either way, which every caller rejects.)
+    """
+    x = np.dot(Wm, sigmas)
+    y = sigmas - x[np.newaxis, :]
+    P = np.dot(y.T, Wc[:, np.newaxis] * y)
+    if noise_cov is not None:
+        P += noise_cov
+    return x, P
+
+
 class _RobustPoints:
     """A filterpy sigma-point object whose Cholesky factorization cannot fail: a
     covariance it cannot factor is re-conditioned with a larger floor (counted).
@@ -417,7 +435,9 @@ class _RobustPoints:
     The points of the last ``(x, P)`` are kept: filterpy's ``predict`` draws them at its
     end and draws them again from the same ``x``, ``P`` at the next ``predict`` when no
     update came in between; the repeat returns a copy of the kept points (and counts the
-    repair again if drawing them needed one, as the repeated factorization would).
+    repair again if drawing them needed one, as the repeated factorization would). The
+    repeat is recognized by the bytes of ``x`` and ``P`` (two ``bytes`` comparisons; a
+    ``-0.0`` where ``0.0`` was redraws the same numbers).
     ``MerweScaledSigmaPoints`` with the default ``subtract`` is drawn with whole-array
     operations (the same arithmetic as its per-row loop, so the same numbers).
     """
@@ -433,8 +453,9 @@ class _RobustPoints:
             n = points.n
             lambda_ = points.alpha**2 * (n + points.kappa) - n
             self._scale = lambda_ + n  # filterpy factors (lambda + n) P
-        #: ``(x, P, sigmas, repairs)`` of the last draw (copies), or None.
-        self._last: tuple[np.ndarray, np.ndarray, np.ndarray, int] | None = None
+        #: ``(key, sigmas, repairs)`` of the last draw (the sigmas a copy; the key holds
+        #: the shapes and bytes of ``x`` and ``P``), or None.
+        self._last: tuple[tuple[Any, ...], np.ndarray, int] | None = None
 
     def num_sigmas(self) -> int:
         return self._n_sigmas
@@ -459,10 +480,10 @@ class _RobustPoints:
         x = np.asarray(x, dtype=float)
         P = np.asarray(P, dtype=float)
         last = self._last
-        if (last is not None and x.shape == last[0].shape and P.shape == last[1].shape
-                and (x == last[0]).all() and (P == last[1]).all()):
-            self.repairs += last[3]
-            return last[2].copy()
+        key = (x.shape, P.shape, x.tobytes(), P.tobytes())
+        if last is not None and key == last[0]:
+            self.repairs += last[2]
+            return last[1].copy()
         if not (np.isfinite(x).all() and np.isfinite(P).all()):
             self._last = None
             return np.full((self._n_sigmas, len(x)), np.nan)  # the caller rejects it
@@ -474,7 +495,7 @@ class _RobustPoints:
             floor = max(self.floor, 1e-9 * float(np.max(np.abs(np.diag(P)))))
             sigmas = self._draw(x, condition_covariance(P, floor, self.ceiling))
         self.repairs += repaired
-        self._last = (x.copy(), P.copy(), sigmas.copy(), repaired)
+        self._last = (key, sigmas.copy(), repaired)
         return sigmas
 
 
@@ -517,18 +538,32 @@ class SigmaPointFilter(UnscentedKalmanFilter):
     def predict(self, dt: float | None = None, UT: Any = None, fx: Any = None,
                 **fx_args: Any) -> None:
         """filterpy's predict, with the prior covariance conditioned before the points are
-        redrawn from it."""
-        def ut(sigmas: np.ndarray, Wm: np.ndarray, Wc: np.ndarray, Q: np.ndarray,
-               mean_fn: Any = None, residual_fn: Any = None) -> tuple[np.ndarray, np.ndarray]:
-            x, P = (UT or _unscented_transform)(sigmas, Wm, Wc, Q, mean_fn, residual_fn)
-            return x, condition_covariance(P, self.cov_floor, self.cov_ceiling)
+        redrawn from it.
 
-        super().predict(dt=dt, UT=ut, fx=fx, **fx_args)
+        With filterpy's default mean and residual and no ``UT``, filterpy's steps are
+        written out here with the same arithmetic (``_unscented``); otherwise filterpy's
+        ``predict`` runs with the conditioning wrapped around the transform.
+        """
+        if UT is not None or self.x_mean is not None or self.residual_x is not np.subtract:
+            def ut(sigmas: np.ndarray, Wm: np.ndarray, Wc: np.ndarray, Q: np.ndarray,
+                   mean_fn: Any = None, residual_fn: Any = None
+                   ) -> tuple[np.ndarray, np.ndarray]:
+                x, P = (UT or _unscented_transform)(sigmas, Wm, Wc, Q, mean_fn, residual_fn)
+                return x, condition_covariance(P, self.cov_floor, self.cov_ceiling)
+
+            super().predict(dt=dt, UT=ut, fx=fx, **fx_args)
+            return
+        self.compute_process_sigmas(self._dt if dt is None else dt, fx, **fx_args)
+        x, P = _unscented(self.sigmas_f, self.Wm, self.Wc, self.Q)
+        self.x, self.P = x, condition_covariance(P, self.cov_floor, self.cov_ceiling)
+        self.sigmas_f = self.points_fn.sigma_points(self.x, self.P)
+        self.x_prior = np.copy(self.x)
+        self.P_prior = np.copy(self.P)
 
     def innovation(self, z: np.ndarray, R: np.ndarray, sigmas_h: np.ndarray
                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(y, S, Pxz)`` of measurement ``z`` with sigma points ``sigmas_h`` (N, dim_z)."""
-        zp, S = _unscented_transform(sigmas_h, self.Wm, self.Wc, R)
+        zp, S = _unscented(sigmas_h, self.Wm, self.Wc, R)
         dx = self.sigmas_f - self.x
         dz = sigmas_h - zp
         Pxz = (dx * self.Wc[:, None]).T @ dz
