@@ -381,7 +381,7 @@ def _surely_within(Ps: np.ndarray, floor: float, ceiling: float) -> bool:
     eigendecomposition.
     """
     n = Ps.shape[0]
-    tr = float(np.trace(Ps))
+    tr = float(Ps.trace())
     m = 1024.0 * n * _EPS * abs(tr)
     if not tr + m <= ceiling:  # also False for a NaN trace
         return False
@@ -471,7 +471,7 @@ class _RobustPoints:
         U = pts.sqrt(self._scale * P)
         sigmas = np.empty((2 * n + 1, n))
         sigmas[0] = x
-        np.subtract(x, -U, out=sigmas[1:n + 1])
+        np.add(x, U, out=sigmas[1:n + 1])  # x - (-U) is x + U exactly
         np.subtract(x, U, out=sigmas[n + 1:])
         return sigmas
 
@@ -588,6 +588,18 @@ class SigmaPointFilter(UnscentedKalmanFilter):
         self.sigmas_f = self.points_fn.sigma_points(self.x, self.P)
 
 
+#: Squares of the divergence limits, 1e-6 short of them: a sum of squares below one of
+#: these has its ``hypot`` below the limit whatever the rounding.
+_SANE_R2 = (_MAX_RANGE_M * (1.0 - 1e-6)) ** 2
+_SANE_V2 = (_MAX_SPEED_M_S * (1.0 - 1e-6)) ** 2
+
+
+def _surely_sane(x: float, z: float, vx: float, vz: float, wx: float, wz: float) -> bool:
+    """Whether the state is certainly within the divergence limits (False for a NaN)."""
+    return (x * x + z * z < _SANE_R2 and vx * vx + vz * vz < _SANE_V2
+            and wx * wx + wz * wz < _SANE_V2)
+
+
 def _transition_function(model: Model, n: int) -> ca.Function:
     """``(X (6 x n), u, w_mean, p, dt, tau_w) -> X_next (6 x n)``: RK4 plus Gauss--Markov wind."""
     rk4 = rk4_function(model.dynamics(smooth=True), "ukf_rk4")
@@ -653,6 +665,11 @@ class UnscentedKalmanEstimator:
         self.profile = profile if profile is not None else WindProfile(kind="uniform")
         #: ``(profile, speed at its reference height)``, m/s (filled by ``_shear``).
         self._speed_ref: tuple[WindProfile, float] | None = None
+        #: ``(profile, z, shear)`` of the last ``_shear`` call (it is asked 3-4 times a step,
+        #: mostly at the same altitude).
+        self._shear_last: tuple[WindProfile, float, float] | None = None
+        #: ``Q`` by ``(dt, extra PSD)`` (the control step repeats a dozen distinct dts).
+        self._Q_cache: dict[tuple[float, float], np.ndarray] = {}
         self.anemometer_height_m = float(anemometer_height_m)
         c = self.config
         self._p = self.model.params.vector()
@@ -704,9 +721,13 @@ class UnscentedKalmanEstimator:
             k: {"accepted": 0, "rejected": 0, "nonfinite": 0, "stale": 0, "future": 0,
                 "stuck": 0,
                 "reset": 0} for k in (*UPDATE_CHANNELS, *_INPUT_CHANNELS)}
+        #: Sums of ``counts`` over the channels for ``estimate`` (None: to be recounted;
+        #: ``_record`` is the only writer of the statuses summed).
+        self._totals: tuple[int, int, int, int, int] | None = None
         self._consecutive = dict.fromkeys(UPDATE_CHANNELS, 0)
         self._last_input: dict[str, tuple[float, float]] = {}
-        self._last_value: dict[str, tuple[np.ndarray, int]] = {}
+        #: Per channel: the last sample's ``(shape, values as a list)`` and its repeats.
+        self._last_value: dict[str, tuple[tuple[tuple[int, ...], list[float]], int]] = {}
         self._winch_reading: dict[str, tuple[float, float]] = {}
         self._velocity_fix_t: float | None = None
         self.last_nis: float | None = None
@@ -725,7 +746,7 @@ class UnscentedKalmanEstimator:
             raise ValueError(f"UnscentedKalmanEstimator.step: t = {t!r} s must be finite and "
                              f">= the previous step's {self.t!r} s")
         u_cmd = np.asarray(u, dtype=float).reshape(-1)
-        if u_cmd.shape != (2,) or not np.isfinite(u_cmd).all():
+        if u_cmd.shape != (2,) or not (math.isfinite(u_cmd[0]) and math.isfinite(u_cmd[1])):
             raise ValueError(f"UnscentedKalmanEstimator.step: u must be 2 finite numbers "
                              f"[F_rw N, w_cyl rad/s], got {u_cmd!r}")
         inputs, updates = self._sort(t, measurements)
@@ -744,13 +765,17 @@ class UnscentedKalmanEstimator:
     def estimate(self) -> Estimate:
         """The current belief as an ``Estimate`` (``extra`` holds counters)."""
         x = self.ukf.x
-        rej = nonfinite = resets = stale = stuck = 0
-        for c in self.counts.values():  # one pass over the channels' counters
-            rej += c["rejected"]
-            nonfinite += c["nonfinite"]
-            resets += c["reset"]
-            stale += c["stale"]
-            stuck += c["stuck"]
+        if self._totals is None:  # recounted after a sample's fate was recorded
+            rej = nonfinite = resets = stale = stuck = 0
+            for c in self.counts.values():  # one pass over the channels' counters
+                rej += c["rejected"]
+                nonfinite += c["nonfinite"]
+                resets += c["reset"]
+                stale += c["stale"]
+                stuck += c["stuck"]
+            self._totals = (rej, nonfinite, resets, stale, stuck)
+        rej, nonfinite, resets, stale, stuck = self._totals
+        w_mean = self.w_mean
         extra = {
             "nis_dof": float(self.last_nis_dof),
             "nis_t": float(self.joint_nis[-1][0]) if self.joint_nis else math.nan,
@@ -762,8 +787,8 @@ class UnscentedKalmanEstimator:
             "sigma_fallbacks": float(self.sigma_fallbacks),
             "divergences": float(self.divergences),
             "cov_repairs": float(self.ukf.points_fn.repairs),
-            "w_mean_x": float(self.w_mean[0]),
-            "w_mean_z": float(self.w_mean[1]),
+            "w_mean_x": float(w_mean[0]),
+            "w_mean_z": float(w_mean[1]),
         }
         if self._velocity_fix_t is not None:
             extra["velocity_fix_age_s"] = self.t - self._velocity_fix_t
@@ -789,9 +814,14 @@ class UnscentedKalmanEstimator:
     def _shear(self, z: float) -> float:
         """Mean-profile speed at altitude ``z`` (m) over that at the reference height."""
         pr = self.profile
+        last = self._shear_last
+        if last is not None and last[0] is pr and last[1] == z:
+            return last[2]
         if self._speed_ref is None or self._speed_ref[0] is not pr:
             self._speed_ref = (pr, float(pr.speed(pr.z_ref_m)))  # once per profile
-        return float(pr.speed(max(z, pr.z_floor_m))) / self._speed_ref[1]
+        shear = float(pr.speed(max(z, pr.z_floor_m))) / self._speed_ref[1]
+        self._shear_last = (pr, z, shear)
+        return shear
 
     @property
     def w_mean(self) -> np.ndarray:
@@ -802,10 +832,13 @@ class UnscentedKalmanEstimator:
         """Catch a diverged filter: back to the last sane state with the initial
         covariance added (counted as a divergence)."""
         x = self.ukf.x
-        sane = (np.isfinite(x).all() and np.isfinite(self.ukf.P).all()
-                and float(np.hypot(x[0], x[1])) < _MAX_RANGE_M
-                and float(np.hypot(x[2], x[3])) < _MAX_SPEED_M_S
-                and float(np.hypot(x[4], x[5])) < _MAX_SPEED_M_S)
+        sane = x.shape == (_DIM_X,) and _surely_sane(*x.tolist()) \
+            and np.isfinite(self.ukf.P).all()
+        if not sane:  # not certain: the exact test
+            sane = bool(np.isfinite(x).all() and np.isfinite(self.ukf.P).all()
+                        and float(np.hypot(x[0], x[1])) < _MAX_RANGE_M
+                        and float(np.hypot(x[2], x[3])) < _MAX_SPEED_M_S
+                        and float(np.hypot(x[4], x[5])) < _MAX_SPEED_M_S)
         if sane:
             self._last_sane = (x.copy(), self.ukf.P.copy())
             return
@@ -821,6 +854,10 @@ class UnscentedKalmanEstimator:
         w_mean = self.w_mean
         flat = self._f(sigmas.T, u, w_mean, self._p, dt, c.wind_tau_s)
         out = flat.reshape((_DIM_X, self.n_sigma), order="F").T
+        # all finite (a finite sum) and every |v| component <= 70 (so |v| < 100): no point
+        # is bad, the test below would find none
+        if math.isfinite(float(out.sum())) and float(np.abs(out[:, 2:4]).max()) <= 70.0:
+            return out
         # a sigma point where the model is singular (relative wind near zero with the
         # cylinder spinning: the speed ratio and the lift polynomial explode) moves on
         # kinematically instead of poisoning the whole prior (counted)
@@ -835,6 +872,17 @@ class UnscentedKalmanEstimator:
         return out
 
     def _Q(self, dt: float, extra_accel_psd: float) -> np.ndarray:
+        """Process noise over ``dt`` (s) with ``extra_accel_psd`` (m^2/s^3) added to the
+        acceleration PSD (a copy of the cached matrix)."""
+        key = (dt, extra_accel_psd)
+        Q = self._Q_cache.get(key)
+        if Q is None:
+            if len(self._Q_cache) >= 64:
+                self._Q_cache.clear()
+            Q = self._Q_cache[key] = self._Q_new(dt, extra_accel_psd)
+        return Q.copy()
+
+    def _Q_new(self, dt: float, extra_accel_psd: float) -> np.ndarray:
         c = self.config
         q = c.accel_psd_m2_s3 + extra_accel_psd
         Q = np.zeros((_DIM_X, _DIM_X))
@@ -877,6 +925,7 @@ class UnscentedKalmanEstimator:
     def _record(self, t: float, tm: float, ch: str, nis: float, dof: int, status: str) -> None:
         self.history.append(UpdateRecord(t, tm, ch, nis, dof, status))
         self.counts[ch][status] += 1
+        self._totals = None
         if ch == GNSS_VEL and status in ("accepted", "reset"):
             self._velocity_fix_t = tm
 
@@ -890,7 +939,8 @@ class UnscentedKalmanEstimator:
                 continue
             v = np.asarray(m.value, dtype=float)
             tm = float(m.t)
-            finite = bool(np.isfinite(v).all()) and math.isfinite(tm)
+            vals = v.ravel().tolist()  # Python floats: cheaper tests on one or two numbers
+            finite = all(map(math.isfinite, vals)) and math.isfinite(tm)
             if ch in _WINCH_READINGS and finite and tm <= t + _EPS_T:
                 self._winch_reading[ch] = (tm, float(v[0]))
             if ch in UPDATE_CHANNELS and not self._use[ch]:
@@ -907,10 +957,11 @@ class UnscentedKalmanEstimator:
                 continue
             if c.stuck_after > 0 and ch in _STUCK_CHANNELS:
                 last = self._last_value.get(ch)
-                if last is not None and last[0].shape == v.shape and (last[0] == v).all():
-                    self._last_value[ch] = (v, last[1] + 1)
+                key = (v.shape, vals)  # equal lists: equal shapes and values, as (a == b).all()
+                if last is not None and last[0] == key:
+                    self._last_value[ch] = (key, last[1] + 1)
                 else:
-                    self._last_value[ch] = (v, 1)
+                    self._last_value[ch] = (key, 1)
                 if self._last_value[ch][1] >= c.stuck_after:
                     self._record(t, tm, ch, math.nan, dof, "stuck")
                     continue
@@ -989,7 +1040,8 @@ class UnscentedKalmanEstimator:
         for m, sh in blocks:
             ch = m.sensor
             z = np.asarray(m.value, float)
-            y, S, _ = ukf.innovation(z, self._R[ch], sh)
+            zp, S = _unscented(sh, ukf.Wm, ukf.Wc, self._R[ch])
+            y = z - zp
             try:
                 nis = float(y @ np.linalg.solve(S, y))
             except np.linalg.LinAlgError:
