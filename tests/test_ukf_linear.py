@@ -122,3 +122,58 @@ def test_a_repeated_draw_counts_its_repair_again():
     b = pts.sigma_points(np.zeros(2), P)
     assert pts.repairs == 2
     assert np.array_equal(a, b) and np.all(np.isfinite(a))
+
+
+def _condition_by_eigh(P, floor, ceiling):
+    """``condition_covariance`` as it was before its Cholesky shortcut: always ``eigh``."""
+    Ps = 0.5 * (P + P.T)
+    if not np.isfinite(Ps).all():
+        return Ps
+    w, V = np.linalg.eigh(Ps)
+    if w[0] >= floor and w[-1] <= ceiling:
+        return Ps
+    return (V * np.clip(w, floor, ceiling)) @ V.T
+
+
+def test_the_cholesky_shortcut_gives_eighs_covariance_bit_for_bit():
+    """Eigenvalues far inside, at and just beyond the floor and the ceiling: the shortcut
+    returns what the eigendecomposition alone returns, to the bit."""
+    rng = np.random.default_rng(11)
+    floor, ceiling = 1e-10, 1e8
+    edges = [floor * (1.0 + d) for d in (-1e-6, -1e-12, 0.0, 1e-12, 1e-6, 1e-3)] + \
+            [ceiling * (1.0 + d) for d in (-1e-3, -1e-12, 0.0, 1e-12)]
+    n_eigh = 0
+    for k in range(400):
+        V, _ = np.linalg.qr(rng.normal(size=(6, 6)))
+        w = 10.0 ** rng.uniform(-6, 2, 6)
+        if k % 2:
+            w[rng.integers(6)] = edges[k // 2 % len(edges)]
+        P = (V * w) @ V.T
+        P[0, 1] += rng.normal() * 1e-14  # slightly asymmetric, as a transform leaves it
+        want = _condition_by_eigh(P, floor, ceiling)
+        assert np.array_equal(condition_covariance(P, floor, ceiling), want)
+        n_eigh += not np.array_equal(want, 0.5 * (P + P.T))
+    assert n_eigh > 20  # the edge cases did reach the clipping
+
+
+def test_the_written_out_predict_is_filterpys_bit_for_bit():
+    """``predict`` without ``UT`` (the NumPy path) against filterpy's own ``predict`` with
+    its ``unscented_transform`` (the wrapped path): the same prior and sigma points."""
+    from filterpy.kalman import unscented_transform
+
+    rng, A, B, Q, _, _ = _problem(5)
+    n = A.shape[0]
+
+    def fx_batch(sig, dt, u):
+        return sig @ A.T + B @ u
+
+    fast, ref = (SigmaPointFilter(n, fx_batch, MerweScaledSigmaPoints(n, 1.0, 2.0, 0.0),
+                                  cov_floor=1e-12, cov_ceiling=1e12) for _ in range(2))
+    for f in (fast, ref):
+        f.x, f.P, f.Q = np.arange(n, dtype=float), np.diag(np.linspace(0.5, 2.0, n)), Q
+    for _ in range(50):
+        u = rng.normal(size=2)
+        fast.predict(dt=0.02, u=u)
+        ref.predict(dt=0.02, UT=unscented_transform, u=u)
+        for a in ("x", "P", "sigmas_f", "x_prior", "P_prior"):
+            assert np.array_equal(getattr(fast, a), getattr(ref, a)), a
