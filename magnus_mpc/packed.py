@@ -81,6 +81,7 @@ class PackedFunction:
         ins = [sym.sym(f.name_in(i), f.sparsity_in(i)) for i in range(f.n_in())]
         outs = f.call(ins)
         self.in_sizes = tuple(int(v.numel()) for v in ins)
+        self._in_shapes = tuple((int(v.size1()), int(v.size2())) for v in ins)
         self.out_shapes = tuple((int(v.size1()), int(v.size2())) for v in outs)
         z = ca.vertcat(*[ca.vec(v) for v in ins])
         self._f = ca.Function(f"{f.name()}_packed", [z],
@@ -88,10 +89,26 @@ class PackedFunction:
         self.n_in = int(z.numel())
         self.n_out = int(sum(r * c for r, c in self.out_shapes))
         self.compiled = False
+        self._buffers()
         if compiled:
             lib_path = _compile(self._f)
             if lib_path is not None:
                 self._bind(lib_path)
+
+    def _buffers(self) -> None:
+        """The input and output vectors, and the per-argument views of them that
+        ``inputs`` / ``outputs`` hand out."""
+        self._zin = np.zeros(self.n_in)
+        self._zout = np.zeros(self.n_out)
+        ins, k = [], 0
+        for (r, c), m in zip(self._in_shapes, self.in_sizes, strict=True):
+            ins.append(self._zin[k:k + m].reshape((r, c), order="F"))
+            k += m
+        outs, k = [], 0
+        for r, c in self.out_shapes:
+            outs.append(self._zout[k:k + r * c].reshape((r, c), order="F"))
+            k += r * c
+        self._in_views, self._out_views = tuple(ins), tuple(outs)
 
     def _bind(self, lib_path: Path) -> None:
         f = self._f
@@ -99,8 +116,6 @@ class PackedFunction:
         fn = getattr(self._lib, f.name())
         fn.argtypes = [ctypes.c_void_p] * 4 + [ctypes.c_int]
         fn.restype = ctypes.c_int
-        self._zin = np.zeros(self.n_in)
-        self._zout = np.zeros(self.n_out)
         self._arg = (ctypes.c_void_p * max(int(f.sz_arg()), 1))()
         self._res = (ctypes.c_void_p * max(int(f.sz_res()), 1))()
         self._iw = (ctypes.c_longlong * max(int(f.sz_iw()), 1))()
@@ -137,6 +152,30 @@ class PackedFunction:
             raise RuntimeError(f"{self._f.name()}: evaluation failed")
         return self._zout.copy()
 
+    def inputs(self) -> tuple[np.ndarray, ...]:
+        """Writable views of the input vector, one per input of the Function, each with
+        that input's shape (rows, columns).
+
+        For hot loops: write the inputs into them, then ``evaluate``; every input must be
+        written before each evaluation whose caller does not own them all (another caller
+        of the same object may have written its own).
+        """
+        return self._in_views
+
+    def outputs(self) -> tuple[np.ndarray, ...]:
+        """Views of the output vector (to read), one per output, with its shape;
+        overwritten by the next evaluation."""
+        return self._out_views
+
+    def evaluate(self) -> np.ndarray:
+        """Evaluate on what the ``inputs`` views hold; the flat output vector itself
+        (the same array each call, overwritten by the next evaluation: copy what is kept)."""
+        if not self.compiled:
+            self._zout[:] = self._f.call([self._zin])[0].full().ravel()
+        elif self._fn(*self._ptrs, 0) != 0:
+            raise RuntimeError(f"{self._f.name()}: evaluation failed")
+        return self._zout
+
     def split(self, flat: np.ndarray) -> list[np.ndarray]:
         """Cut a flat result back into the Function's outputs (with their shapes)."""
         res, k = [], 0
@@ -148,13 +187,16 @@ class PackedFunction:
     def __getstate__(self) -> dict:
         # ctypes handles do not pickle; rebuild from the CasADi Function in the new process
         return {"f": self._f, "compiled": self.compiled, "in_sizes": self.in_sizes,
-                "out_shapes": self.out_shapes, "n_in": self.n_in, "n_out": self.n_out}
+                "out_shapes": self.out_shapes, "n_in": self.n_in, "n_out": self.n_out,
+                "in_shapes": self._in_shapes}
 
     def __setstate__(self, state: dict) -> None:
         self._f = state["f"]
         self.in_sizes, self.out_shapes = state["in_sizes"], state["out_shapes"]
         self.n_in, self.n_out = state["n_in"], state["n_out"]
+        self._in_shapes = state["in_shapes"]
         self.compiled = False
+        self._buffers()
         if state["compiled"]:
             lib_path = _compile(self._f)
             if lib_path is not None:

@@ -66,27 +66,39 @@ class RopeForceSolver:
 
     def _combine(self, x: np.ndarray, fx: np.ndarray | float, fz: np.ndarray | float,
                  a: float) -> np.ndarray | float:
-        l_r = math.hypot(x[0], x[1])
-        ex, ez = x[0] / l_r, x[1] / l_r
-        v_r = ex * x[2] + ez * x[3]
-        centripetal = (x[2] * x[2] + x[3] * x[3] - v_r * v_r) / l_r
+        x0, x1, x2, x3 = float(x[0]), float(x[1]), float(x[2]), float(x[3])
+        l_r = math.hypot(x0, x1)
+        ex, ez = x0 / l_r, x1 / l_r
+        v_r = ex * x2 + ez * x3
+        centripetal = (x2 * x2 + x3 * x3 - v_r * v_r) / l_r
         return self.m * centripetal + ex * fx + ez * fz - self.m * a
 
     def force(self, x: np.ndarray, spin: float, wind: np.ndarray, a: float) -> float:
         """Winch force (N) giving rope acceleration ``a`` (m/s^2) at spin ``spin`` (rad/s)."""
-        y = self._y1(x, (0.0, spin), wind, self._p)
-        return float(self._combine(x, y[_I_NET_X], y[_I_NET_Z], a))
+        f = self._y1
+        xv, uv, wv, pv = f.inputs()  # every input written: the views are shared
+        xv[:, 0] = x
+        uv[0, 0] = 0.0
+        uv[1, 0] = spin
+        wv[:, 0] = wind
+        pv[:, 0] = self._p
+        y = f.evaluate()
+        return float(self._combine(x, float(y[_I_NET_X]), float(y[_I_NET_Z]), a))
 
     def forces(self, x: np.ndarray, spins: np.ndarray, wind: np.ndarray, a: float) -> np.ndarray:
         """``force`` for ``batch`` spin values at once (N)."""
         if len(spins) != self.batch:
             raise ValueError(f"RopeForceSolver.forces: expected {self.batch} spins, "
                              f"got {len(spins)}")
-        u = np.zeros((2, self.batch))
-        u[1] = spins
-        y = self._yn(np.tile(x[:, None], (1, self.batch)), u,
-                     np.tile(np.asarray(wind, float)[:, None], (1, self.batch)),
-                     self._pn).reshape(self._ny, self.batch, order="F")
+        f = self._yn
+        xv, uv, wv, pv = f.inputs()  # every input written: the views are shared
+        xv[...] = np.asarray(x, float)[:, None]
+        uv[0] = 0.0
+        uv[1] = spins
+        wv[...] = np.asarray(wind, float)[:, None]
+        pv[...] = self._pn
+        f.evaluate()
+        y = f.outputs()[0]  # (outputs, batch)
         return np.asarray(self._combine(x, y[_I_NET_X], y[_I_NET_Z], a))
 
     def force_cap(self, x: np.ndarray, F_r_max: float, F_rw_max: float, dt: float) -> float:
