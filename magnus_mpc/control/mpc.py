@@ -134,6 +134,8 @@ _SOFT_SENSE = np.array([-1, 1, -1, 1, 1, 1])
 # which linearized output each soft type uses: g = [z, v_r, F_r_abm, Omega, l_r]
 _SOFT_G = np.array([0, 1, 1, 2, 3, 4])
 _SOFT_USES_U = np.array([False, False, False, True, True, False])
+#: Per-stage blocks of the stage function's outputs, (rows, columns): x_next, A, B, g, Gx, Gu.
+_STAGE_BLOCKS = ((4, 1), (4, 4), (4, 2), (5, 1), (5, 4), (5, 2))
 #: OSQP's infinity, and the largest magnitude of a finite bound passed to it (scaled units)
 _OSQP_INF = 1e30
 _BOUND_MAX = 1e20
@@ -141,6 +143,12 @@ _BOUND_MAX = 1e20
 
 #: The drum damper's gain where ``MPCConfig.drum_damping`` is automatic, N s/m.
 DRUM_DAMPING_N_S_M: float = 4500.0
+
+
+def _clip(v: float, lo: float, hi: float) -> float:
+    """``np.clip`` of one float (a NaN passes through), without its call overhead."""
+    v = v if (v > lo or v != v) else lo
+    return v if (v < hi or v != v) else hi
 
 
 #: Longest braking the rope-length stop integrates, s (a machine that has not stopped by
@@ -723,22 +731,48 @@ class MPCController:
         self.reset()
 
     # ----- construction --------------------------------------------------------------------
+    def _stage_index(self, o: int, k: Any, i: Any, j: Any) -> np.ndarray:
+        """Position in ``_stage_outputs``'s vector of entry ``(i, j)`` of block ``o`` of
+        ``_STAGE_BLOCKS`` at stage point ``k`` (0..N; arrays broadcast)."""
+        k = np.asarray(k)
+        fine = k < self._nf
+        n = np.where(fine, self._nf, self._nc + 1)  # points of the map holding stage k
+        kk = np.where(fine, k, k - self._nf)
+        base = np.where(fine, 0, self._fine.n_out)
+        r, cols = _STAGE_BLOCKS[o]
+        off = sum(a * b for a, b in _STAGE_BLOCKS[:o])
+        # a mapped output holds its points' blocks side by side, column-major
+        return base + n * off + np.asarray(i) + r * (kk * cols + np.asarray(j))
+
+    def _stage_outputs(self, xs: np.ndarray, us: np.ndarray, ws: np.ndarray) -> np.ndarray:
+        """The fine and the coarse stage maps evaluated at the N+1 points ``xs``, ``us``
+        (the last point only for its constraints) in the wind ``ws`` ((N+1, 2), or one
+        wind (2,) for all); their outputs concatenated (see ``_stage_index``)."""
+        nf = self._nf
+        fine, coarse = self._fine, self._coarse
+        X, U, W, P = fine.inputs()  # every input written: pickling rebuilds the buffers
+        X[...] = xs[:nf].T
+        U[...] = us[:nf].T
+        P[...] = self._pn_f
+        Xc, Uc, Wc, Pc = coarse.inputs()
+        Xc[...] = xs[nf:].T
+        Uc[...] = us[nf:].T
+        Pc[...] = self._pn_c
+        if ws.ndim == 1:
+            W[...] = ws[:, None]
+            Wc[...] = ws[:, None]
+        else:
+            W[...] = ws[:nf].T
+            Wc[...] = ws[nf:].T
+        return np.concatenate([fine.evaluate(), coarse.evaluate()])
+
     def _linearize(self, xs: np.ndarray, us: np.ndarray, ws: np.ndarray) -> tuple[np.ndarray,
                                                                              ...]:
-        """Stage data at N+1 points (the last only for its constraints)."""
-        nf, nc = self._nf, self._nc
-        outs = []
-        for fn, sl, pn in ((self._fine, slice(0, nf), self._pn_f),
-                           (self._coarse, slice(nf, nf + nc + 1), self._pn_c)):
-            k = sl.stop - sl.start
-            flat = fn(xs[sl].T, us[sl].T, ws[sl].T, pn)
-            xn, A, B, g, Gx, Gu = fn.split(flat)
-            # mapped outputs are blocks side by side: M[i, n * k + j] -> [k, i, j]
-            outs.append((xn.T, A.reshape(4, k, 4).transpose(1, 0, 2),
-                         B.reshape(4, k, 2).transpose(1, 0, 2), g.T,
-                         Gx.reshape(5, k, 4).transpose(1, 0, 2),
-                         Gu.reshape(5, k, 2).transpose(1, 0, 2)))
-        return tuple(np.concatenate([a, b]) for a, b in zip(*outs, strict=True))
+        """Stage data at N+1 points (the last only for its constraints): ``x_next``,
+        ``A``, ``B``, ``g``, ``Gx``, ``Gu`` stacked over the points."""
+        flat = self._stage_outputs(xs, us, ws)
+        return tuple(flat[ix] if ix.ndim == 2 else flat[ix].transpose(0, 2, 1)
+                     for ix in self._ix_blocks)
 
     def _build_qp(self) -> None:
         """Fixed sparsity pattern: every block entry stored, updated in place each solve."""
@@ -913,6 +947,76 @@ class MPCController:
                            max_iter=c.max_iter, eps_abs=c.eps_abs, eps_rel=c.eps_rel,
                            check_termination=5,
                            **({"time_limit": c.time_limit_s} if c.time_limit_s > 0 else {}))
+        self._build_maps()
+
+    def _build_maps(self) -> None:
+        """Index maps and constant factors that let ``solve`` fill the QP's data with a few
+        whole-array operations (each entry computed as the per-block formulas would)."""
+        N = self.N
+        si = self._stage_index
+        k1, k2, k3 = np.ogrid[:N + 1, :4, :5]  # point, column, row
+        ar = np.arange(N + 1)[:, None]
+        #: positions of x_next, A, B, g, Gx, Gu stacked over the N + 1 points; the matrices
+        #: [k, j, i]: gathered column-major per point (as the maps hold them) and then seen
+        #: as [k, i, j], since NumPy's reductions (einsum, matmul) sum in an order that
+        #: follows the layout
+        self._ix_blocks = (si(0, ar, np.arange(4), 0), si(1, k1, k3[..., :4], k2),
+                           si(2, k1, k3[..., :4], k2[:, :2]), si(3, ar, np.arange(5), 0),
+                           si(4, k1, k3, k2), si(5, k1, k3, k2[:, :2]))
+        self._ix_xn = self._ix_blocks[0][:N]
+        self._ix_A = self._ix_blocks[1][:N]
+        self._ix_B = self._ix_blocks[2][:N]
+        # pattern entries: -(A[k, i, j] / Sx[i]) * Sx[j], -(B[k, i, j] / Sx[i]) * Su[j]
+        kA, kB = self._kA, self._kB
+        sx_inv = 1.0 / _SX
+        self._sx_inv = sx_inv
+        self._fA = si(1, kA[:, 0], kA[:, 1], kA[:, 2])
+        self._sxi_A, self._sx_A = sx_inv[kA[:, 1]], _SX[kA[:, 2]]
+        self._fB = si(2, kB[:, 0], kB[:, 1], kB[:, 2])
+        self._sxi_B, self._su_B = sx_inv[kB[:, 1]], _SU[kB[:, 2]]
+        # soft rows: their stage, linearized output, row scale and sense
+        st, ty = self._soft_stage, self._soft_type
+        grow = _SOFT_G[ty]
+        rs = self._soft_rs = _SOFT_SCALE[ty]
+        kx, ku = self._kGx, self._kGu
+        self._fGx = si(4, st[kx[:, 0]], grow[kx[:, 0]], kx[:, 1])
+        self._sx_Gx, self._rs_Gx = _SX[kx[:, 1]], rs[kx[:, 0]]
+        self._fGu = si(5, st[ku[:, 0]], grow[ku[:, 0]], ku[:, 1])
+        self._su_Gu, self._rs_Gu = _SU[ku[:, 1]], rs[ku[:, 0]]
+        self._f_g = si(3, st, grow, 0)
+        self._f_GxS = si(4, st[:, None], grow[:, None], np.arange(4))
+        uses_u = _SOFT_USES_U[ty]
+        self._soft_u = np.flatnonzero(uses_u)
+        self._soft_st_u = st[uses_u]
+        self._f_GuS = si(5, st[uses_u][:, None], grow[uses_u][:, None], np.arange(2))
+        self._soft_0 = np.flatnonzero(st == 0)
+        self._f_Gx0 = si(4, 0, grow[st == 0][:, None], np.arange(4))
+        sense = _SOFT_SENSE[ty]
+        rows = self._soft_row_idx
+        self._soft_lo_sel, self._soft_hi_sel = np.flatnonzero(sense < 0), np.flatnonzero(sense > 0)
+        self._soft_lo_rows, self._soft_hi_rows = (rows[self._soft_lo_sel],
+                                                  rows[self._soft_hi_sel])
+        # the soft rows' other side never changes (the solver's setup saw zeros there)
+        self._l[self._soft_hi_rows] = -np.inf
+        self._u[self._soft_lo_rows] = np.inf
+        # the economic term: g's v_r at stages 0..N-1, Gx's v_r row at stages 1..N-1
+        self._f_vr = si(3, np.arange(N), 1, 0)
+        self._f_Gx_vr = si(4, np.arange(1, N)[:, None], 1, np.arange(4))
+        # cost: constant factors and the slack part
+        c, dts = self.config, self.dts
+        wx = np.concatenate([dts[1:], [0.0]])  # x_k is weighted by stage k; x_N by P_N
+        self._q_x = -2 * self._qd[None, :] * wx[:, None]
+        self._q_u = -2 * self._rdg[None, :] * dts[:, None]
+        self._q_du = -2 * self._rdd / dts[0]
+        self._q = np.zeros(self._n)
+        self._q[6 * N:] = c.slack_linear
+        te = np.array(self._P_term_entries, dtype=int).reshape(-1, 3)
+        self._eP, self._iP, self._jP = te[:, 0], te[:, 1], te[:, 2]
+        # acceptance of an answer: its inputs within the bounds, with a tolerance
+        tol = 1e-3 * np.abs(self._u_hi - self._u_lo) + 1.0
+        self._u_ok_lo, self._u_ok_hi = self._u_lo - tol, self._u_hi + tol
+        self._lo_osqp = np.empty(self._m)
+        self._hi_osqp = np.empty(self._m)
 
     def _periodic_riccati(self, table: ReferenceTable, profile: WindProfile
                           ) -> tuple[np.ndarray, np.ndarray]:
@@ -1090,8 +1194,10 @@ class MPCController:
         return self._last
 
     def _wind_along(self, wind: np.ndarray, z_now: float, zs: np.ndarray) -> np.ndarray:
+        """The wind at altitudes ``zs`` from the estimate ``wind`` at ``z_now``: (len(zs), 2),
+        or ``wind`` itself (2,) where the profile is uniform."""
         if self.wind_profile is None or self.wind_profile.kind == "uniform":
-            return np.tile(wind, (len(zs), 1))
+            return wind
         ratio = self.wind_profile.speed(zs) / self.wind_profile.speed(z_now)
         return wind[None, :] * np.asarray(ratio)[:, None]
 
@@ -1108,7 +1214,6 @@ class MPCController:
             tau = self.table.sync(x0, None)
         taus = tau + self._edges
         xr, ur = self.table.at(taus)
-        ur = ur.copy()
         # linearization point
         if c.linearize_along == "prediction" and self._plan_x is not None:
             xl, ul = self._shifted_plan(t)
@@ -1122,37 +1227,28 @@ class MPCController:
         if self._w_act is not None:  # the plan's spin starts from the drive's actual spin
             u_prev[1] = self._w_act
         ul[0] = u_prev
-        ul_full = np.vstack([ul[:N], ul[N - 1:N]])
-        ws = self._wind_along(np.asarray(wind, float), float(x0[1]), xl[:, 1])
-        xn, A, B, g, Gx, Gu = self._linearize(xl, ul_full, ws)
+        ul[N] = ul[N - 1]  # the last point, there for its constraints, holds the last input
+        f = self._stage_outputs(xl, ul, self._wind_along(np.asarray(wind, float),
+                                                         float(x0[1]), xl[:, 1]))
         # affine term: x_{k+1} = A x_k + B u_k + c_k  at the linearization point
-        cvec = xn[:N] - np.einsum("kij,kj->ki", A[:N], xl[:N]) - np.einsum(
-            "kij,kj->ki", B[:N], ul[:N])
-        Sx_inv = 1.0 / _SX
-        As = A[:N] * Sx_inv[None, :, None] * _SX[None, None, :]
-        Bs = B[:N] * Sx_inv[None, :, None] * _SU[None, None, :]
-        cs = cvec * Sx_inv[None, :]
+        A = f[self._ix_A].transpose(0, 2, 1)
+        cvec = f[self._ix_xn] - np.einsum("kij,kj->ki", A, xl[:N]) - np.einsum(
+            "kij,kj->ki", f[self._ix_B].transpose(0, 2, 1), ul[:N])
+        # the pattern's entries in scaled variables (soft rows: per row scale)
         vals = self._coo_vals
-        kA, kB = self._kA, self._kB
-        vals[self._eA] = -As[kA[:, 0], kA[:, 1], kA[:, 2]]
-        vals[self._eB] = -Bs[kB[:, 0], kB[:, 1], kB[:, 2]]
-        # soft rows: G_type . (x, u) in scaled units / row scale
-        st, ty = self._soft_stage, self._soft_type
-        grow = _SOFT_G[ty]
-        rs = _SOFT_SCALE[ty]
-        kx = self._kGx
-        vals[self._eGx] = (Gx[st[kx[:, 0]], grow[kx[:, 0]], kx[:, 1]] * _SX[kx[:, 1]]
-                           / rs[kx[:, 0]])
-        ku = self._kGu
-        vals[self._eGu] = (Gu[st[ku[:, 0]], grow[ku[:, 0]], ku[:, 1]] * _SU[ku[:, 1]]
-                           / rs[ku[:, 0]])
+        vals[self._eA] = -(f[self._fA] * self._sxi_A * self._sx_A)
+        vals[self._eB] = -(f[self._fB] * self._sxi_B * self._su_B)
+        vals[self._eGx] = f[self._fGx] * self._sx_Gx / self._rs_Gx
+        vals[self._eGu] = f[self._fGu] * self._su_Gu / self._rs_Gu
         # bounds
         lo, hi = self._l, self._u
-        dyn = cs.copy()
-        dyn[0] += As[0] @ (x0 / _SX)
-        lo[:4 * N] = dyn.ravel()
-        hi[:4 * N] = dyn.ravel()
-        up = np.clip(u_prev, self._u_lo, self._u_hi) / _SU  # keeps the rate rows feasible
+        Sx_inv = self._sx_inv
+        dyn = cvec * Sx_inv
+        dyn[0] += A[0] * Sx_inv[:, None] * _SX @ (x0 / _SX)
+        lo[:4 * N] = hi[:4 * N] = dyn.ravel()
+        # keeps the rate rows feasible
+        up = np.array([_clip(float(u_prev[0]), self._u_lo[0], self._u_hi[0]),
+                       _clip(float(u_prev[1]), self._u_lo[1], self._u_hi[1])]) / _SU
         lo[self._row_rate:self._row_rate + 2] = up - self._rate_step[:2]
         hi[self._row_rate:self._row_rate + 2] = up + self._rate_step[:2]
         if self._floored:  # the spin floor near the ground, reachable at the spin rate limit
@@ -1160,11 +1256,11 @@ class MPCController:
             lo[self._row_ubox + 1:self._row_ubox + 2 * N:2] = np.minimum(
                 floor, up[1] + self._spin_reach)
         # soft constraint constants: g(xl, ul) - Gx xl - Gu ul ; stage 0 has x0 fixed
-        gsel = g[st, grow]
-        const = gsel - np.einsum("ij,ij->i", Gx[st, grow], xl[st]) - np.where(
-            _SOFT_USES_U[ty], np.einsum("ij,ij->i", Gu[st, grow], ul_full[st]), 0.0)
-        stage0 = st == 0
-        const[stage0] += np.einsum("ij,j->i", Gx[0, grow[stage0]], x0)
+        st = self._soft_stage
+        const = f[self._f_g] - np.einsum("ij,ij->i", f[self._f_GxS], xl[st])
+        iu = self._soft_u
+        const[iu] -= np.einsum("ij,ij->i", f[self._f_GuS], ul[self._soft_st_u])
+        const[self._soft_0] += np.einsum("ij,j->i", f[self._f_Gx0], x0)
         soft_lim = self._soft_lim.copy()
         # the guard's turbulence margins, known to the plan (else it counts on force or
         # speed the guard will deny)
@@ -1172,74 +1268,63 @@ class MPCController:
         soft_lim[3] -= c.force_margin_per_sigma * sigma
         soft_lim[1] -= c.guard_margin_per_sigma * sigma
         soft_lim[2] += c.guard_margin_per_sigma * sigma
-        lim = soft_lim[ty]
-        sense = _SOFT_SENSE[ty]
-        bound = (lim - const) / rs
-        rows = self._soft_row_idx
-        lo[rows] = np.where(sense < 0, bound, -np.inf)
-        hi[rows] = np.where(sense > 0, bound, np.inf)
+        bound = (soft_lim[self._soft_type] - const) / self._soft_rs
+        lo[self._soft_lo_rows] = bound[self._soft_lo_sel]  # the other side is +-inf
+        hi[self._soft_hi_rows] = bound[self._soft_hi_sel]
         # cost
-        q = np.zeros(self._n)
+        q = self._q  # the slacks' part never changes, the rest is set below
         dts = self.dts
         xrs = xr[1:] / _SX
-        urs = ur[:N] / _SU
-        wx = np.concatenate([dts[1:], [0.0]])  # x_k is weighted by stage k; x_N by P_N
-        q[:4 * N] = (-2 * self._qd[None, :] * wx[:, None] * xrs).ravel()
-        q[4 * N:4 * N + 2 * N] = (-2 * self._rdg[None, :] * dts[:, None] * urs).ravel()
-        q[4 * N:4 * N + 2] += -2 * self._rdd / dts[0] * up
-        q[4 * N + 2 * N:] = c.slack_linear
+        q[:4 * N] = (self._q_x * xrs).ravel()
+        q[4 * N:4 * N + 2 * N] = (self._q_u * (ur[:N] / _SU)).ravel()
+        q[4 * N:4 * N + 2] += self._q_du * up
         Pv = self._P_coo
         if self._terminal is not None:
             taus_t, Ps = self._terminal
-            j = int(np.round(np.mod(taus[-1], self.table.T) / (taus_t[1] - taus_t[0]))) % len(
-                taus_t)
+            j = round((float(taus[-1]) % self.table.T) / (taus_t[1] - taus_t[0])) % len(taus_t)
             PN = Ps[j] * c.terminal_weight
         else:
             PN = np.zeros((4, 4))
-        for e, i, jj in self._P_term_entries:
-            Pv[e] = 2 * PN[i, jj]
+        Pv[self._eP] = 2 * PN[self._iP, self._jP]
         q[4 * N - 4:4 * N] = -2 * PN @ xrs[-1]
         w_econ = self.econ_weight
         if w_econ > 0:
             # -w_econ * dt * (F v_r) / 1e5, linearized at the linearization point
-            vr_l = g[:N, 1]
-            F_l = ul[:N, 0]
             we = np.full(N, w_econ)
             if c.econ_reel_out_only:  # only where the reference reels out
                 vr_ref = np.einsum("ki,ki->k", xr[:N, :2], xr[:N, 2:]) / np.hypot(
                     xr[:N, 0], xr[:N, 1])
                 we = np.where(vr_ref > 0.0, we, 0.0)
-            coef_x = (-we[1:N, None] * dts[1:N, None] * F_l[1:N, None] * Gx[1:N, 1, :] * _SX
-                      / 1e5)
+            wdt = -we * dts
             if c.econ_state_gradient:
-                q[:4 * (N - 1)] += coef_x.ravel()
-            q[4 * N:4 * N + 2 * N:2] += -we * dts * vr_l * _SU[0] / 1e5
-        A_data = vals[self._perm]
-        P_data = Pv[self._Pperm]
-        if not self._update_qp(q, lo, hi, A_data, P_data):
+                q[:4 * (N - 1)] += (wdt[1:N, None] * ul[1:N, 0, None] * f[self._f_Gx_vr] * _SX
+                                    / 1e5).ravel()
+            q[4 * N:4 * N + 2 * N:2] += wdt * f[self._f_vr] * _SU[0] / 1e5
+        if not self._update_qp(q, lo, hi, self._coo_vals[self._perm], Pv[self._Pperm]):
             return self._reject(t, tau, "qp data invalid", tic)
         if self._z_prev is not None:
             self._solver.warm_start(x=self._z_prev)
-        res = self._solver.solve(raise_error=False)
-        info = res.info
-        status_val = int(info.status_val)
-        action = OSQP_STATUS_ACTION.get(status_val, REJECTED)
+        info, x_opt = self._osqp_solve()
+        action = OSQP_STATUS_ACTION.get(int(info.status_val), REJECTED)
         if action == DEGRADED and not (math.isfinite(info.prim_res)
                                        and info.prim_res <= c.degraded_residual_max):
             action = REJECTED  # an unconverged iterate far from feasible is no answer
-        z = np.asarray(res.x, dtype=float) if res.x is not None else np.full(self._n, np.nan)
+        z = np.asarray(x_opt, dtype=float) if x_opt is not None else np.full(self._n, np.nan)
         U = z[4 * N:6 * N].reshape(N, 2) * _SU
-        X = z[:4 * N].reshape(N, 4) * _SX
-        slack = z[6 * N:]
-        tol = 1e-3 * np.abs(self._u_hi - self._u_lo) + 1.0
-        ok = (np.isfinite(z).all() and (U >= self._u_lo - tol).all()
-              and (U <= self._u_hi + tol).all())
+        ok = bool(np.isfinite(z).all() and (U >= self._u_ok_lo).all()
+                  and (U <= self._u_ok_hi).all())
         if action != REJECTED and not ok:
             action = REJECTED
-        self.status_counts[info.status] = self.status_counts.get(info.status, 0) + 1
+        status = info.status
+        self.status_counts[status] = self.status_counts.get(status, 0) + 1
         self.counts[action] += 1
         self._tau, self._t_last = tau, t
-        predicted = np.vstack([x0[None, :], X]) if ok else np.full((N + 1, 4), np.nan)
+        if ok:
+            predicted = np.empty((N + 1, 4))
+            predicted[0] = x0
+            np.multiply(z[:4 * N].reshape(N, 4), _SX, out=predicted[1:])
+        else:
+            predicted = np.full((N + 1, 4), np.nan)
         if action != REJECTED:
             self._z_prev = self._shift_z(z)
             predicted.flags.writeable = False  # handed to viewers through Command
@@ -1247,12 +1332,20 @@ class MPCController:
             self._plan_u, self._plan_x, self._plan_t = U.copy(), predicted, t
             self._plan_ref = xr
             self._shifted_in_row = 0
-        sol = MpcSolution(U[0].copy() if ok else np.full(2, np.nan), info.status, action,
+        sol = MpcSolution(U[0].copy() if ok else np.full(2, np.nan), status, action,
                           int(info.iter), time.perf_counter() - tic,
-                          float(np.max(slack)) if ok else math.nan, predicted, tau,
+                          float(z[6 * N:].max()) if ok else math.nan, predicted, tau,
                           U if ok else np.zeros((0, 2)))
         self._last = sol
         return sol
+
+    def _osqp_solve(self) -> tuple[Any, np.ndarray | None]:
+        """Run OSQP on the loaded data; its info (``status``, ``status_val``, ``iter``,
+        ``prim_res``, ...) and its primal solution (a new array). The binding itself: the
+        wrapper's ``solve`` copies every info field into a new namespace each call."""
+        core = self._solver._solver
+        core.solve()
+        return core.info, core.solution.x
 
     def _update_qp(self, q: np.ndarray, lo: np.ndarray, hi: np.ndarray, A_data: np.ndarray,
                    P_data: np.ndarray) -> bool:
@@ -1261,15 +1354,15 @@ class MPCController:
         A lower bound of +inf or beyond ``_BOUND_MAX``, or an upper bound of -inf or below
         ``-_BOUND_MAX``, is unusable too: clipped to OSQP's infinity it would break
         ``l <= u``, and OSQP would refuse the update with an error printed to the console.
+        A NaN bound fails ``lo <= hi``.
         """
         if not (np.isfinite(q).all() and np.isfinite(A_data).all()
-                and np.isfinite(P_data).all() and not np.isnan(lo).any()
-                and not np.isnan(hi).any() and (lo <= hi).all()
-                and (lo < _BOUND_MAX).all() and (hi > -_BOUND_MAX).all()):
+                and np.isfinite(P_data).all() and (lo <= hi).all()
+                and lo.max() < _BOUND_MAX and hi.min() > -_BOUND_MAX):
             return False
         core = self._solver._solver  # the binding returns OSQP's exit codes
-        if core.update_data_vec(q=q, l=np.maximum(lo, -_OSQP_INF),
-                                u=np.minimum(hi, _OSQP_INF)) != 0:
+        if core.update_data_vec(q=q, l=np.maximum(lo, -_OSQP_INF, out=self._lo_osqp),
+                                u=np.minimum(hi, _OSQP_INF, out=self._hi_osqp)) != 0:
             return False
         return core.update_data_mat(P_x=P_data, P_i=None, A_x=A_data, A_i=None) == 0
 
@@ -1284,13 +1377,15 @@ class MPCController:
         return sol
 
     def _shift_z(self, z: np.ndarray) -> np.ndarray:
-        """Warm start for the next solve: the plan advanced by one fine stage."""
+        """Warm start for the next solve: the plan advanced by one fine stage (its last
+        stage repeated)."""
         N = self.N
-        X = z[:4 * N].reshape(N, 4)
-        U = z[4 * N:6 * N].reshape(N, 2)
-        Xs = np.vstack([X[1:], X[-1:]])
-        Us = np.vstack([U[1:], U[-1:]])
-        return np.concatenate([Xs.ravel(), Us.ravel(), z[6 * N:]])
+        out = np.empty_like(z)
+        out[:4 * N - 4] = z[4:4 * N]
+        out[4 * N - 4:4 * N] = z[4 * N - 4:4 * N]
+        out[4 * N:6 * N - 2] = z[4 * N + 2:6 * N]
+        out[6 * N - 2:] = z[6 * N - 2:]
+        return out
 
     def _plan_edges(self) -> tuple[np.ndarray, np.ndarray]:
         """Stage edges of the accepted plan (s) and their middles (s); computed once per
