@@ -69,6 +69,7 @@ solve is accepted again; ``MPCController.counts`` keeps the tally.
 
 from __future__ import annotations
 
+import bisect
 import math
 import time
 from collections.abc import Sequence
@@ -143,6 +144,26 @@ _BOUND_MAX = 1e20
 
 #: The drum damper's gain where ``MPCConfig.drum_damping`` is automatic, N s/m.
 DRUM_DAMPING_N_S_M: float = 4500.0
+
+
+def _interp(x: float, xp: list[float], fp: np.ndarray) -> float:
+    """``np.interp`` at one point ``x`` on increasing ``xp`` (its arithmetic, step by step),
+    without its call overhead."""
+    if x != x:
+        return x
+    j = bisect.bisect_right(xp, x) - 1
+    if j < 0:
+        return float(fp[0])
+    if j >= len(xp) - 1 or xp[j] == x:
+        return float(fp[j])
+    y0, y1 = float(fp[j]), float(fp[j + 1])
+    slope = (y1 - y0) / (xp[j + 1] - xp[j])
+    y = slope * (x - xp[j]) + y0
+    if y != y:  # NaN one way: try the other (as np.interp does)
+        y = slope * (x - xp[j + 1]) + y1
+        if y != y and y0 == y1:
+            y = y0
+    return y
 
 
 def _clip(v: float, lo: float, hi: float) -> float:
@@ -704,8 +725,10 @@ class MPCController:
         self._p = self.model.params.vector()
         self.dts = c.stage_dts
         self._edges = np.concatenate([[0.0], np.cumsum(self.dts)])
-        #: ``(plan time, its stage edges, their middles)`` of the last plan looked at.
-        self._plan_grid: tuple[float, np.ndarray, np.ndarray] | None = None
+        #: ``(plan time, its stage edges, their middles, the same two as lists)`` of the
+        #: last plan looked at (the lists for ``bisect``, cheaper than NumPy on one value).
+        self._plan_grid: tuple[float, np.ndarray, np.ndarray, list[float],
+                               list[float]] | None = None
         self.N = len(self.dts)
         self._nf = c.n_fine
         self._nc = self.N - c.n_fine
@@ -717,6 +740,9 @@ class MPCController:
         self._pn_c = np.tile(self._p[:, None], (1, self._nc + 1))
         self._winch = RopeForceSolver(self.model)
         self._fallback = BaselineController(self.model, self.limits)
+        #: the spin drive's sub-steps and decay factors per step length (``_drive_steps``)
+        self._drive_cache: dict[float, tuple[int, float, float]] = {}
+        self._command_cache: dict[float, float] = {}
         self._build_qp()
         self._terminal = (self._periodic_riccati(self.table, self._mean_profile)
                           if c.terminal_weight > 0 else None)
@@ -1148,6 +1174,8 @@ class MPCController:
         self._w_innov_var: float | None = None
         self._wind_mean: np.ndarray | None = None
         self._wind_var: np.ndarray | None = None
+        self._sigma_of: np.ndarray | None = None  # the variance turbulence_m_s is of
+        self._sigma = 0.0
         self._scale_mean: float | None = None
         self._set_reference(self._i_main)
         self._k = 0
@@ -1167,7 +1195,12 @@ class MPCController:
     @property
     def turbulence_m_s(self) -> float:
         """RMS deviation of the estimated wind from its running mean, m/s."""
-        return math.sqrt(float(self._wind_var.sum())) if self._wind_var is not None else 0.0
+        v = self._wind_var
+        if v is None:
+            return 0.0
+        if v is not self._sigma_of:  # computed once per variance (a new array each update)
+            self._sigma_of, self._sigma = v, math.sqrt(float(v.sum()))
+        return self._sigma
 
     @property
     def econ_weight(self) -> float:
@@ -1184,9 +1217,11 @@ class MPCController:
             self._wind_mean, self._wind_var = wind.copy(), np.zeros(2)
             return
         a = min(1.0, self.dt / self.config.turbulence_window_s)
-        d = wind - self._wind_mean
-        self._wind_mean = self._wind_mean + a * d
-        self._wind_var = (1.0 - a) * (self._wind_var + a * d * d)
+        (m0, m1), (v0, v1) = self._wind_mean.tolist(), self._wind_var.tolist()
+        d0, d1 = float(wind[0]) - m0, float(wind[1]) - m1  # floats: NumPy's per-call cost
+        self._wind_mean = np.array([m0 + a * d0, m1 + a * d1])
+        self._wind_var = np.array([(1.0 - a) * (v0 + a * d0 * d0),
+                                   (1.0 - a) * (v1 + a * d1 * d1)])
 
     @property
     def last_solution(self) -> MpcSolution | None:
@@ -1393,16 +1428,22 @@ class MPCController:
         grid = self._plan_grid
         if grid is None or grid[0] != self._plan_t:
             edges = self._plan_t + self._edges
-            grid = (self._plan_t, edges, 0.5 * (edges[:-1] + edges[1:]))
+            mids = 0.5 * (edges[:-1] + edges[1:])
+            grid = (self._plan_t, edges, mids, edges.tolist(), mids.tolist())
             self._plan_grid = grid
         return grid[1], grid[2]
+
+    def _plan_stage(self, t: float) -> int:
+        """Index of the accepted plan's stage holding time ``t`` (s): -1 before it, N
+        after it (``np.searchsorted(edges, t + 1e-9, side="right") - 1``)."""
+        self._plan_edges()
+        return bisect.bisect_right(self._plan_grid[3], t + 1e-9) - 1
 
     def _plan_at(self, t: float) -> np.ndarray | None:
         """The accepted plan's input at time ``t`` (s), or None once it has run out."""
         if self._plan_u is None:
             return None
-        edges = self._plan_edges()[0]
-        k = int(np.searchsorted(edges, t + 1e-9, side="right") - 1)
+        k = self._plan_stage(t)
         if k >= self.N:
             return None
         return self._plan_u[max(k, 0)]
@@ -1424,10 +1465,11 @@ class MPCController:
         (each stage holds its average), or None once the plan has run out."""
         if self._plan_u is None:
             return None
-        edges, mids = self._plan_edges()
+        self._plan_edges()
+        edges, mids = self._plan_grid[3], self._plan_grid[4]
         if t >= edges[-1]:
             return None
-        return float(np.interp(t, mids, self._plan_u[:, 1]))
+        return _interp(t, mids, self._plan_u[:, 1])
 
     def _drive_response(self, w0: float, w_cmd: float, h: float) -> tuple[float, float]:
         """Spin after ``h`` s under the held command ``w_cmd`` (rad/s) from ``w0`` (rad/s),
@@ -1435,8 +1477,7 @@ class MPCController:
         acceleration limit, exact per sub-step)."""
         c = self.config
         tau, a = c.spin_drive_tau_s, c.spin_drive_accel_max
-        n = max(1, math.ceil(h / 0.005 - 1e-9))
-        dt = h / n
+        n, dt, e = self._drive_steps(h)
         w, total = w0, 0.0
         for _ in range(n):
             err = w_cmd - w
@@ -1444,28 +1485,39 @@ class MPCController:
                 w_new = w + math.copysign(a * dt, err)
                 total += 0.5 * (w + w_new) * dt
             else:
-                e = math.exp(-dt / tau)
                 w_new = w_cmd - err * e
                 total += (w_cmd - err * tau / dt * (1.0 - e)) * dt
             w = w_new
         return w, total / h
 
+    def _drive_steps(self, h: float) -> tuple[int, float, float]:
+        """``_drive_response``'s sub-steps over ``h`` s: their number, length (s) and
+        linear decay factor; computed once per ``h``."""
+        got = self._drive_cache.get(h)
+        if got is None:
+            n = max(1, math.ceil(h / 0.005 - 1e-9))
+            dt = h / n
+            got = self._drive_cache[h] = (n, dt, math.exp(-dt / self.config.spin_drive_tau_s))
+        return got
+
     def _spin_command(self, w_target: float, w0: float, h: float) -> float:
         """Command (rad/s) that brings the assumed drive from ``w0`` to ``w_target`` in
         ``h`` seconds (inverse of its linear response; the drive's acceleration limit
         clips what that cannot reach)."""
-        e = math.exp(-h / self.config.spin_drive_tau_s)
+        e = self._command_cache.get(h)
+        if e is None:
+            e = self._command_cache[h] = math.exp(-h / self.config.spin_drive_tau_s)
         return (w_target - w0 * e) / (1.0 - e)
 
     def _planned_rope_speed(self, t: float) -> tuple[float, float] | None:
         """Rope speed (m/s) and its rate (m/s^2) of the accepted plan at time ``t`` (s)."""
         if self._plan_x is None:
             return None
-        edges = self._plan_edges()[0]
-        k = int(np.searchsorted(edges, t + 1e-9, side="right") - 1)
+        k = self._plan_stage(t)
         if not 0 <= k < self.N:
             return None
-        xa, xb = self._plan_x[k], self._plan_x[k + 1]
+        edges = self._plan_grid[3]
+        xa, xb = self._plan_x[k].tolist(), self._plan_x[k + 1].tolist()
         va = (xa[0] * xa[2] + xa[1] * xa[3]) / math.hypot(xa[0], xa[1])
         vb = (xb[0] * xb[2] + xb[1] * xb[3]) / math.hypot(xb[0], xb[1])
         h = edges[k + 1] - edges[k]
@@ -1600,7 +1652,7 @@ class MPCController:
         d = v_r * (self.dt + (c.spin_drive_tau_s if c.has_spin_drive else 0.0))
         w0 = max(w_eff, 0.0)
         solver = self._winch
-        pull = solver.forces(x, np.linspace(w0, 0.0, solver.batch), wind, 0.0)  # N
+        pull = solver.forces(x, solver.spin_grid(w0), wind, 0.0)  # N
         rate = c.spin_drive_accel_max if c.has_spin_drive else math.inf
         h, t, v, m = 0.05, 0.0, v_r, solver.m
         last, t_zero = solver.batch - 1, w0 / rate  # s: when the spin reaches zero
@@ -1686,7 +1738,8 @@ class MPCController:
         info: dict[str, float] = {}
         if self.config.has_spin_drive:
             self._read_spin(estimate)
-        finite = bool(np.isfinite(x).all() and np.isfinite(wind).all())
+        finite = (all(map(math.isfinite, x.ravel().tolist()))
+                  and all(map(math.isfinite, wind.ravel().tolist())))
         sol = None
         if finite:
             self._observe_wind(wind)

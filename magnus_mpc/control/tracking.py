@@ -18,6 +18,7 @@ orbit passes near itself. With no previous ``tau`` the whole cycle is searched.
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -59,15 +60,21 @@ class ReferenceTable:
         self.u = np.asarray(u, float)
         self._xs = self.x / SYNC_SCALE
         self.n = n
+        # the samples with the first one repeated after the last: the next sample of
+        # index i is i + 1, no wrap needed
+        self._x_next = np.vstack([self.x, self.x[:1]])
+        self._u_next = np.vstack([self.u, self.u[:1]])
 
     def at(self, tau: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
         """Reference ``(x, u)`` at cycle times ``tau`` (s, periodic); linear between samples."""
         q = np.mod(np.asarray(tau, float), self.T) / self.dt
-        i0 = np.floor(q).astype(int) % self.n
-        i1 = (i0 + 1) % self.n
-        f = (q - np.floor(q))[..., None]
-        x = self.x[i0] * (1 - f) + self.x[i1] * f
-        u = self.u[i0] * (1 - f) + self.u[i1] * f
+        fl = np.floor(q)
+        i0 = fl.astype(int) % self.n
+        i1 = i0 + 1
+        f = (q - fl)[..., None]
+        g = 1 - f
+        x = self.x[i0] * g + self._x_next[i1] * f
+        u = self.u[i0] * g + self._u_next[i1] * f
         return x, u
 
     def sync(self, x: np.ndarray, hint: float | None = None, behind_s: float = 1.0,
@@ -81,13 +88,16 @@ class ReferenceTable:
             d = np.sum((self._xs - xs) ** 2, axis=1)
             k = int(np.argmin(d))
             return float(self.tau[k])
-        k0 = int(np.floor((hint - behind_s) / self.dt))
-        k1 = int(np.ceil((hint + ahead_s) / self.dt))
-        idx = np.arange(k0, k1 + 1) % self.n
-        d = np.sum((self._xs[idx] - xs) ** 2, axis=1)
-        j = int(np.argmin(d))
+        k0 = math.floor((hint - behind_s) / self.dt)
+        k1 = math.ceil((hint + ahead_s) / self.dt)
+        if 0 <= k0 and k1 < self.n:  # the window does not wrap: a view
+            window = self._xs[k0:k1 + 1]
+        else:
+            window = self._xs[np.arange(k0, k1 + 1) % self.n]
+        d = ((window - xs) ** 2).sum(axis=1)
+        j = int(d.argmin())
         # refine with a parabola through the neighbours
-        if 0 < j < len(idx) - 1:
+        if 0 < j < len(d) - 1:
             dm, d0, dp = d[j - 1], d[j], d[j + 1]
             den = dm - 2 * d0 + dp
             off = 0.5 * (dm - dp) / den if den > 0 else 0.0

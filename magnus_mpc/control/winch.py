@@ -29,14 +29,15 @@ _I_NET_X = OUTPUT_NAMES.index("F_net_x")
 _I_NET_Z = OUTPUT_NAMES.index("F_net_z")
 
 
-def max_winch_force(x: np.ndarray, F_r_max: float, w_rope: float) -> float:
+def max_winch_force(x: np.ndarray | tuple[float, ...], F_r_max: float, w_rope: float) -> float:
     """Largest winch force F_rw (N) keeping the ABM-side rope force ``<= F_r_max`` (N).
 
     Solves ``|F_rw e + [0, W_r]| = F_r_max`` for ``F_rw >= 0`` with ``e`` the
     rope direction and ``W_r = w_rope l_r`` the rope weight (N).
     """
-    l_r = math.hypot(x[0], x[1])
-    e_z = x[1] / l_r
+    x0, x1 = float(x[0]), float(x[1])
+    l_r = math.hypot(x0, x1)
+    e_z = x1 / l_r
     W = w_rope * l_r
     disc = (e_z * W) ** 2 - W**2 + F_r_max**2
     return max(0.0, -e_z * W + math.sqrt(max(disc, 0.0)))
@@ -63,6 +64,24 @@ class RopeForceSolver:
         self._pn = np.tile(self._p[:, None], (1, batch))
         self.m = model.params.m_abm
         self.w_rope = model.params.w_rope
+        self._steps = np.arange(batch, dtype=float)
+
+    def spin_grid(self, w: float) -> np.ndarray:
+        """``batch`` spins from ``w`` down to 0 (rad/s): ``np.linspace(w, 0.0, batch)``,
+        computed the way NumPy does (the same numbers) without its call overhead."""
+        div = self.batch - 1
+        if div < 1:
+            return np.linspace(w, 0.0, self.batch)
+        delta = 0.0 - w
+        step = delta / div
+        if step == 0:  # NumPy's path for a zero or subnormal step
+            y = self._steps / div
+            y *= delta
+        else:
+            y = self._steps * step
+        y += w
+        y[-1] = 0.0
+        return y
 
     def _combine(self, x: np.ndarray, fx: np.ndarray | float, fz: np.ndarray | float,
                  a: float) -> np.ndarray | float:
@@ -104,7 +123,7 @@ class RopeForceSolver:
     def force_cap(self, x: np.ndarray, F_r_max: float, F_rw_max: float, dt: float) -> float:
         """Largest winch force (N) that keeps the ABM-side force within ``F_r_max`` (N)
         over the next ``dt`` seconds (the rope lengthens, its weight grows)."""
-        x_end = np.array([x[0] + x[2] * dt, x[1] + x[3] * dt])
+        x_end = (float(x[0]) + float(x[2]) * dt, float(x[1]) + float(x[3]) * dt)
         return min(max_winch_force(x, F_r_max, self.w_rope),
                    max_winch_force(x_end, F_r_max, self.w_rope), F_rw_max)
 
@@ -119,7 +138,7 @@ class RopeForceSolver:
         during a reel-out, several times the ``m a`` the callers aim for, so the unrefined
         cut braked the ABM instead of letting it accelerate at ``a``.
         """
-        spins = np.linspace(w_target, 0.0, self.batch)
+        spins = self.spin_grid(w_target)
         F = self.forces(x, spins, wind, a)
         ok = np.flatnonzero(F <= F_cap)
         k = int(ok[0]) if ok.size else self.batch - 1
