@@ -743,6 +743,8 @@ class MPCController:
         #: the spin drive's sub-steps and decay factors per step length (``_drive_steps``)
         self._drive_cache: dict[float, tuple[int, float, float]] = {}
         self._command_cache: dict[float, float] = {}
+        #: the last ``_drive_response``: its arguments (the same objects) and its answer
+        self._drive_memo: tuple[float, float, float, tuple[float, float]] | None = None
         self._build_qp()
         self._terminal = (self._periodic_riccati(self.table, self._mean_profile)
                           if c.terminal_weight > 0 else None)
@@ -1475,6 +1477,9 @@ class MPCController:
         """Spin after ``h`` s under the held command ``w_cmd`` (rad/s) from ``w0`` (rad/s),
         and its mean over the interval, through the assumed drive (first order with an
         acceleration limit, exact per sub-step)."""
+        memo = self._drive_memo  # the guard's last call is often asked again at the step's end
+        if memo is not None and memo[0] is w0 and memo[1] is w_cmd and memo[2] == h:
+            return memo[3]
         c = self.config
         tau, a = c.spin_drive_tau_s, c.spin_drive_accel_max
         n, dt, e = self._drive_steps(h)
@@ -1488,6 +1493,7 @@ class MPCController:
                 w_new = w_cmd - err * e
                 total += (w_cmd - err * tau / dt * (1.0 - e)) * dt
             w = w_new
+        self._drive_memo = (w0, w_cmd, h, (w, total / h))
         return w, total / h
 
     def _drive_steps(self, h: float) -> tuple[int, float, float]:
