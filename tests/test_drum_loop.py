@@ -1,6 +1,8 @@
 """The drum side of the winch loop: the readings that reach the controller, the MPC's
 rope-mode damping and drum-speed guard, and what they do on the full plant."""
 
+import math
+
 import numpy as np
 import pytest
 
@@ -204,3 +206,16 @@ def test_spin_cut_lands_on_the_force_cap_between_grid_points(reference):
     assert lo - 0.01 < w <= lo
     assert rs.force(x, w_top - 3 * step, wind, a) < cap - 300.0  # the grid alone fell short
 
+
+
+def test_spin_grid_is_numpy_s_linspace():
+    """The guard's spin candidates are exactly ``np.linspace(w, 0, batch)``, also for a
+    zero, negative-zero or subnormal first spin (NumPy's zero-step path) and a NaN."""
+    from magnus_mpc.control.winch import RopeForceSolver
+    from magnus_mpc.model import Model
+
+    rs = RopeForceSolver(Model())
+    for w in (25.0, 3.3, 17.123456789, 1e-300, 5e-324, 0.0, -0.0, -4.2, math.nan):
+        got, want = rs.spin_grid(w), np.linspace(w, 0.0, rs.batch)
+        assert np.array_equal(got, want, equal_nan=True)
+        assert np.array_equal(np.signbit(got), np.signbit(want))

@@ -284,3 +284,26 @@ def test_the_rope_length_stop_asks_less_speed_of_a_weaker_winch(reference):
     assert ceilings[-1] < v  # a 10 kN winch must slow down here
     ceiling, hard = mpc._rope_stop(x, v, l_r, w, 1.5 * wind, 0.0)
     assert hard and 0.0 < ceiling < v
+
+
+def test_scalar_interp_and_clip_are_numpy_s():
+    """The guard's one-point ``np.interp`` and the rate rows' ``np.clip`` give NumPy's
+    numbers (including the ends, a point on a knot, NaN and signed zeros)."""
+    from magnus_mpc.control.mpc import _clip, _interp
+
+    rng = np.random.default_rng(11)
+    xp = np.cumsum(rng.uniform(0.05, 0.5, 28))
+    fp = rng.normal(0.0, 10.0, 28)
+    fp[5] = fp[6]
+    xs = [*rng.uniform(xp[0] - 1, xp[-1] + 1, 500), *xp, xp[0] - 1e-12, xp[-1], math.nan]
+    for x in xs:
+        got, want = _interp(float(x), xp.tolist(), fp), float(np.interp(x, xp, fp))
+        assert got == want or (math.isnan(got) and math.isnan(want))
+    for v in (-1.0, 0.0, -0.0, 0.5, 3.0, 1e9, -math.inf, math.nan):
+        for lo, hi in ((0.0, 2.0), (-0.0, 0.0), (-5.0, -1.0)):
+            # as solve called it: on the two inputs against their two bounds (NumPy's
+            # scalar clip treats signed zeros otherwise)
+            want = float(np.clip(np.array([v, v]), np.array([lo, lo]), np.array([hi, hi]))[0])
+            got = _clip(v, lo, hi)
+            assert got == want or (math.isnan(got) and math.isnan(want))
+            assert math.isnan(want) or math.copysign(1, got) == math.copysign(1, want)

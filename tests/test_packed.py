@@ -51,3 +51,25 @@ def test_call_takes_mixed_arguments_and_checks_their_count():
         for bad in ((A, (5.0,), 2.0), (A, (5.0, 6.0), 2.0, 1.0), (A, A, 2.0)):
             with pytest.raises((ValueError, RuntimeError)):
                 pf(*bad)
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_views_evaluate_as_the_call_does_and_survive_pickling(compiled):
+    """``inputs()`` / ``evaluate()`` / ``outputs()`` give what ``__call__`` gives, also
+    after a pickle round trip (which rebuilds the buffers) and for a mapped Function."""
+    m = Model()
+    f = m.output_function(smooth=False).map(3)
+    pf = PackedFunction(f, compiled=compiled)
+    rng = np.random.default_rng(5)
+    args = (rng.uniform(50, 500, (4, 3)), rng.uniform(0, 3e4, (2, 3)), rng.uniform(2, 12, (2, 3)),
+            np.tile(m.params.vector()[:, None], (1, 3)))
+    want = pf(*args)
+    for g in (pf, pickle.loads(pickle.dumps(pf))):
+        for view, a in zip(g.inputs(), args, strict=True):
+            assert view.shape == a.shape
+            view[...] = a
+        out = g.evaluate()
+        assert np.array_equal(out, want)
+        (y,) = g.outputs()
+        assert y.shape == (f.size1_out(0), f.size2_out(0))
+        assert np.array_equal(y, want.reshape(y.shape, order="F"))

@@ -167,7 +167,8 @@ def _interp(x: float, xp: list[float], fp: np.ndarray) -> float:
 
 
 def _clip(v: float, lo: float, hi: float) -> float:
-    """``np.clip`` of one float (a NaN passes through), without its call overhead."""
+    """One entry of ``np.clip`` on arrays (a NaN passes through), without its call
+    overhead."""
     v = v if (v > lo or v != v) else lo
     return v if (v < hi or v != v) else hi
 
