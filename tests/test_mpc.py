@@ -307,3 +307,21 @@ def test_scalar_interp_and_clip_are_numpy_s():
             got = _clip(v, lo, hi)
             assert got == want or (math.isnan(got) and math.isnan(want))
             assert math.isnan(want) or math.copysign(1, got) == math.copysign(1, want)
+
+
+def test_a_reused_controller_flies_a_run_as_a_fresh_one_does(reference):
+    """``reset`` starts OSQP afresh: the rho it adapted and the iterate it kept in one run
+    do not change the next (the same seed gives the same run, bit for bit)."""
+    from sim.scenarios import BUILTIN
+
+    x0 = reference.at(0.0)[0]
+
+    def fly(mpc):
+        return run(mpc, scenario=BUILTIN["turbulent-10"], seed=3, duration_s=20.0, x0=x0)
+
+    reused = MPCController(reference)
+    first, again = fly(reused), fly(reused)
+    fresh = fly(MPCController(reference))
+    for r in (again, fresh):
+        assert np.array_equal(r.control["F_rw_cmd"], first.control["F_rw_cmd"])
+        assert np.array_equal(r.x, first.x)

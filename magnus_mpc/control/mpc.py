@@ -966,17 +966,29 @@ class MPCController:
         self._soft_lim = np.array([lim.z_min + c.backoff_z, lim.v_r_max - c.backoff_v_r,
                                    lim.v_r_min + c.backoff_v_r, lim.F_r_max - c.backoff_F_r,
                                    lim.omega_max - c.backoff_omega, lim.l_r_max - c.backoff_l_r])
-        self._solver = osqp.OSQP()
         A0 = self._A_pattern.copy()
         A0.data = self._coo_vals[self._perm]
         P0 = self._P_pattern.copy()
         P0.data = self._P_coo[self._Pperm]
-        self._solver.setup(P0, np.zeros(n), A0, self._l.copy(), self._u.copy(), verbose=False,
+        #: What every OSQP setup is given (``reset`` sets the solver up: ``_setup_solver``).
+        self._setup_data = (P0, A0, self._l.copy(), self._u.copy())
+        self._build_maps()
+
+    def _setup_solver(self) -> None:
+        """A fresh OSQP solver on the QP's fixed pattern: no rho adapted and no iterate kept
+        from an earlier run (``reset`` calls it, so a run does not depend on the last).
+
+        Every setup sees the data the first one saw (``solve`` later writes the pattern's
+        values and the bounds in place, and OSQP scales the problem by its setup data).
+        """
+        c = self.config
+        P0, A0, l0, u0 = self._setup_data
+        self._solver = osqp.OSQP()
+        self._solver.setup(P0, np.zeros(self._n), A0, l0.copy(), u0.copy(), verbose=False,
                            warm_starting=True, polishing=False, adaptive_rho=True,
                            max_iter=c.max_iter, eps_abs=c.eps_abs, eps_rel=c.eps_rel,
                            check_termination=5,
                            **({"time_limit": c.time_limit_s} if c.time_limit_s > 0 else {}))
-        self._build_maps()
 
     def _build_maps(self) -> None:
         """Index maps and constant factors that let ``solve`` fill the QP's data with a few
@@ -1149,7 +1161,9 @@ class MPCController:
 
     # ----- run time ------------------------------------------------------------------------
     def reset(self) -> None:
-        """Forget the plan, the synchronization and the counters."""
+        """Forget the plan, the synchronization and the counters, and start OSQP afresh
+        (its adapted rho and last iterate would otherwise carry one run into the next)."""
+        self._setup_solver()
         self.restart()
         for key in self.counts:
             self.counts[key] = 0
