@@ -10,13 +10,23 @@ which slows the run) every 10 s of simulated time. Per window of ``--window`` s:
 its end, controller and estimator step time (median, p99, ms), MPC fallbacks (shifted,
 baseline, hold), estimator resets, mean winch power and the estimation error. The run
 itself keeps every plant sample and every measurement (by design), so part of the RSS
-growth is the record; ``record_bytes`` states it. Last line: one JSON object.
+growth is the record; ``record_bytes`` states it. With ``--tracemalloc`` the heap is also
+snapshot at the middle of the run and at its end, and its growth over the second half is
+split by the source file that allocated it (``heap_growth_by_file_MB``):
+``heap_growth_outside_record_MB_per_h`` is what is left after the measurements the run
+keeps (the sensors' ``Measurement`` objects and the run's list of them) and the UKF's
+histories (bounded by ``UKFConfig.history_length``), i.e. a leak. (Allocation sites are
+where a block was made, not what keeps it: a float made by the plant and kept as a
+measurement's time counts outside the record. Under ``--tracemalloc`` the RSS also holds
+the tracer's own tables and the middle snapshot, so read the heap figures, not the RSS.)
+Last line: one JSON object.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import linecache
 import os
 import sys
 import time
@@ -38,13 +48,20 @@ def _rss_bytes() -> int:
         return int(fh.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")
 
 
+#: Files whose allocations are the run's own record of measurements (kept by design).
+_RECORD_FILES = ("sim/sensors.py", "sim/closed_loop.py", "magnus_mpc/measurements.py")
+
+
 class _Sampler:
     """RunLogger sampling memory and the estimator's counters."""
 
-    def __init__(self, every_s: float, trace: bool) -> None:
-        self.every_s, self.trace = every_s, trace
+    def __init__(self, every_s: float, trace: bool, mid_s: float, end_s: float) -> None:
+        self.every_s, self.trace, self.mid_s, self.end_s = every_s, trace, mid_s, end_s
         self.next_t = 0.0
         self.samples: list[dict[str, float]] = []
+        #: ``(t, snapshot)`` at the middle of the run and at its last sample, inside the
+        #: loop (before the run's outputs are computed from its record; ``--tracemalloc``).
+        self.snapshots: list[tuple[float, tracemalloc.Snapshot]] = []
 
     def start(self, meta: dict[str, Any]) -> None:
         """Nothing to do before the first step."""
@@ -58,12 +75,48 @@ class _Sampler:
         s = {"t": t, "rss": float(_rss_bytes()), "wall": time.perf_counter()}
         if self.trace:
             s["heap"] = float(tracemalloc.get_traced_memory()[0])
+            if len(self.snapshots) == (0 if t < self.end_s else 1) and t >= self.mid_s:
+                self.snapshots.append((t, tracemalloc.take_snapshot()))
         for k in ("resets", "divergences", "nonfinite"):
             s[k] = float(estimate.extra.get(k, np.nan)) if estimate.extra else np.nan
         self.samples.append(s)
 
     def finish(self, run: Any) -> None:
         """Nothing to do after the last step."""
+
+
+def _heap_growth(snapshots: list[tuple[float, tracemalloc.Snapshot]]) -> dict[str, Any]:
+    """Heap growth between the two snapshots, MB: by allocating file, the top source
+    lines, the measurement record's share, the estimator's bounded histories' share
+    (``UKFConfig.history_length`` entries at most), and what is left, per simulated hour."""
+    (t0, s0), (t1, s1) = snapshots
+    by_file: dict[str, float] = {}
+    lines: list[tuple[float, str]] = []
+    bounded = 0.0
+    for d in s1.compare_to(s0, "lineno"):
+        frame = d.traceback[0]
+        name = frame.filename
+        for root in ("/sim/", "/magnus_mpc/"):
+            if root in name:
+                name = root[1:] + name.split(root, 1)[1]
+        mb = d.size_diff / 1e6
+        by_file[name] = by_file.get(name, 0.0) + mb
+        src = linecache.getline(frame.filename, frame.lineno).strip()
+        if name == "magnus_mpc/estimation/ukf.py" and any(
+                k in src for k in ("history.append", "joint_nis.append", "step_times_s.append")):
+            bounded += mb
+        lines.append((mb, f"{name}:{frame.lineno}: {src[:60]}"))
+    record = sum(by_file.get(k, 0.0) for k in _RECORD_FILES)
+    outside = sum(by_file.values()) - record - bounded
+    hours = max(t1 - t0, 1e-9) / 3600.0
+    return {"heap_growth_window_s": [t0, t1],
+            "heap_growth_by_file_MB": {k: round(v, 3) for k, v in sorted(
+                by_file.items(), key=lambda kv: -abs(kv[1]))[:8]},
+            "heap_growth_top_lines_MB": {k: round(v, 3) for v, k in sorted(
+                lines, key=lambda vk: -abs(vk[0]))[:8]},
+            "heap_growth_record_MB": round(record, 3),
+            "heap_growth_bounded_histories_MB": round(bounded, 3),
+            "heap_growth_outside_record_MB_per_h": round(outside / hours, 3)}
 
 
 def _pct(v: np.ndarray) -> dict[str, float]:
@@ -89,7 +142,7 @@ def main() -> None:
     stack = build_stack(a.controller, a.estimator, sc)
     if a.tracemalloc:
         tracemalloc.start()
-    sampler = _Sampler(10.0, a.tracemalloc)
+    sampler = _Sampler(10.0, a.tracemalloc, 0.5 * a.duration, a.duration - 10.0)
     rss0 = _rss_bytes()
     tic = time.perf_counter()
     r = run(stack.controller, scenario=sc, estimator=stack.estimator, x0=stack.x0,
@@ -151,6 +204,7 @@ def main() -> None:
                       ("fallback_shifted", "fallback_baseline", "fallback_hold")},
         "estimator_resets": smp[-1]["resets"] if smp else None,
         "estimator_divergences": smp[-1]["divergences"] if smp else None,
+        **(_heap_growth(sampler.snapshots) if len(sampler.snapshots) == 2 else {}),
         "windows": windows,
     }))
 
