@@ -359,6 +359,25 @@ class WindField:
         self._has_turb = self._u is not None
         self._nz = len(self.z_levels)
         self._zmax = float(self.z_levels[-1])
+        self._mv = self._grid_views()
+        self._cos_sin0 = (math.cos(self._slope0), math.sin(self._slope0))
+
+    def _grid_views(self) -> tuple[memoryview, memoryview] | None:
+        # memoryviews of the float32 grids: indexing one gives a Python float (exact) in
+        # half the time of a NumPy scalar lookup plus float()
+        if self._u is None or self._w is None:
+            return None
+        return memoryview(self._u), memoryview(self._w)
+
+    def __getstate__(self) -> dict:
+        # memoryviews do not pickle; rebuilt from the grids by __setstate__
+        state = dict(self.__dict__)
+        state["_mv"] = None
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._mv = self._grid_views()
 
     # --- synthesis -------------------------------------------------------------------------
     def frequencies(self) -> np.ndarray:
@@ -527,23 +546,28 @@ class WindField:
             q = (x - self.v_hub * t - self.xi0) / self.dxi
             q0 = math.floor(q)
             fq = q - q0
-            i0 = int(q0) % self.n_xi
-            i1 = (i0 + 1) % self.n_xi
-            zc = min(max(z, 0.0), self._zmax)
-            r = zc / self.dz
+            gq = 1 - fq
+            n_xi = self.n_xi
+            i0 = q0 % n_xi
+            i1 = (i0 + 1) % n_xi
+            r = (z if 0.0 <= z <= self._zmax else min(max(z, 0.0), self._zmax)) / self.dz
             r0 = min(int(r), self._nz - 2)
+            r1 = r0 + 1
             fr = r - r0
-            u, w = self._u, self._w
-            a00, a01 = float(u[r0, i0]), float(u[r0, i1])
-            a10, a11 = float(u[r0 + 1, i0]), float(u[r0 + 1, i1])
-            up = (a00 * (1 - fq) + a01 * fq) * (1 - fr) + (a10 * (1 - fq) + a11 * fq) * fr
-            a00, a01 = float(w[r0, i0]), float(w[r0, i1])
-            a10, a11 = float(w[r0 + 1, i0]), float(w[r0 + 1, i1])
-            wp = (a00 * (1 - fq) + a01 * fq) * (1 - fr) + (a10 * (1 - fq) + a11 * fq) * fr
-        du, dw, slope, theta = self._event_terms(t) if self._events else (
-            0.0, 0.0, self._slope0, 0.0)
+            gr = 1 - fr
+            u, w = self._mv  # type: ignore[misc]
+            up = ((u[r0, i0] * gq + u[r0, i1] * fq) * gr
+                  + (u[r1, i0] * gq + u[r1, i1] * fq) * fr)
+            wp = ((w[r0, i0] * gq + w[r0, i1] * fq) * gr
+                  + (w[r1, i0] * gq + w[r1, i1] * fq) * fr)
         mean = self._uniform if self._uniform is not None else float(
             self.config.profile.speed(z))
+        if not self._events:  # constant slope, no direction change
+            c, s = self._cos_sin0
+            along = mean + 0.0 + up
+            normal = 0.0 + wp
+            return along * c - normal * s, along * s + normal * c
+        du, dw, slope, theta = self._event_terms(t)
         along = mean + du + up
         normal = dw + wp
         c, s = math.cos(slope), math.sin(slope)
