@@ -81,6 +81,8 @@ TRUTH_OUTPUTS: tuple[str, ...] = (
 #: Distance to the winch below which the run ends (``winch_contact``): the rope
 #: direction and the model degenerate at the winch, m.
 MIN_ROPE_LENGTH_M: float = 2.0
+_Y_F_R_ABM = TRUTH_OUTPUTS.index("F_r_abm")
+_Y_L_R = TRUTH_OUTPUTS.index("l_r")
 _GL3 = ((0.5 - math.sqrt(15.0) / 10.0, 5.0 / 18.0), (0.5, 8.0 / 18.0),
         (0.5 + math.sqrt(15.0) / 10.0, 5.0 / 18.0))
 
@@ -445,12 +447,19 @@ class TruthPlant:
         Xn, y = self._f(X, u, wind, self._p, np.asarray(q, dtype=float), self.dt)
         return Xn.full().ravel(), y.full().ravel()
 
-    def _eval(self, X: np.ndarray, u: np.ndarray, wind: np.ndarray, dt: float) -> None:
+    def _eval(self, X: np.ndarray, u0: float, u1: float, w0: float, w1: float,
+              dt: float) -> None:
+        """The packed step on ``X``, command ``(u0, u1)``, wind ``(w0, w1)`` and the fault
+        inputs, into ``self._zout`` (``[X_next, y]``)."""
         z = self._zin
         z[0:8] = X
-        z[8], z[9] = u[0], u[1]
-        z[10], z[11] = wind[0], wind[1]
-        z[12], z[13], z[14] = self.force_cap_N, self.spin_factor, self.snag_force_N
+        z[8] = u0
+        z[9] = u1
+        z[10] = w0
+        z[11] = w1
+        z[12] = self.force_cap_N
+        z[13] = self.spin_factor
+        z[14] = self.snag_force_N
         z[15] = dt
         self._call()
 
@@ -496,7 +505,8 @@ class TruthPlant:
         self.snag_force_N = 0.0
         self._neg_force_active = False
         self._overload_active = False
-        self._eval(X, X[4:6], np.asarray(wind0, dtype=float), 0.0)
+        w0 = np.asarray(wind0, dtype=float)
+        self._eval(X, X[4], X[5], w0[0], w0[1], 0.0)
         self.y = self._zout[8:].copy()
 
     def step(self, u_cmd: np.ndarray, wind: np.ndarray) -> list[Event]:
@@ -511,44 +521,47 @@ class TruthPlant:
         """
         if self.terminated:
             raise RuntimeError("TruthPlant.step called after the run terminated; call reset()")
-        u, w = u_cmd, wind
-        if not (math.isfinite(u[0] + u[1]) and math.isfinite(w[0] + w[1])):
-            raise ValueError(f"TruthPlant.step: non-finite input u={u!r} or wind={w!r}")
+        u0, u1, w0, w1 = u_cmd[0], u_cmd[1], wind[0], wind[1]
+        if not (math.isfinite(u0 + u1) and math.isfinite(w0 + w1)):
+            raise ValueError(f"TruthPlant.step: non-finite input u={u_cmd!r} or wind={wind!r}")
         events: list[Event] = []
-        if u[0] < 0.0:
+        if u0 < 0.0:
             if not self._neg_force_active:
                 events.append(Event(self.t, "negative_force_request",
-                                    f"rope force {u[0]:.1f} N requested; clipped to 0"))
+                                    f"rope force {u0:.1f} N requested; clipped to 0"))
             self._neg_force_active = True
         else:
             self._neg_force_active = False
-        self._eval(self.X, u, w, self.dt)
-        Xn = self._zout[:8].copy()
+        self._eval(self.X, u0, u1, w0, w1, self.dt)
+        out = self._zout
+        # the checks read Python floats (NumPy scalars cost more to compare and add)
+        v = out.tolist()
         self.t += self.dt
-        if not math.isfinite(float(Xn.sum())):
+        if not math.isfinite(sum(v[:8])):
             self.terminated = True
             events.append(Event(self.t, "integration_failure", "non-finite state", True))
             return events
-        self.X = Xn
-        self.y = self._zout[8:].copy()
-        F_r = self.y[3]
-        over = F_r > self.limits.F_r_max
+        self.X = out[:8].copy()
+        self.y = out[8:].copy()
+        F_r = v[8 + _Y_F_R_ABM]
+        F_r_max = self.limits.F_r_max
+        over = F_r > F_r_max
         if over and not self._overload_active:
             events.append(Event(self.t, "rope_overload",
-                                f"ABM-side rope force {F_r:.0f} N > {self.limits.F_r_max:.0f} N"))
+                                f"ABM-side rope force {F_r:.0f} N > {F_r_max:.0f} N"))
         self._overload_active = over
         pc = self.config.plant
-        if pc.terminate_on_overload and F_r > pc.overload_factor * self.limits.F_r_max:
+        if pc.terminate_on_overload and F_r > pc.overload_factor * F_r_max:
             self.terminated = True
             events.append(Event(self.t, "rope_break",
                                 f"ABM-side rope force {F_r:.0f} N broke the rope", True))
             return events
-        if Xn[1] <= 0.0:
+        if v[1] <= 0.0:
             self.terminated = True
             events.append(Event(self.t, "ground_contact",
-                                f"altitude {Xn[1]:.2f} m at x = {Xn[0]:.1f} m", True))
-        elif self.y[2] < MIN_ROPE_LENGTH_M:
+                                f"altitude {v[1]:.2f} m at x = {v[0]:.1f} m", True))
+        elif v[8 + _Y_L_R] < MIN_ROPE_LENGTH_M:
             self.terminated = True
             events.append(Event(self.t, "winch_contact",
-                                f"ABM reeled in to {self.y[2]:.2f} m from the winch", True))
+                                f"ABM reeled in to {v[8 + _Y_L_R]:.2f} m from the winch", True))
         return events
