@@ -27,8 +27,9 @@ Default specifications and their reasoning (``DEFAULT_SPECS``):
 
 from __future__ import annotations
 
+import heapq
 import math
-from collections import deque
+from collections.abc import Iterator
 from dataclasses import dataclass, field, fields, replace
 
 import numpy as np
@@ -186,17 +187,20 @@ def _measurement(sensor: str, t: float, value: np.ndarray) -> Measurement:
     """A ``Measurement`` from values this module already shaped (read-only float arrays of
     the channel's dimension): skips the public constructor's checks in the hot loop."""
     m = object.__new__(Measurement)
-    object.__setattr__(m, "sensor", sensor)
-    object.__setattr__(m, "t", t)
-    object.__setattr__(m, "value", value)
+    # the instance dict a frozen dataclass's own __init__ fills (object.__setattr__ per
+    # field costs twice as much)
+    d = m.__dict__
+    d["sensor"] = sensor
+    d["t"] = t
+    d["value"] = value
     return m
 
 
 class _Channel:
     """Runtime state of one channel."""
 
-    __slots__ = ("bias", "dim", "faults", "i_noise", "last", "latency", "name", "next_t",
-                 "noise", "noise_std", "period", "res", "rng", "src")
+    __slots__ = ("bias", "dim", "faults", "last", "latency", "name", "next_t", "noise",
+                 "noise_std", "period", "res", "rng", "src")
 
     def __init__(self, name: str, spec: SensorSpec, faults: FaultSchedule,
                  rng: np.random.Generator) -> None:
@@ -211,18 +215,21 @@ class _Channel:
         self.res = spec.resolution
         self.faults = faults.for_component(name)
         self.rng = rng
-        self.noise: list[list[float]] = rng.standard_normal((_NOISE_BLOCK, self.dim)).tolist()
-        self.i_noise = 0
+        # the noise of the next samples, drawn from the stream in blocks
+        self.noise: Iterator[list[float]] = self._block()
         self.next_t = 0.0
         self.last: np.ndarray | None = None
 
     def draw(self) -> list[float]:
-        if self.i_noise >= _NOISE_BLOCK:
-            self.noise = self.rng.standard_normal((_NOISE_BLOCK, self.dim)).tolist()
-            self.i_noise = 0
-        n = self.noise[self.i_noise]
-        self.i_noise += 1
+        """The next sample's standard normal noise, one value per component."""
+        n = next(self.noise, None)
+        if n is None:
+            self.noise = self._block()
+            n = next(self.noise)
         return n
+
+    def _block(self) -> Iterator[list[float]]:
+        return iter(self.rng.standard_normal((_NOISE_BLOCK, self.dim)).tolist())
 
 
 class SensorSuite:
@@ -255,7 +262,9 @@ class SensorSuite:
             for n, g in zip(names, children, strict=True)
             if self.config.specs[n].enabled and not (n == ANEMOMETER and wind is None)
         ]
-        self._pending: deque[tuple[float, Measurement]] = deque()
+        # deliveries not yet due: a heap of (delivery time s, push order, measurement)
+        self._pending: list[tuple[float, int, Measurement]] = []
+        self._n_delayed = 0
         self.reset()
 
     @property
@@ -308,7 +317,7 @@ class SensorSuite:
         if c.res > 0.0:
             vals = [round(v / c.res) * c.res for v in vals]
         v = np.array(vals)
-        v.flags.writeable = False
+        v.setflags(write=False)
         c.last = v
         return _measurement(c.name, t, v)
 
@@ -321,27 +330,33 @@ class SensorSuite:
         if t + _EPS_T < self._t_next:
             return []
         t = float(t)
+        t_due = t + _EPS_T
         X, y = plant.X, plant.y  # type: ignore[attr-defined]
         out: list[Measurement] = []
+        pending = self._pending
         nxt = math.inf
         for c in self._channels:
-            if t + _EPS_T >= c.next_t:
+            c_next = c.next_t
+            if t_due >= c_next:
                 m = self._sample(c, t, X, y)
-                c.next_t += c.period
-                if c.next_t <= t + _EPS_T:  # plant slower than the sensor: skip ahead
-                    c.next_t = t + c.period
+                c_next += c.period
+                if c_next <= t_due:  # plant slower than the sensor: skip ahead
+                    c_next = t + c.period
+                c.next_t = c_next
                 if m is not None:
                     if c.latency > 0.0:
-                        self._pending.append((t + c.latency, m))
+                        # (delivery time, push order): pops in the order of a stable
+                        # sort of the deliveries by time
+                        self._n_delayed += 1
+                        heapq.heappush(pending, (t + c.latency, self._n_delayed, m))
                     else:
                         out.append(m)
-            nxt = min(nxt, c.next_t)
-        if self._pending:
-            pend = sorted(self._pending, key=lambda e: e[0]) if len(self._pending) > 1 else \
-                list(self._pending)
-            self._pending = deque(e for e in pend if e[0] > t + _EPS_T)
-            out.extend(m for td, m in pend if td <= t + _EPS_T)
-            if self._pending:
-                nxt = min(nxt, self._pending[0][0])
+            if c_next < nxt:
+                nxt = c_next
+        if pending:
+            while pending and pending[0][0] <= t_due:
+                out.append(heapq.heappop(pending)[2])
+            if pending and pending[0][0] < nxt:
+                nxt = pending[0][0]
         self._t_next = nxt
         return out
