@@ -31,6 +31,7 @@ __all__ = ["Run", "RunLogger", "WindSource", "run"]
 
 _V_D = TRUTH_OUTPUTS.index("v_d")
 _F_W = TRUTH_OUTPUTS.index("F_winch")
+_W_CYL = TRUTH_OUTPUTS.index("w_cyl")
 
 #: Wind at the ABM: a constant vector (m/s) or ``f(t, position) -> [v_wx, v_wz]``.
 WindSource = Sequence[float] | np.ndarray | Callable[[float, np.ndarray], np.ndarray]
@@ -227,6 +228,10 @@ def run(
     ts[0], xs[0] = plant.t, plant.x
     ws[0] = _wind_at(wind, plant.t, plant.x)
     const_wind = None if callable(wind) else np.asarray(wind, dtype=float)
+    if world is not None:
+        Xs = np.empty((n + 1, len(plant.X)))  # type: ignore[attr-defined]
+        plant_step, wind_at, sensors_step = plant.step, wf.sample_point, sensors.step
+        w_i = (float(ws[0, 0]), float(ws[0, 1]))
     if const_wind is not None and not np.all(np.isfinite(const_wind)):
         raise ValueError(f"run: wind must be finite, got {const_wind!r}")
     wall0 = time.perf_counter()
@@ -266,36 +271,51 @@ def run(
         if logger is not None:
             logger.control_step(t, plant.x, est, cmd, w_now)
         u = (cmd.F_rw, cmd.w_cyl)
-        u_applied = (max(cmd.F_rw, 0.0), cmd.w_cyl)
-        for _ in range(n_sub):
-            if world is not None and act_faults:
-                faults.apply_to_plant(plant.t, plant)
-            ev = plant.step(u, ws[i])
-            if ev:
-                events.extend(ev)
-            i += 1
-            ts[i] = plant.t
-            xs[i] = plant.x
-            if world is not None:
-                y = plant.y  # type: ignore[attr-defined]
-                ys[i] = y  # type: ignore[index]
-                # delivered over the step (at its end, under its command): tension, spin
-                us[i - 1] = (y[0], y[4])
-                ws[i] = wf.sample_point(xs[i, 0], xs[i, 1], ts[i])
-                if not plant.terminated:
-                    got = sensors.step(ts[i], plant)
-                    if got:
-                        inbox.extend(got)
-            else:
+        if world is not None:
+            # the world's plant steps: the hot loop of a run (locals only, Python floats;
+            # the plant's state and outputs are recorded whole, split after the loop)
+            for _ in range(n_sub):
+                if act_faults:
+                    faults.apply_to_plant(plant.t, plant)
+                ev = plant_step(u, w_i)
+                if ev:
+                    events.extend(ev)
+                i += 1
+                t_i = plant.t
+                ts[i] = t_i
+                X = plant.X  # type: ignore[attr-defined]
+                Xs[i] = X  # type: ignore[index]
+                ys[i] = plant.y  # type: ignore[attr-defined, index]
+                w_i = wind_at(float(X[0]), float(X[1]), t_i)
+                ws[i, 0], ws[i, 1] = w_i
+                if plant.terminated:
+                    break
+                got = sensors_step(t_i, plant)
+                if got:
+                    inbox.extend(got)
+        else:
+            u_applied = (max(cmd.F_rw, 0.0), cmd.w_cyl)
+            for _ in range(n_sub):
+                ev = plant.step(u, ws[i])
+                if ev:
+                    events.extend(ev)
+                i += 1
+                ts[i] = plant.t
+                xs[i] = plant.x
                 us[i - 1] = u_applied
                 ws[i] = (const_wind if const_wind is not None
                          else _wind_at(wind, plant.t, plant.x))
-            if plant.terminated:
-                break
+                if plant.terminated:
+                    break
         if plant.terminated:
             break
     wall = time.perf_counter() - wall0
     m = k + 1
+    if world is not None:
+        xs[1 : i + 1] = Xs[1 : i + 1, :4]  # type: ignore[index]
+        # delivered over each step (at its end, under its command): tension, spin
+        us[:i, 0] = ys[1 : i + 1, _F_W]  # type: ignore[index]
+        us[:i, 1] = ys[1 : i + 1, _W_CYL]  # type: ignore[index]
     us[i] = us[i - 1] if i > 0 else us[i]
     ts, xs, us, ws = ts[: i + 1], xs[: i + 1], us[: i + 1], ws[: i + 1]
     outputs = dict(plant.model.outputs(xs, us, ws))
