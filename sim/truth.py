@@ -53,6 +53,7 @@ import casadi as ca
 import numpy as np
 
 from magnus_mpc.model import Model, model_terms
+from magnus_mpc.packed import PackedFunction
 from magnus_mpc.params import Limits, check_range, check_types
 from sim.plant import Event, PlantConfig
 
@@ -425,16 +426,21 @@ class TruthPlant:
         self._f = _build_step(self.model, self.config)
         self._p = self.model.params.vector()
         # packed variant for the shell: one input [X, u, wind, q, dt] and one output
-        # [X_next, y], evaluated through CasADi's buffer interface on NumPy arrays
-        # (no per-step conversions: ~2 us per step instead of ~60 us)
+        # [X_next, y] (no per-step conversions: ~2 us per step instead of ~60 us), compiled
+        # to C when a compiler works (half the time of CasADi's evaluator, and less
+        # slowed by a controller's use of the caches between plant steps), else
+        # evaluated through CasADi's buffer interface on NumPy arrays
         zs = ca.SX.sym("z", 16)
         Xn, y = self._f(zs[0:8], zs[8:10], zs[10:12], ca.DM(self._p), zs[12:15], zs[15])
         self._packed = ca.Function("truth_step_packed", [zs], [ca.vertcat(Xn, y)])
         self._zin = np.zeros(16)
-        self._zout = np.zeros(8 + len(TRUTH_OUTPUTS))
-        self._buf, self._call = self._packed.buffer()
-        self._buf.set_arg(0, memoryview(self._zin))
-        self._buf.set_res(0, memoryview(self._zout))
+        compiled = PackedFunction(self._packed)
+        self._compiled = compiled if compiled.compiled else None
+        if self._compiled is None:
+            self._zout = np.zeros(8 + len(TRUTH_OUTPUTS))
+            self._buf, self._call = self._packed.buffer()
+            self._buf.set_arg(0, memoryview(self._zin))
+            self._buf.set_res(0, memoryview(self._zout))
         self._idx = {k: i for i, k in enumerate(TRUTH_OUTPUTS)}
         self.reset(np.array([40.0, 40.0, 0.0, 0.0]))
 
@@ -448,9 +454,9 @@ class TruthPlant:
         return Xn.full().ravel(), y.full().ravel()
 
     def _eval(self, X: np.ndarray, u0: float, u1: float, w0: float, w1: float,
-              dt: float) -> None:
+              dt: float) -> np.ndarray:
         """The packed step on ``X``, command ``(u0, u1)``, wind ``(w0, w1)`` and the fault
-        inputs, into ``self._zout`` (``[X_next, y]``)."""
+        inputs: a new array ``[X_next, y]``."""
         z = self._zin
         z[0:8] = X
         z[8] = u0
@@ -461,7 +467,10 @@ class TruthPlant:
         z[13] = self.spin_factor
         z[14] = self.snag_force_N
         z[15] = dt
+        if self._compiled is not None:
+            return self._compiled(z)
         self._call()
+        return self._zout.copy()
 
     @property
     def x(self) -> np.ndarray:
@@ -506,8 +515,7 @@ class TruthPlant:
         self._neg_force_active = False
         self._overload_active = False
         w0 = np.asarray(wind0, dtype=float)
-        self._eval(X, X[4], X[5], w0[0], w0[1], 0.0)
-        self.y = self._zout[8:].copy()
+        self.y = self._eval(X, X[4], X[5], w0[0], w0[1], 0.0)[8:]
 
     def step(self, u_cmd: np.ndarray, wind: np.ndarray) -> list[Event]:
         """Advance one step ``dt`` with the command ``[F_rw N, w_cyl rad/s]`` and wind (m/s).
@@ -532,8 +540,7 @@ class TruthPlant:
             self._neg_force_active = True
         else:
             self._neg_force_active = False
-        self._eval(self.X, u0, u1, w0, w1, self.dt)
-        out = self._zout
+        out = self._eval(self.X, u0, u1, w0, w1, self.dt)
         # the checks read Python floats (NumPy scalars cost more to compare and add)
         v = out.tolist()
         self.t += self.dt
@@ -541,8 +548,8 @@ class TruthPlant:
             self.terminated = True
             events.append(Event(self.t, "integration_failure", "non-finite state", True))
             return events
-        self.X = out[:8].copy()
-        self.y = out[8:].copy()
+        self.X = out[:8]
+        self.y = out[8:]
         F_r = v[8 + _Y_F_R_ABM]
         F_r_max = self.limits.F_r_max
         over = F_r > F_r_max
