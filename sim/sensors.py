@@ -183,16 +183,17 @@ _SOURCES: dict[str, tuple[str, int]] = {
 }
 
 
+# (bound once: no attribute lookups in the hot loop)
+_new, _setattr = object.__new__, object.__setattr__
+
+
 def _measurement(sensor: str, t: float, value: np.ndarray) -> Measurement:
     """A ``Measurement`` from values this module already shaped (read-only float arrays of
     the channel's dimension): skips the public constructor's checks in the hot loop."""
-    m = object.__new__(Measurement)
-    # the instance dict a frozen dataclass's own __init__ fills (object.__setattr__ per
-    # field costs twice as much)
-    d = m.__dict__
-    d["sensor"] = sensor
-    d["t"] = t
-    d["value"] = value
+    m = _new(Measurement)
+    _setattr(m, "sensor", sensor)
+    _setattr(m, "t", t)
+    _setattr(m, "value", value)
     return m
 
 
