@@ -118,6 +118,10 @@ def test_non_finite_estimate_is_bridged_without_a_crash(reference):
     assert mpc.step(0.02, Estimate(0.02, x0, w)).mode == "mpc"
     cmd = mpc.step(0.04, Estimate(0.04, nan_x, w))  # a plan exists: it is shifted
     assert cmd.mode == "shifted" and cmd.info["estimate_rejected"] == 1.0
+    # at the winch the rope has no direction: unusable as well, not a division by zero
+    cmd = mpc.step(0.06, Estimate(0.06, np.zeros(4), w))
+    assert cmd.mode == "shifted" and cmd.info["estimate_rejected"] == 1.0
+    assert math.isfinite(cmd.F_rw) and math.isfinite(cmd.w_cyl)
 
 
 @pytest.mark.parametrize("row_kind", ["lower +inf", "lower huge", "upper -inf", "upper huge"])

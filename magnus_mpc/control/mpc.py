@@ -1750,17 +1750,20 @@ class MPCController:
         """Inputs for the next ``dt_guard`` seconds (N, rad/s).
 
         Modes: ``mpc`` (an accepted plan), ``shifted`` (the last accepted plan, after a
-        rejected solve or a non-finite estimate), ``baseline`` (the heuristic law, once
-        the shifted plan is exhausted or too old), ``hold`` (a non-finite estimate and no
-        plan: the previous command is held).
+        rejected solve or an unusable estimate), ``baseline`` (the heuristic law, once
+        the shifted plan is exhausted or too old), ``hold`` (an unusable estimate and no
+        plan: the previous command is held). An estimate is unusable when it is not
+        finite or puts the ABM at the winch (rope length 0 m).
         """
         x = np.asarray(estimate.x, dtype=float)
         wind = np.asarray(estimate.wind, dtype=float)
         info: dict[str, float] = {}
         if self.config.has_spin_drive:
             self._read_spin(estimate)
+        # usable: finite, and not at the winch (rope length 0: no rope direction)
         finite = (all(map(math.isfinite, x.ravel().tolist()))
-                  and all(map(math.isfinite, wind.ravel().tolist())))
+                  and all(map(math.isfinite, wind.ravel().tolist()))
+                  and (x[0] != 0.0 or x[1] != 0.0))
         sol = None
         if finite:
             self._observe_wind(wind)
