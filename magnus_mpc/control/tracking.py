@@ -60,22 +60,26 @@ class ReferenceTable:
         self.u = np.asarray(u, float)
         self._xs = self.x / SYNC_SCALE
         self.n = n
-        # the samples with the first one repeated after the last: the next sample of
+        # states and inputs side by side (``at`` gathers and blends them in one go), and
+        # the same with the first sample repeated after the last: the next sample of
         # index i is i + 1, no wrap needed
-        self._x_next = np.vstack([self.x, self.x[:1]])
-        self._u_next = np.vstack([self.u, self.u[:1]])
+        self._xu = np.hstack([self.x, self.u])
+        self._xu_next = np.vstack([self._xu, self._xu[:1]])
 
     def at(self, tau: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
         """Reference ``(x, u)`` at cycle times ``tau`` (s, periodic); linear between samples."""
         q = np.mod(np.asarray(tau, float), self.T) / self.dt
         fl = np.floor(q)
         i0 = fl.astype(int) % self.n
-        i1 = i0 + 1
         f = (q - fl)[..., None]
-        g = 1 - f
-        x = self.x[i0] * g + self._x_next[i1] * f
-        u = self.u[i0] * g + self._u_next[i1] * f
-        return x, u
+        # per entry sample[i0] * (1 - f) + sample[i0 + 1] * f, states and inputs at once
+        # (``take`` and in-place products: fewer and cheaper NumPy calls than indexing)
+        xu = self._xu.take(i0, axis=0)
+        xu *= 1 - f
+        nxt = self._xu_next.take(i0 + 1, axis=0)
+        nxt *= f
+        xu += nxt
+        return xu[..., :4].copy(), xu[..., 4:].copy()
 
     def sync(self, x: np.ndarray, hint: float | None = None, behind_s: float = 1.0,
              ahead_s: float = 3.0) -> float:
