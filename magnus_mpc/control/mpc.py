@@ -720,6 +720,8 @@ class MPCController:
         self.wind_profile = wind_profile
         self._mean_profile = wind_profile if wind_profile is not None else WindProfile()
         self.dt = c.dt_guard
+        #: ``c.has_spin_drive`` (a property of the frozen config), read every step
+        self._has_drive = c.has_spin_drive
         self._solve_every = round(c.dt_fine / c.dt_guard)
         self.table = ReferenceTable(cycle)
         self.cycle = cycle
@@ -1237,8 +1239,10 @@ class MPCController:
         (m0, m1), (v0, v1) = self._wind_mean.tolist(), self._wind_var.tolist()
         d0, d1 = float(wind[0]) - m0, float(wind[1]) - m1  # floats: NumPy's per-call cost
         self._wind_mean = np.array([m0 + a * d0, m1 + a * d1])
-        self._wind_var = np.array([(1.0 - a) * (v0 + a * d0 * d0),
-                                   (1.0 - a) * (v1 + a * d1 * d1)])
+        v0, v1 = (1.0 - a) * (v0 + a * d0 * d0), (1.0 - a) * (v1 + a * d1 * d1)
+        self._wind_var = np.array([v0, v1])
+        # turbulence_m_s of this variance, as it computes it (a two-entry sum is v0 + v1)
+        self._sigma_of, self._sigma = self._wind_var, math.sqrt(v0 + v1)
 
     @property
     def last_solution(self) -> MpcSolution | None:
@@ -1583,23 +1587,18 @@ class MPCController:
         """
         c, lim = self.config, self.limits
         F, w = float(u[0]), float(u[1])
-        vrel = math.hypot(wind[0] - x[2], wind[1] - x[3])
+        # the state and wind as Python floats (the same arithmetic as on NumPy's scalars)
+        xs = x0, x1, x2, x3 = x.tolist()
+        wx, wz = wind.tolist()
+        vrel = math.hypot(wx - x2, wz - x3)
         w_om = lim.omega_max * vrel / self.model.params.r_cyl
         w_cap = min(w_om, lim.w_cyl_max)
-        w = float(min(max(w, -w_cap, self._spin_floor(x)), w_cap))  # np.clip, without its cost
-        drive = c.has_spin_drive and self._w_act is not None
-        h = self.dt
-
-        def delivered(w_tgt: float) -> tuple[float, float]:
-            if not drive:
-                return w_tgt, w_tgt
-            cmd = float(min(max(self._spin_command(w_tgt, self._w_act, h), -lim.w_cyl_max),
-                            lim.w_cyl_max))
-            return cmd, self._drive_response(self._w_act, cmd, h)[1]
-
-        w_cmd, w_eff = delivered(w)
-        l_r = math.hypot(x[0], x[1])
-        v_r = (x[0] * x[2] + x[1] * x[3]) / l_r
+        floor = self._spin_floor_at(x1, x3)
+        w = float(min(max(w, -w_cap, floor), w_cap))  # np.clip, without its cost
+        drive = self._has_drive and self._w_act is not None
+        w_cmd, w_eff = self._delivered(w, drive)
+        l_r = math.hypot(x0, x1)
+        v_r = (x0 * x2 + x1 * x3) / l_r
         F0 = self._winch.force(x, w_eff, wind, 0.0)
         m = self._winch.m
         if track:
@@ -1612,7 +1611,7 @@ class MPCController:
         v_hi = v_lo = v_r
         if v_d is not None:  # the judged speed is the drum's: guard whichever is nearer
             v_hi, v_lo = max(v_r, v_d), min(v_r, v_d)
-        cap = self._winch.force_cap(x, lim.F_r_max - c.force_margin_per_sigma * sigma,
+        cap = self._winch.force_cap(xs, lim.F_r_max - c.force_margin_per_sigma * sigma,
                                     lim.F_rw_max, self.dt)
         if self._F_avail is not None:  # the winch delivers less than asked: ask no more
             cap = min(cap, self._F_avail)
@@ -1622,7 +1621,7 @@ class MPCController:
                         else (math.inf, False))
         self._stop_mode = 2.0 if hard else 1.0 if v_stop < v_top else 0.0
         if hard:  # braking with everything now barely stops it in time
-            w_cmd, _ = delivered(max(min(w_eff, 0.0), self._spin_floor(x)))
+            w_cmd, _ = self._delivered(max(min(w_eff, 0.0), floor), drive)
             return max(cap, lim.F_rw_min), w_cmd, True
         a_up = c.guard_gain * (min(v_top, v_stop) - v_hi)
         a_dn = c.guard_gain * (lim.v_r_min + margin - v_lo)
@@ -1638,15 +1637,26 @@ class MPCController:
             acted = True
             if F_lo > cap and w_eff > 0:  # holding the speed needs more than the rope may take
                 w_cut, _ = self._winch.spin_cut(x, w_eff, wind, a_up, cap)
-                w_cmd, _ = delivered(w_cut)
+                w_cmd, _ = self._delivered(w_cut, drive)
             elif self._F_avail is not None and w_eff > 0:
                 # the winch cannot deliver the plan's force: shed spin so that the plan's
                 # rope acceleration fits under what it delivers (else the ABM runs out
                 # past the rope length)
                 w_cut, _ = self._winch.spin_cut(x, w_eff, wind, (F0 - F_g) / m, cap)
-                w_cmd, _ = delivered(w_cut)
+                w_cmd, _ = self._delivered(w_cut, drive)
             F_g = cap
         return max(F_g + damp, lim.F_rw_min), w_cmd, acted
+
+    def _delivered(self, w_tgt: float, drive: bool) -> tuple[float, float]:
+        """The guard's spin command for the wanted spin ``w_tgt`` (rad/s) and the mean spin
+        the drive delivers under it over one guard step (rad/s); both ``w_tgt`` without a
+        modelled drive (``drive`` False)."""
+        if not drive:
+            return w_tgt, w_tgt
+        lim, h = self.limits, self.dt
+        cmd = float(min(max(self._spin_command(w_tgt, self._w_act, h), -lim.w_cyl_max),
+                        lim.w_cyl_max))
+        return cmd, self._drive_response(self._w_act, cmd, h)[1]
 
     def _rope_stop(self, x: np.ndarray, v_r: float, l_r: float, w_eff: float,
                    wind: np.ndarray, F_brake: float) -> tuple[float, bool]:
@@ -1691,10 +1701,14 @@ class MPCController:
     def _spin_floor(self, x: np.ndarray) -> float:
         """Lowest spin allowed at estimated state ``x`` (rad/s; see
         ``MPCConfig.spin_floor_height_m``), ``-inf`` where no floor applies."""
+        return self._spin_floor_at(float(x[1]), float(x[3]))
+
+    def _spin_floor_at(self, z: float, v_z: float) -> float:
+        """``_spin_floor`` at altitude ``z`` (m) and climb rate ``v_z`` (m/s)."""
         if not self._floored:
             return -math.inf
         c = self.config
-        z_e = float(x[1]) + c.spin_floor_lookahead_s * min(float(x[3]), 0.0)
+        z_e = z + c.spin_floor_lookahead_s * min(v_z, 0.0)
         f = (z_e - self.limits.z_min - c.spin_floor_height_m) / c.spin_floor_ramp_m
         return -self._w_max * min(max(f, 0.0), 1.0)
 
@@ -1758,7 +1772,7 @@ class MPCController:
         x = np.asarray(estimate.x, dtype=float)
         wind = np.asarray(estimate.wind, dtype=float)
         info: dict[str, float] = {}
-        if self.config.has_spin_drive:
+        if self._has_drive:
             self._read_spin(estimate)
         # usable: finite, and not at the winch (rope length 0: no rope direction)
         finite = (all(map(math.isfinite, x.ravel().tolist()))
@@ -1785,7 +1799,7 @@ class MPCController:
         stale = self._shifted_in_row > self.config.max_shifted_solves
         if u_plan is not None and not stale and (self._shifted_in_row == 0 and finite):
             mode, u = "mpc", np.array(u_plan, dtype=float)
-            if self.config.has_spin_drive:  # the actual spin follows the plan's ramp
+            if self._has_drive:  # the actual spin follows the plan's ramp
                 w_next = self._plan_spin_at(t + self.dt)
                 u[1] = u[1] if w_next is None else w_next
         elif u_plan is not None and not stale:
@@ -1816,7 +1830,7 @@ class MPCController:
         info["guard_active"] = float(acted)
         info["rope_stop"] = self._stop_mode
         info["F_plan"] = float(u[0])
-        if self.config.has_spin_drive:
+        if self._has_drive:
             if self._w_act is None:  # the drive starts settled at the first command
                 self._w_act = w
             info["w_cyl_assumed"] = self._w_act
