@@ -1055,6 +1055,7 @@ class MPCController:
         self._q[6 * N:] = c.slack_linear
         te = np.array(self._P_term_entries, dtype=int).reshape(-1, 3)
         self._eP, self._iP, self._jP = te[:, 0], te[:, 1], te[:, 2]
+        self._ijP = 4 * self._iP + self._jP  # the same entries of P_N flattened
         # acceptance of an answer: its inputs within the bounds, with a tolerance
         tol = 1e-3 * np.abs(self._u_hi - self._u_lo) + 1.0
         self._u_ok_lo, self._u_ok_hi = self._u_lo - tol, self._u_hi + tol
@@ -1341,17 +1342,19 @@ class MPCController:
             PN = Ps[j] * c.terminal_weight
         else:
             PN = np.zeros((4, 4))
-        Pv[self._eP] = 2 * PN[self._iP, self._jP]
+        Pv[self._eP] = 2 * PN.take(self._ijP)
         q[4 * N - 4:4 * N] = -2 * PN @ xrs[-1]
         w_econ = self.econ_weight
         if w_econ > 0:
             # -w_econ * dt * (F v_r) / 1e5, linearized at the linearization point
-            we = np.full(N, w_econ)
-            if c.econ_reel_out_only:  # only where the reference reels out
-                vr_ref = np.einsum("ki,ki->k", xr[:N, :2], xr[:N, 2:]) / np.hypot(
-                    xr[:N, 0], xr[:N, 1])
-                we = np.where(vr_ref > 0.0, we, 0.0)
-            wdt = -we * dts
+            if c.econ_reel_out_only:  # only where the reference reels out (-0.0 elsewhere,
+                # as -(0.0) * dts gave); the two-term dot product written out
+                xq = xr[:N]
+                vr_ref = (xq[:, 0] * xq[:, 2] + xq[:, 1] * xq[:, 3]) / np.hypot(xq[:, 0],
+                                                                                xq[:, 1])
+                wdt = np.where(vr_ref > 0.0, -w_econ, -0.0) * dts
+            else:
+                wdt = -w_econ * dts
             if c.econ_state_gradient:
                 q[:4 * (N - 1)] += (wdt[1:N, None] * ul[1:N, 0, None] * f[self._f_Gx_vr] * _SX
                                     / 1e5).ravel()
