@@ -15,7 +15,10 @@ snapshot at the middle of the run and at its end, and its growth over the second
 split by the source file that allocated it (``heap_growth_by_file_MB``):
 ``heap_growth_outside_record_MB_per_h`` is what is left after the measurements the run
 keeps (the sensors' ``Measurement`` objects and the run's list of them) and the UKF's
-histories (bounded by ``UKFConfig.history_length``), i.e. a leak. (Allocation sites are
+histories (bounded by ``UKFConfig.history_length``), i.e. a leak. Since the split is by
+file, a leak inside the record's files would pass as record: the count of the garbage
+collector's objects by type at the same two instants (``object_count_growth_by_type``)
+shows whether anything but ``Measurement`` and ``UpdateRecord`` grows. (Allocation sites are
 where a block was made, not what keeps it: a float made by the plant and kept as a
 measurement's time counts outside the record. Under ``--tracemalloc`` the RSS also holds
 the tracer's own tables and the middle snapshot, so read the heap figures, not the RSS.)
@@ -25,6 +28,8 @@ Last line: one JSON object.
 from __future__ import annotations
 
 import argparse
+import collections
+import gc
 import json
 import linecache
 import os
@@ -59,9 +64,12 @@ class _Sampler:
         self.every_s, self.trace, self.mid_s, self.end_s = every_s, trace, mid_s, end_s
         self.next_t = 0.0
         self.samples: list[dict[str, float]] = []
-        #: ``(t, snapshot)`` at the middle of the run and at its last sample, inside the
-        #: loop (before the run's outputs are computed from its record; ``--tracemalloc``).
-        self.snapshots: list[tuple[float, tracemalloc.Snapshot]] = []
+        #: ``(t, heap by allocating line)`` at the middle of the run and at its last
+        #: sample, inside the loop (before the run's outputs are computed from its record;
+        #: ``--tracemalloc``).
+        self.snapshots: list[tuple[float, dict[str, int]]] = []
+        #: Counts of the garbage collector's objects by type at the same two instants.
+        self.census: list[collections.Counter[str]] = []
 
     def start(self, meta: dict[str, Any]) -> None:
         """Nothing to do before the first step."""
@@ -75,8 +83,12 @@ class _Sampler:
         s = {"t": t, "rss": float(_rss_bytes()), "wall": time.perf_counter()}
         if self.trace:
             s["heap"] = float(tracemalloc.get_traced_memory()[0])
-            if len(self.snapshots) == (0 if t < self.end_s else 1) and t >= self.mid_s:
-                self.snapshots.append((t, tracemalloc.take_snapshot()))
+            late = t >= self.end_s - 1e-6  # sample instants carry rounding
+            if len(self.snapshots) == (1 if late else 0) and t >= self.mid_s - 1e-6:
+                gc.collect()
+                self.census.append(collections.Counter(type(o).__name__
+                                                       for o in gc.get_objects()))
+                self.snapshots.append((t, _heap_by_line()))
         for k in ("resets", "divergences", "nonfinite"):
             s[k] = float(estimate.extra.get(k, np.nan)) if estimate.extra else np.nan
         self.samples.append(s)
@@ -85,7 +97,18 @@ class _Sampler:
         """Nothing to do after the last step."""
 
 
-def _heap_growth(snapshots: list[tuple[float, tracemalloc.Snapshot]]) -> dict[str, Any]:
+def _heap_by_line() -> dict[str, int]:
+    """Traced heap by allocating ``file:line``, bytes, without this benchmark's own (its
+    census, made in ``collections``; the snapshot itself is dropped here, so that neither
+    the next snapshot nor the next census holds it)."""
+    own = [tracemalloc.Filter(False, m.__file__) for m in (collections, tracemalloc)]
+    own.append(tracemalloc.Filter(False, __file__))
+    snap = tracemalloc.take_snapshot().filter_traces(own)
+    return {f"{st.traceback[0].filename}:{st.traceback[0].lineno}": st.size
+            for st in snap.statistics("lineno")}
+
+
+def _heap_growth(snapshots: list[tuple[float, dict[str, int]]]) -> dict[str, Any]:
     """Heap growth between the two snapshots, MB: by allocating file, the top source
     lines, the measurement record's share, the estimator's bounded histories' share
     (``UKFConfig.history_length`` entries at most), and what is left, per simulated hour."""
@@ -93,19 +116,19 @@ def _heap_growth(snapshots: list[tuple[float, tracemalloc.Snapshot]]) -> dict[st
     by_file: dict[str, float] = {}
     lines: list[tuple[float, str]] = []
     bounded = 0.0
-    for d in s1.compare_to(s0, "lineno"):
-        frame = d.traceback[0]
-        name = frame.filename
+    for key in s0.keys() | s1.keys():
+        path, lineno = key.rsplit(":", 1)
+        name = path
         for root in ("/sim/", "/magnus_mpc/"):
             if root in name:
                 name = root[1:] + name.split(root, 1)[1]
-        mb = d.size_diff / 1e6
+        mb = (s1.get(key, 0) - s0.get(key, 0)) / 1e6
         by_file[name] = by_file.get(name, 0.0) + mb
-        src = linecache.getline(frame.filename, frame.lineno).strip()
+        src = linecache.getline(path, int(lineno)).strip()
         if name == "magnus_mpc/estimation/ukf.py" and any(
                 k in src for k in ("history.append", "joint_nis.append", "step_times_s.append")):
             bounded += mb
-        lines.append((mb, f"{name}:{frame.lineno}: {src[:60]}"))
+        lines.append((mb, f"{name}:{lineno}: {src[:60]}"))
     record = sum(by_file.get(k, 0.0) for k in _RECORD_FILES)
     outside = sum(by_file.values()) - record - bounded
     hours = max(t1 - t0, 1e-9) / 3600.0
@@ -117,6 +140,17 @@ def _heap_growth(snapshots: list[tuple[float, tracemalloc.Snapshot]]) -> dict[st
             "heap_growth_record_MB": round(record, 3),
             "heap_growth_bounded_histories_MB": round(bounded, 3),
             "heap_growth_outside_record_MB_per_h": round(outside / hours, 3)}
+
+
+def _type_growth(first: collections.Counter[str], last: collections.Counter[str]
+                 ) -> dict[str, Any]:
+    """Types of the garbage collector's objects whose count grew between the snapshots
+    (the record's ``Measurement`` and the UKF's bounded ``UpdateRecord`` are expected;
+    anything else that keeps growing is a leak the file split could hide)."""
+    d = last.copy()
+    d.subtract(first)
+    d.pop("Counter", None)  # this benchmark's first census
+    return {"object_count_growth_by_type": {k: v for k, v in d.most_common(6) if v > 0}}
 
 
 def _pct(v: np.ndarray) -> dict[str, float]:
@@ -205,6 +239,10 @@ def main() -> None:
         "estimator_resets": smp[-1]["resets"] if smp else None,
         "estimator_divergences": smp[-1]["divergences"] if smp else None,
         **(_heap_growth(sampler.snapshots) if len(sampler.snapshots) == 2 else {}),
+        **(_type_growth(*sampler.census) if len(sampler.census) == 2 else {}),
+        **({"heap_note": "no heap figures: the run ended before its second snapshot "
+            "(needs --duration >= 40 s and no early termination)"}
+           if a.tracemalloc and len(sampler.snapshots) < 2 else {}),
         "windows": windows,
     }))
 
