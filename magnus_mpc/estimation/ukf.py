@@ -557,8 +557,8 @@ class SigmaPointFilter(UnscentedKalmanFilter):
         x, P = _unscented(self.sigmas_f, self.Wm, self.Wc, self.Q)
         self.x, self.P = x, condition_covariance(P, self.cov_floor, self.cov_ceiling)
         self.sigmas_f = self.points_fn.sigma_points(self.x, self.P)
-        self.x_prior = np.copy(self.x)
-        self.P_prior = np.copy(self.P)
+        self.x_prior = self.x.copy()
+        self.P_prior = self.P.copy()
 
     def innovation(self, z: np.ndarray, R: np.ndarray, sigmas_h: np.ndarray
                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -852,8 +852,17 @@ class UnscentedKalmanEstimator:
     def _fx_batch(self, sigmas: np.ndarray, dt: float, u: np.ndarray) -> np.ndarray:
         c = self.config
         w_mean = self.w_mean
-        flat = self._f(sigmas.T, u, w_mean, self._p, dt, c.wind_tau_s)
-        out = flat.reshape((_DIM_X, self.n_sigma), order="F").T
+        # every input written into the compiled function's own buffer (it is this
+        # estimator's alone, but a copy or an unpickled one has fresh buffers), no copies
+        X, u_in, wm_in, p_in, dt_in, tau_in = self._f.inputs()
+        X.T[...] = sigmas  # X is 6 x N column-major: its transpose is sigmas' layout
+        u_in[:, 0] = u
+        wm_in[:, 0] = w_mean
+        p_in[:, 0] = self._p
+        dt_in[0, 0] = dt
+        tau_in[0, 0] = c.wind_tau_s
+        self._f.evaluate()
+        out = self._f.outputs()[0].T.copy()  # (N, 6), C order: the rows are the points
         # all finite (a finite sum) and every |v| component <= 70 (so |v| < 100): no point
         # is bad, the test below would find none
         if math.isfinite(float(out.sum())) and float(np.abs(out[:, 2:4]).max()) <= 70.0:
@@ -1030,7 +1039,9 @@ class UnscentedKalmanEstimator:
                         flat = self._b(sig.T, u, self._p, tau)
                         back[key] = flat.reshape((4, self.n_sigma), order="F").T
                     else:
-                        back[key] = np.hstack([sig[:, 0:2] - tau * sig[:, 2:4], sig[:, 2:4]])
+                        xb = sig[:, :4].copy()
+                        xb[:, 0:2] -= tau * sig[:, 2:4]  # p - tau v, v kept
+                        back[key] = xb
                 xs = back[key]
             else:
                 xs = sig[:, :4]
