@@ -685,6 +685,8 @@ class UnscentedKalmanEstimator:
                       for k, d in ((GNSS_POS, 2), (GNSS_VEL, 2), (WINCH_LENGTH, 1),
                                    (WINCH_SPEED, 1), (ANEMOMETER, 2))}
         self._R = {k: c.channel_R(k) for k in UPDATE_CHANNELS}
+        #: Joint ``R`` by the ``(channel, dimension)`` of the accepted samples, in order.
+        self._R_cache: dict[tuple[tuple[str, int], ...], np.ndarray] = {}
         self._use = {ch: ch in c.enabled_updates() for ch in UPDATE_CHANNELS}
         self._u_cur = np.zeros(2)
         self.reset(np.array([40.0, 40.0, 0.0, 0.0]), np.array([10.0, 0.0]))
@@ -1023,6 +1025,23 @@ class UnscentedKalmanEstimator:
                  / np.asarray(self.profile.speed(xs[:, 1]), float))
         return winds * ratio[:, None]
 
+    def _joint_R(self, key: tuple[tuple[str, int], ...]) -> np.ndarray:
+        """Block-diagonal measurement noise of the samples ``(channel, dimension)`` in
+        order (cached, read-only)."""
+        R = self._R_cache.get(key)
+        if R is None:
+            n = sum(d for _, d in key)
+            R = np.zeros((n, n))
+            k = 0
+            for ch, d in key:
+                R[k:k + d, k:k + d] = self._R[ch]
+                k += d
+            R.flags.writeable = False
+            if len(self._R_cache) >= 64:
+                self._R_cache.clear()
+            self._R_cache[key] = R
+        return R
+
     def _update(self, t: float, u: np.ndarray, updates: list[Any],
                 force: Any = None) -> None:
         c = self.config
@@ -1086,13 +1105,8 @@ class UnscentedKalmanEstimator:
         if not accepted:
             return
         z = np.concatenate([np.asarray(m.value, float) for m, _, _ in accepted])
-        sh = np.hstack([b for _, b, _ in accepted])
-        dims = [m.value.size for m, _, _ in accepted]
-        R = np.zeros((z.size, z.size))
-        k = 0
-        for (m, _, _), d in zip(accepted, dims, strict=True):
-            R[k:k + d, k:k + d] = self._R[m.sensor]
-            k += d
+        sh = np.concatenate([b for _, b, _ in accepted], axis=1)  # hstack of 2-D blocks
+        R = self._joint_R(tuple((m.sensor, m.value.size) for m, _, _ in accepted))
         x_before, P_before = ukf.x.copy(), ukf.P.copy()
         try:
             nis_joint = ukf.update_batch(z, R, sh)
