@@ -129,11 +129,7 @@ class PackedFunction:
 
     def __call__(self, *args: np.ndarray | float | tuple[float, ...]) -> np.ndarray:
         """Evaluate on the inputs in order (each flattened column-major); a new 1-D array."""
-        if not self.compiled:
-            z = np.concatenate([a.ravel(order="F") if isinstance(a, np.ndarray) else
-                                np.ravel(a) for a in args])
-            return self._f.call([z])[0].full().ravel()
-        # copy the inputs straight into the bound input buffer (no concatenated temporary)
+        # copy the inputs straight into the input buffer (no concatenated temporary)
         zin, n_in, k = self._zin, self.n_in, 0
         for a in args:
             if isinstance(a, float):
@@ -148,9 +144,7 @@ class PackedFunction:
             k += m
         if k != n_in:
             raise ValueError(f"{self._f.name()}: expected {n_in} input values, got {k}")
-        if self._fn(*self._ptrs, 0) != 0:
-            raise RuntimeError(f"{self._f.name()}: evaluation failed")
-        return self._zout.copy()
+        return self.evaluate().copy()
 
     def inputs(self) -> tuple[np.ndarray, ...]:
         """Writable views of the input vector, one per input of the Function, each with

@@ -1242,8 +1242,6 @@ class MPCController:
         self._wind_mean = np.array([m0 + a * d0, m1 + a * d1])
         v0, v1 = (1.0 - a) * (v0 + a * d0 * d0), (1.0 - a) * (v1 + a * d1 * d1)
         self._wind_var = np.array([v0, v1])
-        # turbulence_m_s of this variance, as it computes it (a two-entry sum is v0 + v1)
-        self._sigma_of, self._sigma = self._wind_var, math.sqrt(v0 + v1)
 
     @property
     def last_solution(self) -> MpcSolution | None:
@@ -1446,22 +1444,22 @@ class MPCController:
         out[6 * N - 2:] = z[6 * N - 2:]
         return out
 
-    def _plan_edges(self) -> tuple[np.ndarray, np.ndarray]:
-        """Stage edges of the accepted plan (s) and their middles (s); computed once per
-        plan (the guard loop reads them several times between solves)."""
+    def _plan_edges(self) -> tuple[np.ndarray, np.ndarray, list[float], list[float]]:
+        """Stage edges of the accepted plan (s) and their middles (s), as arrays and as
+        lists (for ``bisect``); computed once per plan (the guard loop reads them several
+        times between solves)."""
         grid = self._plan_grid
         if grid is None or grid[0] != self._plan_t:
             edges = self._plan_t + self._edges
             mids = 0.5 * (edges[:-1] + edges[1:])
             grid = (self._plan_t, edges, mids, edges.tolist(), mids.tolist())
             self._plan_grid = grid
-        return grid[1], grid[2]
+        return grid[1:]
 
     def _plan_stage(self, t: float) -> int:
         """Index of the accepted plan's stage holding time ``t`` (s): -1 before it, N
         after it (``np.searchsorted(edges, t + 1e-9, side="right") - 1``)."""
-        self._plan_edges()
-        return bisect.bisect_right(self._plan_grid[3], t + 1e-9) - 1
+        return bisect.bisect_right(self._plan_edges()[2], t + 1e-9) - 1
 
     def _plan_at(self, t: float) -> np.ndarray | None:
         """The accepted plan's input at time ``t`` (s), or None once it has run out."""
@@ -1489,8 +1487,7 @@ class MPCController:
         (each stage holds its average), or None once the plan has run out."""
         if self._plan_u is None:
             return None
-        self._plan_edges()
-        edges, mids = self._plan_grid[3], self._plan_grid[4]
+        _, _, edges, mids = self._plan_edges()
         if t >= edges[-1]:
             return None
         return _interp(t, mids, self._plan_u[:, 1])
@@ -1544,7 +1541,7 @@ class MPCController:
         k = self._plan_stage(t)
         if not 0 <= k < self.N:
             return None
-        edges = self._plan_grid[3]
+        edges = self._plan_edges()[2]
         xa, xb = self._plan_x[k].tolist(), self._plan_x[k + 1].tolist()
         va = (xa[0] * xa[2] + xa[1] * xa[3]) / math.hypot(xa[0], xa[1])
         vb = (xb[0] * xb[2] + xb[1] * xb[3]) / math.hypot(xb[0], xb[1])
@@ -1778,15 +1775,15 @@ class MPCController:
         if self._has_drive:
             self._read_spin(estimate)
         # usable: finite, and not at the winch (rope length 0: no rope direction)
-        finite = (all(map(math.isfinite, x.ravel().tolist()))
+        usable = (all(map(math.isfinite, x.ravel().tolist()))
                   and all(map(math.isfinite, wind.ravel().tolist()))
                   and (x[0] != 0.0 or x[1] != 0.0))
         sol = None
-        if finite:
+        if usable:
             self._observe_wind(wind)
             if len(self._family) > 1:
                 self._observe_scale(x, wind)
-        if finite and (self._k % self._solve_every == 0 or self._plan_u is None):
+        if usable and (self._k % self._solve_every == 0 or self._plan_u is None):
             sol = self.solve(t, x, wind)
             info.update({"solve_ms": sol.solve_time_s * 1e3, "qp_iterations": sol.iterations,
                          "slack_max": sol.slack_max, "tau_s": sol.tau,
@@ -1795,12 +1792,12 @@ class MPCController:
                          "reference_scale": self.reference_scale})
             if sol.action == REJECTED:
                 self._shifted_in_row += 1
-        elif not finite:
+        elif not usable:
             info["estimate_rejected"] = 1.0
         self._k += 1
         u_plan = self._plan_at(t)
         stale = self._shifted_in_row > self.config.max_shifted_solves
-        if u_plan is not None and not stale and (self._shifted_in_row == 0 and finite):
+        if u_plan is not None and not stale and (self._shifted_in_row == 0 and usable):
             mode, u = "mpc", np.array(u_plan, dtype=float)
             if self._has_drive:  # the actual spin follows the plan's ramp
                 w_next = self._plan_spin_at(t + self.dt)
@@ -1810,7 +1807,7 @@ class MPCController:
             info["fallback_shifted"] = 1.0
             if sol is not None:
                 self.counts["shifted"] += 1
-        elif finite:
+        elif usable:
             mode, u = "baseline", self._fallback.step(t, Estimate(t, x, wind)).u
             info["fallback_baseline"] = 1.0
             if sol is not None:
@@ -1819,7 +1816,7 @@ class MPCController:
             mode = "hold"
             u = self._u_prev if self._u_prev is not None else self.table.at(0.0)[1]
             info["fallback_hold"] = 1.0
-        if finite:
+        if usable:
             v_d = estimate.reading("v_d")
             self._watch_winch(estimate.reading("F_winch"))
             if self._F_avail is not None:
