@@ -366,34 +366,65 @@ def _hard_violations(viol: dict[str, Any]) -> list[str]:
 
 
 #: Recovery band: a faulted run has recovered once its rope length and rope speed stay
-#: within these distances of its no-fault twin (same seed, same wind realization).
+#: within these distances of its no-fault twin's path (same seed, same wind realization).
 RECOVERY_BAND: dict[str, float] = {"l_r": 2.0, "v_r": 0.5}  # m, m/s
+#: Largest shift of the cycle's timing against the twin that still counts as recovered, s.
+RECOVERY_SHIFT_S = 10.0
 TRACE_DT_S = 0.5
 
 
+def _distance_to_path(p: np.ndarray, q0: np.ndarray, q1: np.ndarray) -> float:
+    """Max-norm distance from the point ``p`` (2,) to the nearest of the segments
+    ``q0[j] -> q1[j]`` (each (m, 2)), exactly.
+
+    Along a segment the distance ``max(|a1 + s b1|, |a2 + s b2|)`` is convex and piecewise
+    linear in ``s``, so its minimum lies at an end, at a zero of one term or where the
+    two terms' magnitudes cross.
+    """
+    a, b = q0 - p, q1 - q0
+    (a1, a2), (b1, b2) = a.T, b.T
+    with np.errstate(divide="ignore", invalid="ignore"):
+        cand = np.stack([np.zeros_like(a1), np.ones_like(a1), -a1 / b1, -a2 / b2,
+                         (a2 - a1) / (b1 - b2), -(a1 + a2) / (b1 + b2)])
+    s = np.clip(np.nan_to_num(cand, nan=0.0, posinf=0.0, neginf=0.0), 0.0, 1.0)
+    d = np.maximum(np.abs(a1 + s * b1), np.abs(a2 + s * b2))
+    return float(d.min())
+
+
 def recovery_time(trace: dict[str, np.ndarray], twin: dict[str, np.ndarray],
-                  end_s: float) -> float:
-    """Time from ``end_s`` (s) until the run stays inside ``RECOVERY_BAND`` of its twin, s.
+                  end_s: float, max_shift_s: float = RECOVERY_SHIFT_S) -> float:
+    """Time from ``end_s`` (s) until the run stays on its no-fault twin's path, s.
 
     ``trace`` and ``twin`` hold ``t`` (s), ``l_r`` (m), ``v_r`` (m/s) on the same clock.
-    NaN when the run never settles back inside the band before its end (or ends early).
+    The run is on the twin's path at time ``t`` when its point ``(l_r, v_r)`` lies within
+    ``RECOVERY_BAND`` (both at once) of the twin's path, drawn through the twin's samples,
+    over ``[t - max_shift_s, t + max_shift_s]``: a fault that leaves the cycle running a
+    few seconds ahead of or behind the twin has recovered (in turbulent wind the same
+    clock would hold that run apart from its twin for good). Judged up to
+    ``max_shift_s`` before the twin's end, where the window is whole. NaN when the run
+    ends early or is still off the path at the last judged sample (or none is judged).
     """
+    if not (math.isfinite(max_shift_s) and max_shift_s >= 0.0):
+        raise ValueError(f"recovery_time: max_shift_s = {max_shift_s!r} s must be >= 0")
     if not math.isfinite(end_s) or len(trace["t"]) < len(twin["t"]) or len(twin["t"]) < 2:
         return math.nan
     n = len(twin["t"])
-    t = np.asarray(twin["t"])
-    out = np.zeros(n, dtype=bool)
-    for k, tol in RECOVERY_BAND.items():
-        out |= np.abs(np.asarray(trace[k][:n]) - np.asarray(twin[k])) > tol
-    after = np.nonzero(t >= end_s)[0]
-    if after.size == 0:
+    t = np.asarray(twin["t"], dtype=float)
+    scale = np.array(list(RECOVERY_BAND.values()))
+    run = np.column_stack([np.asarray(trace[k], dtype=float)[:n] for k in RECOVERY_BAND]) / scale
+    path = np.column_stack([np.asarray(twin[k], dtype=float) for k in RECOVERY_BAND]) / scale
+    judged = np.nonzero((t >= end_s) & (t <= t[-1] - max_shift_s))[0]
+    if judged.size == 0:
         return math.nan
-    bad = after[out[after]]
-    if bad.size == 0:
-        return 0.0
-    if bad[-1] + 1 >= n:
-        return math.nan  # still outside the band at the end of the run
-    return float(t[bad[-1] + 1] - end_s)
+    for k, i in enumerate(judged[::-1]):  # from the end back to the last sample off the path
+        lo = int(np.searchsorted(t, t[i] - max_shift_s - 1e-9))
+        hi = int(np.searchsorted(t, t[i] + max_shift_s + 1e-9, side="right"))
+        q0, q1 = (path[lo:hi - 1], path[lo + 1:hi]) if hi - lo >= 2 else (path[i:i + 1],) * 2
+        if not _distance_to_path(run[i], q0, q1) <= 1.0:
+            if k == 0:
+                return math.nan  # still off the path at the last judged sample
+            return float(t[i + 1] - end_s)
+    return 0.0
 
 
 def _trace(r: Any) -> dict[str, list[float]]:
@@ -802,7 +833,8 @@ def _num(v: Any) -> float:
 
 
 def summarize(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
-    """One row per grid point over seeds: count, power mean/std/min/max (W), failures."""
+    """One row per grid point over seeds: count, power mean/std/min/max (W), failures, the
+    longest recovery (s) and the faulted runs that did not recover."""
     groups: dict[tuple, list[dict[str, Any]]] = {}
     for r in rows:
         key = tuple(_cell(r[k]) if isinstance(r[k], float) else r[k] for k in GROUP_KEYS)
@@ -830,6 +862,9 @@ def summarize(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
             "hard_violation_runs": sum(isinstance(r["hard_violations"], str)
                                        and bool(r["hard_violations"]) for r in rs),
             "recover_s_max": float(np.nanmax(rec)) if np.isfinite(rec).any() else math.nan,
+            # faulted runs that never came back onto their twin's path (see recovery_time)
+            "unrecovered_runs": sum(r["fault"] != "none" and r["status"] != "error"
+                                    and not math.isfinite(_num(r["recover_s"])) for r in rs),
         })
     return out
 

@@ -119,18 +119,51 @@ def test_bad_grid_is_a_value_error_naming_the_field(text: str, words: list[str])
     assert all(w in str(e.value) for w in words), str(e.value)
 
 
-def test_recovery_time_against_a_hand_made_trace() -> None:
+def test_recovery_time_on_the_same_clock_against_a_hand_made_trace() -> None:
+    # max_shift_s = 0: the twin's path over no time but the sample's own instant
     t = np.arange(0.0, 100.0, 0.5)
     twin = {"t": t, "l_r": 100.0 + t, "v_r": np.ones_like(t)}
     dev = np.where((t >= 40.0) & (t < 63.0), 10.0 * np.exp(-(t - 40.0) / 5.0), 0.0)
     run = {"t": t, "l_r": twin["l_r"] + dev, "v_r": twin["v_r"]}
     # |dev| > 2 m until 40 + 5 ln 5 = 48.05 s -> first sample inside the band is 48.5 s
-    assert recovery_time(run, twin, 45.0) == pytest.approx(3.5)
-    assert recovery_time(run, twin, 50.0) == 0.0
+    assert recovery_time(run, twin, 45.0, max_shift_s=0.0) == pytest.approx(3.5)
+    assert recovery_time(run, twin, 50.0, max_shift_s=0.0) == 0.0
     stuck = {"t": t, "l_r": twin["l_r"] + (t >= 40.0) * 5.0, "v_r": twin["v_r"]}
-    assert math.isnan(recovery_time(stuck, twin, 45.0))
+    assert math.isnan(recovery_time(stuck, twin, 45.0, max_shift_s=0.0))
     short = {k: v[:100] for k, v in run.items()}  # ended early: never recovered
-    assert math.isnan(recovery_time(short, twin, 45.0))
+    assert math.isnan(recovery_time(short, twin, 45.0, max_shift_s=0.0))
+    # a rope 5 m longer on a path l = 100 + t at 1 m/s is the same path 5 s later: on it
+    assert recovery_time(stuck, twin, 45.0) == 0.0
+
+
+def _cycle(t: np.ndarray) -> dict[str, np.ndarray]:
+    """A pumping cycle of 60 s: reel out from 400 m at 4 m/s for 36 s, in at 6 m/s."""
+    ph = np.mod(t, 60.0)
+    out = ph < 36.0
+    return {"t": t, "l_r": np.where(out, 400.0 + 4.0 * ph, 544.0 - 6.0 * (ph - 36.0)),
+            "v_r": np.where(out, 4.0, -6.0)}
+
+
+def test_recovery_time_lets_the_cycle_run_ahead_or_behind_its_twin() -> None:
+    t = np.arange(0.0, 200.0, 0.5)
+    twin = _cycle(t)
+    # from 50 s on the run flies the same cycle 3 s ahead (or 7 s behind) of the twin
+    for shift in (3.0, -7.0):
+        run = {k: np.where(t < 50.0, twin[k], v) for k, v in _cycle(t + shift).items()}
+        run["t"] = t
+        assert recovery_time(run, twin, 50.0) == 0.0
+        assert math.isnan(recovery_time(run, twin, 50.0, max_shift_s=0.0))  # same clock
+        # a shift past the allowed one is not recovered
+        assert math.isnan(recovery_time(run, twin, 50.0, max_shift_s=abs(shift) - 1.0))
+    # the reel-out 1 m/s slow for good, whatever the timing: never back on the path
+    slow = dict(twin, v_r=twin["v_r"] - 1.0 * ((t >= 50.0) & (twin["v_r"] > 0.0)))
+    assert math.isnan(recovery_time(slow, twin, 50.0))
+    # a speed error decaying from 2 m/s at 50 s: 0.5 m/s at 50 + 5 ln 4 = 56.93 s
+    dv = np.where(t >= 50.0, 2.0 * np.exp(-(t - 50.0) / 5.0), 0.0)
+    late = dict(twin, v_r=twin["v_r"] + dv)
+    assert recovery_time(late, twin, 45.0) == pytest.approx(12.0)  # first inside: 57.0 s
+    with pytest.raises(ValueError, match="max_shift_s"):
+        recovery_time(late, twin, 45.0, max_shift_s=-1.0)
 
 
 def _failing_factory(controller: str, estimator: str, scenario: object) -> object:

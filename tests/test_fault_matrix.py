@@ -116,6 +116,29 @@ def test_fault_adds_no_violation(matrix: dict, controller: str, fault: str) -> N
     assert not worse, worse
 
 
+#: MPC rows that do not come back onto the no-fault twin's path (``recovery_time``)
+UNRECOVERED = {
+    ("mpc", "load_cell.bias"): "MPC: a load cell reading 2 kN high slows the reel-out to "
+                               "1.0-1.6 m/s (twin 3.0-4.2) at the same 48 kN, the spin "
+                               "shed; the reel-in after the bias ends stays at -1.2 to "
+                               "-3.5 m/s (twin -5.3 to -5.6) until the judged end, 80 s",
+}
+# the overspeed row is left out: its wind stays past the cut-out, so the run stays in the
+# envelope's safe reel-in and there is no end of the disturbance to recover from
+
+
+@pytest.mark.parametrize("controller, fault", [
+    p for p in _rows(UNRECOVERED, with_none=False)
+    if p.values[0] == "mpc" and p.values[1] != "overspeed"])
+def test_the_mpc_comes_back_onto_its_twin_s_path(matrix: dict, controller: str,
+                                                 fault: str) -> None:
+    """After the disturbance the run flies its no-fault twin's cycle again, within 2 m and
+    0.5 m/s of the twin's path and at most 10 s ahead of or behind it, before the last
+    judged sample (measured: 0-33.5 s after the disturbance's end)."""
+    r = matrix[(controller, fault)]
+    assert math.isfinite(r["recover_s"]), r["recover_s"]
+
+
 def test_mpc_holds_the_rope_length_when_the_winch_cannot_deliver(matrix: dict) -> None:
     """The MPC's winch watch (``MPCConfig.winch_shortfall_N``) sees the load cell trail the
     command under the 20 kN force cap, and the rope-length stop (``MPCConfig.stop_check_s``)
