@@ -95,6 +95,14 @@ class PackedFunction:
             if lib_path is not None:
                 self._bind(lib_path)
 
+    def _bind_buffer(self) -> None:
+        """Without a compiled library: CasADi's buffer interface on the same input and
+        output vectors (its own evaluator, the same numbers as ``Function.call``, without
+        a DM conversion each way)."""
+        self._cbuf, self._ccall = self._f.buffer()
+        self._cbuf.set_arg(0, memoryview(self._zin))
+        self._cbuf.set_res(0, memoryview(self._zout))
+
     def _buffers(self) -> None:
         """The input and output vectors, and the per-argument views of them that
         ``inputs`` / ``outputs`` hand out."""
@@ -109,6 +117,7 @@ class PackedFunction:
             outs.append(self._zout[k:k + r * c].reshape((r, c), order="F"))
             k += r * c
         self._in_views, self._out_views = tuple(ins), tuple(outs)
+        self._bind_buffer()
 
     def _bind(self, lib_path: Path) -> None:
         f = self._f
@@ -165,7 +174,7 @@ class PackedFunction:
         """Evaluate on what the ``inputs`` views hold; the flat output vector itself
         (the same array each call, overwritten by the next evaluation: copy what is kept)."""
         if not self.compiled:
-            self._zout[:] = self._f.call([self._zin])[0].full().ravel()
+            self._ccall()
         elif self._fn(*self._ptrs, 0) != 0:
             raise RuntimeError(f"{self._f.name()}: evaluation failed")
         return self._zout

@@ -429,18 +429,11 @@ class TruthPlant:
         # [X_next, y] (no per-step conversions: ~2 us per step instead of ~60 us), compiled
         # to C when a compiler works (half the time of CasADi's evaluator, and less
         # slowed by a controller's use of the caches between plant steps), else
-        # evaluated through CasADi's buffer interface on NumPy arrays
+        # evaluated by CasADi on the same buffers (``PackedFunction``)
         zs = ca.SX.sym("z", 16)
         Xn, y = self._f(zs[0:8], zs[8:10], zs[10:12], ca.DM(self._p), zs[12:15], zs[15])
-        self._packed = ca.Function("truth_step_packed", [zs], [ca.vertcat(Xn, y)])
-        self._zin = np.zeros(16)
-        compiled = PackedFunction(self._packed)
-        self._compiled = compiled if compiled.compiled else None
-        if self._compiled is None:
-            self._zout = np.zeros(8 + len(TRUTH_OUTPUTS))
-            self._buf, self._call = self._packed.buffer()
-            self._buf.set_arg(0, memoryview(self._zin))
-            self._buf.set_res(0, memoryview(self._zout))
+        self._packed = PackedFunction(ca.Function("truth_step_packed", [zs],
+                                                  [ca.vertcat(Xn, y)]))
         self._idx = {k: i for i, k in enumerate(TRUTH_OUTPUTS)}
         self.reset(np.array([40.0, 40.0, 0.0, 0.0]))
 
@@ -457,7 +450,7 @@ class TruthPlant:
               dt: float) -> np.ndarray:
         """The packed step on ``X``, command ``(u0, u1)``, wind ``(w0, w1)`` and the fault
         inputs: a new array ``[X_next, y]``."""
-        z = self._zin
+        z = self._packed.inputs()[0][:, 0]  # the input vector itself (a copy has its own)
         z[0:8] = X
         z[8] = u0
         z[9] = u1
@@ -467,10 +460,7 @@ class TruthPlant:
         z[13] = self.spin_factor
         z[14] = self.snag_force_N
         z[15] = dt
-        if self._compiled is not None:
-            return self._compiled(z)
-        self._call()
-        return self._zout.copy()
+        return self._packed.evaluate().copy()
 
     @property
     def x(self) -> np.ndarray:

@@ -22,6 +22,10 @@ def test_compiled_matches_casadi_evaluator():
         w = np.array([rng.uniform(2, 15), rng.normal(0, 1)])
         a, b = fast(x, u, w, m.params.vector()), slow(x, u, w, m.params.vector())
         np.testing.assert_allclose(a, b, rtol=1e-13, atol=1e-9)
+        # uncompiled: CasADi's buffer interface gives Function.call's numbers exactly
+        ref_call = np.concatenate([np.asarray(v).ravel(order="F") for v in f.call(
+            [x, u, w, m.params.vector()])])
+        np.testing.assert_array_equal(b, ref_call)
         ref = m.outputs(x, u, w)
         assert a[1] == ref["P"] or abs(a[1] - ref["P"]) < 1e-9 * abs(ref["P"]) + 1e-9
 
