@@ -53,7 +53,8 @@ ADDED_FAILS = {
                           "5 kN pull, unseen by the load cell, lands on a rope at 49.3 kN "
                           "and stays 51-53.5 kN for the snag's 5 s (the UKF reads the "
                           "ABM's deceleration as a 1.4 m/s lull)",
-    ("baseline", "load_cell.bias"): "baseline: reel-in 0.17 m/s past v_r_min (twin: within)",
+    ("baseline", "load_cell.bias"): "baseline: reel-in 1.5 m/s past v_r_min (twin: within; "
+                                    "0.17 m/s before the UKF's load-cell offset check)",
     ("baseline", "winch.force_cap"): "baseline: drum speed 2.2 m/s past v_r_max (twin 1.2)",
     ("baseline", "spin_drive.failure"): "baseline: reel-in 1.5 m/s past v_r_min (twin: within)",
     ("baseline", "overspeed"): "baseline: rope force excess 6.2 kN (twin 3.3 kN), drum speed "
@@ -116,13 +117,13 @@ def test_fault_adds_no_violation(matrix: dict, controller: str, fault: str) -> N
     assert not worse, worse
 
 
-#: MPC rows that do not come back onto the no-fault twin's path (``recovery_time``)
-UNRECOVERED = {
-    ("mpc", "load_cell.bias"): "MPC: a load cell reading 2 kN high slows the reel-out to "
-                               "1.0-1.6 m/s (twin 3.0-4.2) at the same 48 kN, the spin "
-                               "shed; the reel-in after the bias ends stays at -1.2 to "
-                               "-3.5 m/s (twin -5.3 to -5.6) until the judged end, 80 s",
-}
+#: MPC rows that do not come back onto the no-fault twin's path (``recovery_time``); the
+#: load-cell-bias row did not before the UKF's load-cell offset check
+#: (``UKFConfig.load_cell_offset_N``): reading 2 kN high, read as the pull on the ABM, the
+#: load cell put the wind estimate up to 2.4 m/s high, the MPC shed its spin and reeled
+#: out at 1.0-1.6 m/s (twin 3.0-4.2), and 14 s after the bias had ended it still reeled
+#: in at -1.2 to -3.5 m/s (twin -5.3 to -5.6)
+UNRECOVERED: dict[tuple[str, str], str] = {}
 # the overspeed row is left out: its wind stays past the cut-out, so the run stays in the
 # envelope's safe reel-in and there is no end of the disturbance to recover from
 
@@ -137,6 +138,19 @@ def test_the_mpc_comes_back_onto_its_twin_s_path(matrix: dict, controller: str,
     judged sample (measured: 0-33.5 s after the disturbance's end)."""
     r = matrix[(controller, fault)]
     assert math.isfinite(r["recover_s"]), r["recover_s"]
+
+
+@pytest.mark.parametrize("controller", CONTROLLERS)
+def test_wind_past_the_cut_out_sends_each_controller_to_its_safe_reel_in(
+        matrix: dict, controller: str) -> None:
+    """The overspeed row's wind ramps from 10 to 26 m/s over 36-56 s and stays there; the
+    envelope supervisor's 25 m/s cut-out is passed at about 55 s. Each controller hands
+    over once to the safe reel-in and stays there to the end (measured: MPC from 60.7 s,
+    29.3 s safe; baseline 24.9 s safe), and its no-fault twin never trips."""
+    r, twin = matrix[(controller, "overspeed")], matrix[(controller, "none")]
+    assert r["envelope_trips"] == 1 and r["safe_time_s"] >= 20.0, (
+        r["envelope_trips"], r["safe_time_s"])
+    assert twin["envelope_trips"] == 0 and twin["safe_time_s"] == 0.0
 
 
 def test_mpc_holds_the_rope_length_when_the_winch_cannot_deliver(matrix: dict) -> None:

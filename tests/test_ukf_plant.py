@@ -155,3 +155,29 @@ def test_a_frozen_sensor_is_detected_and_not_used():
     assert tr.est.estimate().extra["stuck"] == 29.0
     k = tr.t > 10.0
     assert np.sqrt(np.mean((tr.w_est[k] - tr.w_true[k]) ** 2)) < 0.1
+
+
+def test_a_load_cell_reading_high_is_caught_and_its_offset_taken_off():
+    """A load cell 2 kN high, read as the pull on the ABM, biases the wind estimate; the
+    offset check (``UKFConfig.load_cell_offset_N``) sees the reading's lasting excess over
+    the command and takes it off, so the estimate comes back to the unbiased filter's."""
+    kw = dict(duration_s=60.0, seed=3, wind_gm=(2.0, 0.5))
+    clean = run_ukf(load_cell=(0.0, 50.0), **kw)
+    high = run_ukf(load_cell=(2000.0, 50.0), **kw)
+    off = run_ukf(load_cell=(2000.0, 50.0), config=UKFConfig(load_cell_offset_N=0.0), **kw)
+    low = run_ukf(load_cell=(-5000.0, 50.0), **kw)  # reads low: left to the winch watch
+    # with the drum's speed outside the range where it learns (here: all of it) it holds
+    frozen = run_ukf(load_cell=(2000.0, 50.0), config=UKFConfig(
+        load_cell_check_v_min_m_s=0.0, load_cell_check_v_max_m_s=0.0), **kw)
+    last = clean.t >= 30.0
+    err = {k: np.abs(tr.w_est[last] - clean.w_est[last]).mean()
+           for k, tr in (("high", high), ("off", off))}
+    assert err["off"] > 0.15, err  # the uncorrected offset is a wind error (0.27 m/s)
+    assert err["high"] < 0.1 * err["off"], err
+    assert clean.est.load_cell_offset_steps == 0 and low.est.load_cell_offset_steps == 0
+    assert frozen.est.load_cell_offset_steps == 0
+    assert high.est.load_cell_offset_steps > 0.8 * len(high.t)
+    # against the truth the corrected filter is as good as the clean one
+    rmse = {k: float(np.sqrt(((tr.w_est[last] - tr.w_true[last]) ** 2).mean()))
+            for k, tr in (("clean", clean), ("high", high))}
+    assert rmse["high"] < 1.2 * rmse["clean"], rmse

@@ -57,13 +57,16 @@ def run_ukf(duration_s: float = 60.0, seed: int = 0, wind=(10.0, 0.0),
             corrupt: dict | None = None, x0=(40.0, 40.0, 0.0, 0.0), init_error=(2.0, -2.0),
             wind0_error=(1.5, 0.5), latency_scale: float = 1.0,
             channels: tuple[str, ...] = tuple(SPECS),
-            wind_gm: tuple[float, float] | None = None) -> Trace:
+            wind_gm: tuple[float, float] | None = None,
+            load_cell: tuple[float, float] | None = None) -> Trace:
     """Fly the baseline (fed the true state) and run the UKF on generated samples.
 
     ``dropout = (t0, t1)``: no sample at all in that window. ``corrupt``:
     ``{(channel, index): value or f(value)}`` replaces the ``index``-th sample's value.
     ``wind_gm = (tau_s, std_m_s)``: the wind is a Gauss--Markov process around ``wind``
     (both components), exactly the UKF's wind model; otherwise it is constant.
+    ``load_cell = (offset_N, std_N)``: a load cell at 50 Hz reads the applied rope force
+    plus ``offset_N`` and noise.
     """
     rng = np.random.default_rng(seed)
     plant = Plant()
@@ -113,6 +116,9 @@ def run_ukf(duration_s: float = 60.0, seed: int = 0, wind=(10.0, 0.0),
         for td, m in pending:
             (arrived if td <= t + 1e-9 else still).append((td, m))
         pending = still
+        if load_cell is not None:  # sampled at the step's end, read at once
+            arrived.append((t, Measurement("load_cell", t, np.array(
+                [u_new[0] + load_cell[0] + load_cell[1] * rng.standard_normal()]))))
         e = est.step(t, u_new, [m for _, m in arrived])
         T.append(t)
         XT.append(plant.x.copy())

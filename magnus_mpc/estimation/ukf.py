@@ -205,6 +205,24 @@ class UKFConfig(_TomlMixin):
         Where the ABM-side inputs come from (see module doc).
     input_max_age_s : float
         Oldest load-cell / tachometer sample used as input, s.
+    load_cell_offset_N, load_cell_offset_tau_s : float
+        Load-cell offset check, N and s: the load cell's excess over the commanded winch
+        force, low-passed with time constant ``load_cell_offset_tau_s``, past
+        ``load_cell_offset_N`` marks the load cell as reading high, and that low-passed
+        excess is then taken off its readings until it falls below half the threshold
+        (counted in ``Estimate.extra["load_cell_offset_steps"]``). In steady operation the
+        tension at the winch is the motor's force plus the drum's inertia, which averages
+        out, so a lasting excess is the sensor's; a reading below the command is a winch
+        that cannot deliver as often as a sensor and is left to the controller's winch
+        watch. Read as the pull on the ABM, a load cell 2 kN high put the wind estimate up
+        to 2.4 m/s high and the MPC shed its spin: the fault matrix's 30 s ``load_cell.bias``
+        reeled out at 1.0-1.6 m/s against its twin's 3.0-4.2. 0 = off.
+    load_cell_check_v_min_m_s, load_cell_check_v_max_m_s : float
+        Drum speeds (the winch encoder's latest reading, m/s) between which the check
+        learns; beyond them it holds what it has. There the winch's own speed limiter may
+        brake the drum with more tension than it is commanded: in the fault matrix's
+        baseline overspeed row the drum held 5.5 m/s with 53 kN read against 49 kN
+        commanded, and a check learning there took 3.8 kN off a true reading.
     init_pos_std_m, init_vel_std_m_s, init_wind_std_m_s : float
         Initial (and reset) standard deviations, m, m/s, m/s.
     stuck_after : int
@@ -247,6 +265,10 @@ class UKFConfig(_TomlMixin):
     latency_model: Literal["rk4", "kinematic", "none"] = "kinematic"
     input_source: Literal["measured", "commanded"] = "measured"
     input_max_age_s: float = 0.1
+    load_cell_offset_N: float = 1000.0
+    load_cell_offset_tau_s: float = 5.0
+    load_cell_check_v_min_m_s: float = -6.0
+    load_cell_check_v_max_m_s: float = 4.0
     init_pos_std_m: float = 1.0
     init_vel_std_m_s: float = 1.0
     init_wind_std_m_s: float = 2.0
@@ -296,6 +318,13 @@ class UKFConfig(_TomlMixin):
             raise ValueError(f"{o}.input_source = {self.input_source!r} is not one of "
                              "measured, commanded")
         check_range(o, "input_max_age_s", self.input_max_age_s, 0.0, 60.0)
+        check_range(o, "load_cell_offset_N", self.load_cell_offset_N, 0.0, 1e6)
+        check_range(o, "load_cell_offset_tau_s", self.load_cell_offset_tau_s, 0.0, 1e4,
+                    lo_open=True)
+        check_range(o, "load_cell_check_v_min_m_s", self.load_cell_check_v_min_m_s, -100.0,
+                    0.0)
+        check_range(o, "load_cell_check_v_max_m_s", self.load_cell_check_v_max_m_s, 0.0,
+                    100.0)
 
     def to_dict(self) -> dict[str, Any]:
         """Plain ``{field: value}`` mapping (booleans and strings kept as they are)."""
@@ -728,6 +757,9 @@ class UnscentedKalmanEstimator:
         self._totals: tuple[int, int, int, int, int] | None = None
         self._consecutive = dict.fromkeys(UPDATE_CHANNELS, 0)
         self._last_input: dict[str, tuple[float, float]] = {}
+        #: The load cell's low-passed excess over the command, N; whether it is taken off.
+        self._lc_excess, self._lc_offset = 0.0, False
+        self.load_cell_offset_steps = 0
         #: Per channel: the last sample's ``(shape, values as a list)`` and its repeats.
         self._last_value: dict[str, tuple[tuple[tuple[int, ...], list[float]], int]] = {}
         self._winch_reading: dict[str, tuple[float, float]] = {}
@@ -789,6 +821,7 @@ class UnscentedKalmanEstimator:
             "sigma_fallbacks": float(self.sigma_fallbacks),
             "divergences": float(self.divergences),
             "cov_repairs": float(self.ukf.points_fn.repairs),
+            "load_cell_offset_steps": float(self.load_cell_offset_steps),
             "w_mean_x": float(w_mean[0]),
             "w_mean_z": float(w_mean[1]),
         }
@@ -1005,9 +1038,29 @@ class UnscentedKalmanEstimator:
             else:
                 u[i] = new[1]
             if i == 0:
+                if c.load_cell_offset_N > 0.0:
+                    u[0] = self._load_cell_offset(u[0], float(u_cmd[0]), dt)
                 u[0] = max(u[0], 0.0)
                 extra = c.load_cell_std_N**2 * dt / self._mass**2
         return u, extra
+
+    def _load_cell_offset(self, F_read: float, F_cmd: float, dt: float) -> float:
+        """The load cell's reading ``F_read`` (N) with its offset taken off while it reads
+        high against the command ``F_cmd`` (N) (see ``UKFConfig.load_cell_offset_N``)."""
+        c = self.config
+        drum = self._winch_reading.get(WINCH_SPEED)
+        if drum is None or self.t - drum[0] > c.winch_reading_max_age_s or (
+                c.load_cell_check_v_min_m_s <= drum[1] <= c.load_cell_check_v_max_m_s):
+            a = 1.0 - math.exp(-dt / c.load_cell_offset_tau_s)
+            self._lc_excess += a * (F_read - max(F_cmd, 0.0) - self._lc_excess)
+        if self._lc_offset:
+            self._lc_offset = self._lc_excess >= 0.5 * c.load_cell_offset_N
+        else:
+            self._lc_offset = self._lc_excess > c.load_cell_offset_N
+        if not self._lc_offset:
+            return F_read
+        self.load_cell_offset_steps += 1
+        return F_read - self._lc_excess
 
     def _h(self, ch: str, xs: np.ndarray, winds: np.ndarray) -> np.ndarray:
         """Measurement sigmas of one channel from position/velocity rows ``xs`` (N, 4)."""
