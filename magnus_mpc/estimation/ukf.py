@@ -647,6 +647,40 @@ def _transition_function(model: Model, n: int) -> ca.Function:
     return ca.Function(f"ukf_f{n}", [X, u, wm, p, dt, tau], [ca.horzcat(*cols)])
 
 
+def _predict_function(model: Model, points: MerweScaledSigmaPoints) -> ca.Function:
+    """One whole unscented prediction: ``(x, P, u, w_mean, p, dt, tau_w, Q) -> (x_prior,
+    P_prior, X_f (6 x N), diag(U))``.
+
+    The sigma points of Merwe's ``points`` (rows ``x``, ``x + U_k``, ``x - U_k`` of the
+    upper Cholesky factor ``U`` of ``(lambda + n) P``, CasADi's symbolic ``chol``) go
+    through ``_transition_function`` (the same model graph as ``_fx_batch``), then the
+    unscented mean and covariance with ``points``' weights, plus ``Q``. ``P_prior`` is
+    not conditioned; ``X_f`` (the propagated points) and ``diag(U)`` are returned for the
+    caller's tests (a point the model could not propagate; a ``P`` that is not positive
+    definite gives a non-positive or NaN pivot)."""
+    n = _DIM_X
+    N = int(points.num_sigmas())
+    lambda_ = points.alpha**2 * (n + points.kappa) - n
+    x = ca.SX.sym("x", n)
+    P = ca.SX.sym("P", n, n)
+    u = ca.SX.sym("u", 2)
+    wm = ca.SX.sym("w_mean", 2)
+    p = ca.SX.sym("p", 6)
+    dt = ca.SX.sym("dt")
+    tau = ca.SX.sym("tau_w")
+    Q = ca.SX.sym("Q", n, n)
+    U = ca.chol((lambda_ + n) * P)  # upper: U^T U = (lambda + n) P, as _chol_upper
+    cols = [x] + [x + U[k, :].T for k in range(n)] + [x - U[k, :].T for k in range(n)]
+    Xf = _transition_function(model, N)(ca.horzcat(*cols), u, wm, p, dt, tau)
+    Wm = ca.DM(np.asarray(points.Wm, float)).T  # 1 x N
+    Wc = np.asarray(points.Wc, float)
+    xm = ca.mtimes(Xf, Wm.T)
+    Y = Xf - ca.repmat(xm, 1, N)
+    Pm = ca.mtimes(ca.mtimes(Y, ca.diag(ca.DM(Wc))), Y.T) + Q
+    return ca.Function(f"ukf_predict{N}", [x, P, u, wm, p, dt, tau, Q],
+                       [xm, Pm, Xf, ca.diag(U)])
+
+
 def _backprop_function(model: Model, n: int) -> ca.Function:
     """``(X (6 x n), u, p, tau) -> x(t - tau) (4 x n)``: one RK4 step backwards, wind held."""
     rk4 = rk4_function(model.dynamics(smooth=True), "ukf_rk4b")
@@ -683,7 +717,7 @@ class UnscentedKalmanEstimator:
 
     def __init__(self, model: Model | None = None, config: UKFConfig | None = None, *,
                  profile: WindProfile | None = None, compiled: bool = True,
-                 anemometer_height_m: float = 10.0) -> None:
+                 anemometer_height_m: float = 10.0, fused_predict: bool = True) -> None:
         self.model = model if model is not None else Model()
         self.config = config if config is not None else UKFConfig()
         if not isinstance(self.config, UKFConfig):
@@ -708,6 +742,11 @@ class UnscentedKalmanEstimator:
         self.n_sigma = int(self.points.num_sigmas())
         self._f = PackedFunction(_transition_function(self.model, self.n_sigma), compiled)
         self._b = PackedFunction(_backprop_function(self.model, self.n_sigma), compiled)
+        #: The whole prediction as one compiled call (None: filterpy's steps in NumPy).
+        self._fp: PackedFunction | None = None
+        if fused_predict and compiled:
+            fp = PackedFunction(_predict_function(self.model, self.points), compiled)
+            self._fp = fp if fp.compiled else None
         self.ukf = SigmaPointFilter(_DIM_X, self._fx_batch, self.points, c.cov_floor,
                                     c.cov_ceiling)
         self._gate = {k: float(chi2.ppf(c.gate_probability, d))
@@ -948,7 +987,8 @@ class UnscentedKalmanEstimator:
         self.ukf.Q = self._Q(h, extra_q)
         x_before, P_before = self.ukf.x.copy(), self.ukf.P.copy()
         for _ in range(n):
-            self.ukf.predict(dt=h, u=u)
+            if not self._predict_fused(h, u):
+                self.ukf.predict(dt=h, u=u)
         if not (np.isfinite(self.ukf.x).all() and np.isfinite(self.ukf.P).all()):
             # the model blew up on some sigma point (e.g. at the winch): hold the mean,
             # widen the covariance by the process noise, carry on (counted)
@@ -965,6 +1005,42 @@ class UnscentedKalmanEstimator:
         shear = self._shear(float(self.ukf.x[1]))
         self.w_mean_ref = self.w_mean_ref + min(a, 1.0) * (self.ukf.x[4:] / shear
                                                            - self.w_mean_ref)
+
+    def _predict_fused(self, dt: float, u: np.ndarray) -> bool:
+        """``ukf.predict(dt, u)`` as one compiled call (``_predict_function``); False, with
+        nothing changed, where filterpy's steps must run instead: no compiled function, a
+        replaced ``fx_batch``, points in hand that needed a repair, a ``P`` the symbolic
+        Cholesky cannot factor, a non-finite result, or a point that may be one
+        ``_fx_batch`` moves kinematically (the same test as its fast one)."""
+        fp = self._fp
+        ukf = self.ukf
+        if fp is None or ukf.fx_batch != self._fx_batch:
+            return False
+        pf = ukf.points_fn
+        last = pf._last
+        if last is not None and last[2]:  # drawn through a repair: the NumPy path counts it
+            return False
+        x_in, P_in, u_in, wm_in, p_in, dt_in, tau_in, Q_in = fp.inputs()
+        x_in[:, 0] = ukf.x
+        P_in[...] = ukf.P
+        u_in[:, 0] = u
+        wm_in[:, 0] = self.w_mean
+        p_in[:, 0] = self._p
+        dt_in[0, 0] = dt
+        tau_in[0, 0] = self.config.wind_tau_s
+        Q_in[...] = ukf.Q
+        fp.evaluate()
+        xo, Po, Xf, d = fp.outputs()
+        if not (float(d.min()) > 0.0 and math.isfinite(float(Xf.sum()))
+                and math.isfinite(float(Po.sum())) and float(np.abs(Xf[2:4]).max()) <= 70.0):
+            return False
+        x = xo[:, 0].copy()
+        P = condition_covariance(Po, ukf.cov_floor, ukf.cov_ceiling)  # a new array
+        ukf.x, ukf.P = x, P
+        ukf.sigmas_f = pf.sigma_points(x, P)
+        ukf.x_prior = x.copy()
+        ukf.P_prior = P.copy()
+        return True
 
     def _record(self, t: float, tm: float, ch: str, nis: float, dof: int, status: str) -> None:
         self.history.append(UpdateRecord(t, tm, ch, nis, dof, status))
