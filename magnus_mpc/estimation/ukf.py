@@ -647,20 +647,26 @@ def _transition_function(model: Model, n: int) -> ca.Function:
     return ca.Function(f"ukf_f{n}", [X, u, wm, p, dt, tau], [ca.horzcat(*cols)])
 
 
-def _predict_function(model: Model, points: MerweScaledSigmaPoints) -> ca.Function:
+def _predict_function(model: Model, points: MerweScaledSigmaPoints, floor: float,
+                      ceiling: float) -> ca.Function:
     """One whole unscented prediction: ``(x, P, u, w_mean, p, dt, tau_w, Q) -> (x_prior,
-    P_prior, X_f (6 x N), diag(U))``.
+    P_sym, X_next (6 x N), ok (2))``.
 
     The sigma points of Merwe's ``points`` (rows ``x``, ``x + U_k``, ``x - U_k`` of the
     upper Cholesky factor ``U`` of ``(lambda + n) P``, CasADi's symbolic ``chol``) go
     through ``_transition_function`` (the same model graph as ``_fx_batch``), then the
-    unscented mean and covariance with ``points``' weights, plus ``Q``. ``P_prior`` is
-    not conditioned; ``X_f`` (the propagated points) and ``diag(U)`` are returned for the
-    caller's tests (a point the model could not propagate; a ``P`` that is not positive
-    definite gives a non-positive or NaN pivot)."""
+    unscented mean and covariance with ``points``' weights, plus ``Q``, symmetrized
+    (``P_sym``). ``X_next`` are the points redrawn from ``(x_prior, P_sym)`` (columns).
+    ``ok[0]`` is 1 when the result is usable: the pivots of ``U`` are positive (not where
+    ``P`` is not positive definite), ``P_sym`` and the propagated points are finite and
+    no point has a velocity component beyond 70 m/s (``_fx_batch``'s fast test: it would
+    find no point to move kinematically); 0 otherwise (also for a NaN: comparisons with
+    NaN are false). ``ok[1]`` is 1 when ``P_sym`` certainly needs no conditioning
+    (``_surely_within`` in the graph: the pivots of ``P_sym - (floor + m) I`` are positive
+    and ``trace + m <= ceiling``)."""
     n = _DIM_X
     N = int(points.num_sigmas())
-    lambda_ = points.alpha**2 * (n + points.kappa) - n
+    scale = points.alpha**2 * (n + points.kappa)  # lambda + n
     x = ca.SX.sym("x", n)
     P = ca.SX.sym("P", n, n)
     u = ca.SX.sym("u", 2)
@@ -669,16 +675,37 @@ def _predict_function(model: Model, points: MerweScaledSigmaPoints) -> ca.Functi
     dt = ca.SX.sym("dt")
     tau = ca.SX.sym("tau_w")
     Q = ca.SX.sym("Q", n, n)
-    U = ca.chol((lambda_ + n) * P)  # upper: U^T U = (lambda + n) P, as _chol_upper
-    cols = [x] + [x + U[k, :].T for k in range(n)] + [x - U[k, :].T for k in range(n)]
-    Xf = _transition_function(model, N)(ca.horzcat(*cols), u, wm, p, dt, tau)
-    Wm = ca.DM(np.asarray(points.Wm, float)).T  # 1 x N
-    Wc = np.asarray(points.Wc, float)
-    xm = ca.mtimes(Xf, Wm.T)
+
+    def draw(xc: ca.SX, Pc: ca.SX) -> tuple[ca.SX, ca.SX]:
+        U = ca.chol(scale * Pc)  # upper: U^T U = (lambda + n) P, as _chol_upper
+        cols = [xc] + [xc + U[k, :].T for k in range(n)] + [xc - U[k, :].T for k in range(n)]
+        return ca.horzcat(*cols), ca.diag(U)
+
+    X, piv = draw(x, P)
+    Xf = _transition_function(model, N)(X, u, wm, p, dt, tau)
+    Wm = ca.DM(np.asarray(points.Wm, float))
+    Wc = ca.DM(np.asarray(points.Wc, float))
+    xm = ca.mtimes(Xf, Wm)
     Y = Xf - ca.repmat(xm, 1, N)
-    Pm = ca.mtimes(ca.mtimes(Y, ca.diag(ca.DM(Wc))), Y.T) + Q
+    Pm = ca.mtimes(ca.mtimes(Y, ca.diag(Wc)), Y.T) + Q
+    Ps = 0.5 * (Pm + Pm.T)
+    tr = ca.trace(Ps)
+    m = 1024.0 * n * _EPS * ca.fabs(tr)
+    cert = ca.diag(ca.chol(Ps - (floor + m) * ca.SX.eye(n)))
+    Xn, _ = draw(xm, Ps)
+
+    def every(conds: ca.SX) -> ca.SX:  # 1 when every entry is 1 (a product of 0/1)
+        out = ca.SX(1.0)
+        for k in range(conds.numel()):
+            out = out * conds[k]
+        return out
+
+    big = float(np.finfo(float).max)
+    ok = every(ca.vertcat(piv > 0.0, ca.vec(ca.fabs(Xf) <= big),
+                          ca.vec(ca.fabs(Xf[2:4, :]) <= 70.0), ca.vec(ca.fabs(Ps) <= big)))
+    certain = every(ca.vertcat(cert > 0.0, tr + m <= ceiling))
     return ca.Function(f"ukf_predict{N}", [x, P, u, wm, p, dt, tau, Q],
-                       [xm, Pm, Xf, ca.diag(U)])
+                       [xm, Ps, Xn, ca.vertcat(ok, certain)])
 
 
 def _backprop_function(model: Model, n: int) -> ca.Function:
@@ -745,7 +772,8 @@ class UnscentedKalmanEstimator:
         #: The whole prediction as one compiled call (None: filterpy's steps in NumPy).
         self._fp: PackedFunction | None = None
         if fused_predict and compiled:
-            fp = PackedFunction(_predict_function(self.model, self.points), compiled)
+            fp = PackedFunction(_predict_function(self.model, self.points, c.cov_floor,
+                                                  c.cov_ceiling), compiled)
             self._fp = fp if fp.compiled else None
         self.ukf = SigmaPointFilter(_DIM_X, self._fx_batch, self.points, c.cov_floor,
                                     c.cov_ceiling)
@@ -1030,14 +1058,20 @@ class UnscentedKalmanEstimator:
         tau_in[0, 0] = self.config.wind_tau_s
         Q_in[...] = ukf.Q
         fp.evaluate()
-        xo, Po, Xf, d = fp.outputs()
-        if not (float(d.min()) > 0.0 and math.isfinite(float(Xf.sum()))
-                and math.isfinite(float(Po.sum())) and float(np.abs(Xf[2:4]).max()) <= 70.0):
+        xo, Ps, Xn, ok = fp.outputs()
+        if ok[0, 0] != 1.0:
             return False
         x = xo[:, 0].copy()
-        P = condition_covariance(Po, ukf.cov_floor, ukf.cov_ceiling)  # a new array
-        ukf.x, ukf.P = x, P
-        ukf.sigmas_f = pf.sigma_points(x, P)
+        if ok[1, 0] == 1.0:
+            # certainly within [floor, ceiling]: condition_covariance would return it as it
+            # is, and the redrawn points are the function's
+            P = Ps.copy()
+            sigmas = Xn.T.copy()
+            pf._last = None
+        else:
+            P = condition_covariance(Ps, ukf.cov_floor, ukf.cov_ceiling)
+            sigmas = pf.sigma_points(x, P)
+        ukf.x, ukf.P, ukf.sigmas_f = x, P, sigmas
         ukf.x_prior = x.copy()
         ukf.P_prior = P.copy()
         return True
