@@ -64,6 +64,7 @@ Robustness
 from __future__ import annotations
 
 import functools
+import itertools
 import math
 import time
 from collections import deque
@@ -105,6 +106,7 @@ __all__ = [
 #: Channels used as measurement updates (load cell and tachometer are inputs).
 UPDATE_CHANNELS: tuple[str, ...] = (GNSS_POS, GNSS_VEL, WINCH_LENGTH, WINCH_SPEED, ANEMOMETER)
 _INPUT_CHANNELS = (LOAD_CELL, TACHOMETER)
+_CHANNEL_RANK = {ch: i for i, ch in enumerate(UPDATE_CHANNELS)}
 #: Actuator readings passed through to ``Estimate.extra``: drum rope speed (m/s), rope
 #: tension at the winch (N) and the cylinder's spin (rad/s), as measured.
 _WINCH_READINGS = {WINCH_SPEED: "v_d", LOAD_CELL: "F_winch", TACHOMETER: "w_cyl"}
@@ -694,18 +696,107 @@ def _predict_function(model: Model, points: MerweScaledSigmaPoints, floor: float
     cert = ca.diag(ca.chol(Ps - (floor + m) * ca.SX.eye(n)))
     Xn, _ = draw(xm, Ps)
 
-    def every(conds: ca.SX) -> ca.SX:  # 1 when every entry is 1 (a product of 0/1)
-        out = ca.SX(1.0)
-        for k in range(conds.numel()):
-            out = out * conds[k]
-        return out
-
     big = float(np.finfo(float).max)
-    ok = every(ca.vertcat(piv > 0.0, ca.vec(ca.fabs(Xf) <= big),
+    ok = _every(ca.vertcat(piv > 0.0, ca.vec(ca.fabs(Xf) <= big),
                           ca.vec(ca.fabs(Xf[2:4, :]) <= 70.0), ca.vec(ca.fabs(Ps) <= big)))
-    certain = every(ca.vertcat(cert > 0.0, tr + m <= ceiling))
+    certain = _every(ca.vertcat(cert > 0.0, tr + m <= ceiling))
     return ca.Function(f"ukf_predict{N}", [x, P, u, wm, p, dt, tau, Q],
                        [xm, Ps, Xn, ca.vertcat(ok, certain)])
+
+
+def _every(conds: ca.SX) -> ca.SX:
+    """1 when every entry of the 0/1 ``conds`` is 1 (a product; a NaN comparison is 0)."""
+    out = ca.SX(1.0)
+    for k in range(conds.numel()):
+        out = out * conds[k]
+    return out
+
+
+def _update_function(est: UnscentedKalmanEstimator, chans: tuple[str, ...]) -> ca.Function:
+    """One joint update of one sample of each channel in ``chans`` (in that order), all
+    accepted: ``(X (6 x N) prior points, x, P, z (m), tau (k), F_rw) -> (x_post, P_sym,
+    nis (k), y (m), S (m x m), SI (m x m), K (6 x m), Z (m x N), nis_joint, ok (2))``.
+
+    The measurement points are ``est._h``'s, written on the columns of ``X``: position
+    moved back along the velocity over each sample's ``tau`` (the ``kinematic`` latency
+    model; ``tau = 0`` for none), the anemometer scaled by ``est.profile``'s ratio (its
+    ``speed`` on CasADi values). Per sample, its NIS on its own block of ``S`` (the gate's
+    test); the joint Kalman update as ``SigmaPointFilter.update_batch`` (``S^-1`` through
+    the symbolic Cholesky factor of ``S``). ``ok[0]`` is 1 when ``S`` and every block
+    factor (positive pivots) and the results are finite; ``ok[1]`` certifies ``P_sym``
+    within ``[cov_floor, cov_ceiling]`` as in ``_predict_function``."""
+    c = est.config
+    n = _DIM_X
+    N = est.n_sigma
+    k = len(chans)
+    dims = [est._R[ch].shape[0] for ch in chans]
+    m = sum(dims)
+    X = ca.SX.sym("X", n, N)
+    x = ca.SX.sym("x", n)
+    P = ca.SX.sym("P", n, n)
+    z = ca.SX.sym("z", m)
+    tau = ca.SX.sym("tau", k)
+    F = ca.SX.sym("F_rw")
+    pr = est.profile
+    rows, blocks_R = [], []
+    for i, ch in enumerate(chans):
+        pos = X[0:2, :] - tau[i] * X[2:4, :]  # p - tau v, v kept
+        vel = X[2:4, :]
+        if ch == GNSS_POS:
+            h = pos
+        elif ch == GNSS_VEL:
+            h = vel
+        elif ch == WINCH_LENGTH:
+            h = ca.sqrt(pos[0, :] ** 2 + pos[1, :] ** 2) / (1.0 + F / c.rope_EA_N)
+        elif ch == WINCH_SPEED:
+            lr = ca.sqrt(pos[0, :] ** 2 + pos[1, :] ** 2)
+            h = (pos[0, :] * vel[0, :] + pos[1, :] * vel[1, :]) / lr
+        else:  # anemometer
+            ratio = pr.speed(est.anemometer_height_m) / pr.speed(pos[1, :])
+            h = X[4:6, :] * ca.repmat(ratio, 2, 1)
+        rows.append(h)
+        blocks_R.append(est._R[ch])
+    Z = ca.vertcat(*rows)
+    R = np.zeros((m, m))
+    j = 0
+    for b in blocks_R:
+        R[j:j + b.shape[0], j:j + b.shape[0]] = b
+        j += b.shape[0]
+    R = ca.DM(R)
+    Wm = ca.DM(np.asarray(est.points.Wm, float))
+    Wc = ca.diag(ca.DM(np.asarray(est.points.Wc, float)))
+    zp = ca.mtimes(Z, Wm)
+    Yz = Z - ca.repmat(zp, 1, N)
+    S = ca.mtimes(ca.mtimes(Yz, Wc), Yz.T) + R
+    y = z - zp
+    nis, pivots, j = [], [], 0
+    for d in dims:
+        L = ca.chol(S[j:j + d, j:j + d])  # upper: L^T L = S_i
+        v = ca.solve(L.T, y[j:j + d])
+        nis.append(ca.dot(v, v))
+        pivots.append(ca.diag(L))
+        j += d
+    L = ca.chol(S)
+    SI = ca.solve(L, ca.solve(L.T, ca.SX.eye(m)))
+    dX = X - ca.repmat(x, 1, N)
+    Pxz = ca.mtimes(ca.mtimes(dX, Wc), Yz.T)
+    K = ca.mtimes(Pxz, SI)
+    xp = x + ca.mtimes(K, y)
+    Pp = P - ca.mtimes(ca.mtimes(K, S), K.T)
+    Ps = 0.5 * (Pp + Pp.T)
+    nis_joint = ca.mtimes(ca.mtimes(y.T, SI), y)
+    tr = ca.trace(Ps)
+    mg = 1024.0 * n * _EPS * ca.fabs(tr)
+    cert = ca.diag(ca.chol(Ps - (c.cov_floor + mg) * ca.SX.eye(n)))
+    big = float(np.finfo(float).max)
+    nis_v = ca.vertcat(*nis)
+    ok = _every(ca.vertcat(ca.diag(L) > 0.0, *[pv > 0.0 for pv in pivots],
+                           ca.fabs(xp) <= big, ca.vec(ca.fabs(Ps) <= big),
+                           ca.fabs(nis_v) <= big, ca.fabs(nis_joint) <= big))
+    certain = _every(ca.vertcat(cert > 0.0, tr + mg <= c.cov_ceiling))
+    name = "ukf_update_" + "_".join(chans)
+    return ca.Function(name, [X, x, P, z, tau, F],
+                       [xp, Ps, nis_v, y, S, SI, K, Z, nis_joint, ca.vertcat(ok, certain)])
 
 
 def _backprop_function(model: Model, n: int) -> ca.Function:
@@ -744,7 +835,8 @@ class UnscentedKalmanEstimator:
 
     def __init__(self, model: Model | None = None, config: UKFConfig | None = None, *,
                  profile: WindProfile | None = None, compiled: bool = True,
-                 anemometer_height_m: float = 10.0, fused_predict: bool = True) -> None:
+                 anemometer_height_m: float = 10.0, fused_predict: bool = True,
+                 fused_update: bool = True) -> None:
         self.model = model if model is not None else Model()
         self.config = config if config is not None else UKFConfig()
         if not isinstance(self.config, UKFConfig):
@@ -785,6 +877,19 @@ class UnscentedKalmanEstimator:
         self._R_cache: dict[tuple[tuple[str, int], ...], np.ndarray] = {}
         self._use = {ch: ch in c.enabled_updates() for ch in UPDATE_CHANNELS}
         self._u_cur = np.zeros(2)
+        #: The joint update of one sample per channel, by the channels in
+        #: ``UPDATE_CHANNELS``' order: every subset of the enabled ones (empty: NumPy).
+        self._fu: dict[tuple[str, ...], PackedFunction] = {}
+        self._fu_profile = self.profile
+        if fused_update and compiled and c.latency_model != "rk4":
+            on = [ch for ch in UPDATE_CHANNELS if self._use[ch]]
+            for r in range(1, len(on) + 1):
+                for chans in itertools.combinations(on, r):
+                    fu = PackedFunction(_update_function(self, chans), compiled)
+                    if not fu.compiled:
+                        self._fu.clear()
+                        break
+                    self._fu[chans] = fu
         self.reset(np.array([40.0, 40.0, 0.0, 0.0]), np.array([10.0, 0.0]))
 
     # ----- protocol --------------------------------------------------------------------
@@ -855,7 +960,7 @@ class UnscentedKalmanEstimator:
         self._predict(t - self.t, u_use, extra_q)
         self.t = t
         self._u_cur = u_use
-        if updates:
+        if updates and not self._update_fused(t, updates):
             self._update(t, u_use, updates)
         self._guard()
         est = self.estimate()
@@ -1204,6 +1309,93 @@ class UnscentedKalmanEstimator:
                 self._R_cache.clear()
             self._R_cache[key] = R
         return R
+
+    def _update_fused(self, t: float, updates: list[Any]) -> bool:
+        """``_update(t, u, updates)`` as one compiled call (``_update_function``) when
+        every sample is accepted; False, with nothing changed, where ``_update`` must run
+        instead: no compiled function for these channels (two samples of one channel,
+        ``rk4`` latency, no compiler, another profile), a sample outside its gate, a
+        covariance that does not factor or a non-finite result."""
+        fus = self._fu
+        if not fus or self.profile is not self._fu_profile:
+            return False
+        if len(updates) == 1:
+            order = [0]
+        else:
+            rank = _CHANNEL_RANK
+            order = sorted(range(len(updates)), key=lambda i: rank[updates[i].sensor])
+        fu = fus.get(tuple(updates[i].sensor for i in order))
+        if fu is None:
+            return False
+        ukf = self.ukf
+        c = self.config
+        X, x_in, P_in, z_in, tau_in, F_in = fu.inputs()
+        X.T[...] = ukf.sigmas_f
+        x_in[:, 0] = ukf.x
+        P_in[...] = ukf.P
+        F_in[0, 0] = self._u_cur[0]
+        # each sample's latency as _update takes it (the first of equal rounded ones)
+        taus: dict[float, float] = {}
+        j = 0
+        for r, i in enumerate(order):
+            m = updates[i]
+            tau = t - float(m.t) if c.latency_model != "none" else 0.0
+            if tau > 1e-6:
+                tau = taus.setdefault(round(tau, 9), tau)
+            else:
+                tau = 0.0
+            tau_in[r, 0] = tau
+            v = m.value
+            d = v.size
+            z_in[j:j + d, 0] = v.ravel()
+            j += d
+        fu.evaluate()
+        xp, Ps, nis, y, S, SI, K, Z, nis_joint, ok = fu.outputs()
+        if ok[0, 0] != 1.0:
+            return False
+        gate = self._gate
+        nis_of = {}
+        for r, i in enumerate(order):
+            nis_i = float(nis[r, 0])
+            if not nis_i <= gate[updates[i].sensor]:
+                return False  # a rejection: _update's bookkeeping (inflation, reset)
+            nis_of[i] = nis_i
+        x = xp[:, 0].copy()
+        P = Ps.copy() if ok[1, 0] == 1.0 else condition_covariance(Ps, ukf.cov_floor,
+                                                                   ukf.cov_ceiling)
+        if order == sorted(order):
+            y_, S_, SI_, K_, Z_ = y[:, 0].copy(), S.copy(), SI.copy(), K.copy(), Z.T.copy()
+        else:  # filterpy's records in the samples' order
+            perm = np.concatenate([np.arange(*self._block(updates, order, i))
+                                   for i in range(len(updates))])
+            y_, S_, SI_ = y[perm, 0], S[np.ix_(perm, perm)], SI[np.ix_(perm, perm)]
+            K_, Z_ = K[:, perm], Z.T[:, perm]
+        ukf.x, ukf.P = x, P
+        ukf.y, ukf.S, ukf.SI, ukf.K = y_, S_, SI_, K_
+        ukf.z = np.concatenate([np.asarray(m.value, float) for m in updates])
+        ukf.sigmas_h = Z_
+        ukf.x_post, ukf.P_post = x.copy(), P.copy()
+        ukf._log_likelihood = ukf._likelihood = ukf._mahalanobis = None
+        consecutive = self._consecutive
+        for i, m in enumerate(updates):
+            consecutive[m.sensor] = 0
+            self._record(t, float(m.t), m.sensor, nis_of[i], m.value.size, "accepted")
+        nj = float(nis_joint[0, 0])
+        self.last_nis = nj
+        self.last_nis_dof = int(z_in.shape[0])
+        self.joint_nis.append((t, nj, int(z_in.shape[0])))
+        return True
+
+    @staticmethod
+    def _block(updates: list[Any], order: list[int], i: int) -> tuple[int, int]:
+        """Rows ``[start, stop)`` of sample ``i`` in the fused function's (sorted) order."""
+        j = 0
+        for r in order:
+            d = updates[r].value.size
+            if r == i:
+                return j, j + d
+            j += d
+        raise IndexError(i)
 
     def _update(self, t: float, u: np.ndarray, updates: list[Any],
                 force: Any = None) -> None:
