@@ -1119,10 +1119,13 @@ class UnscentedKalmanEstimator:
         h = dt / n
         self.ukf.Q = self._Q(h, extra_q)
         x_before, P_before = self.ukf.x.copy(), self.ukf.P.copy()
+        fused = True
         for _ in range(n):
             if not self._predict_fused(h, u):
+                fused = False
                 self.ukf.predict(dt=h, u=u)
-        if not (np.isfinite(self.ukf.x).all() and np.isfinite(self.ukf.P).all()):
+        # a fused prediction's result is finite (its ok flag): tested after filterpy's only
+        if not fused and not (np.isfinite(self.ukf.x).all() and np.isfinite(self.ukf.P).all()):
             # the model blew up on some sigma point (e.g. at the winch): hold the mean,
             # widen the covariance by the process noise, carry on (counted)
             self.predict_failures += 1
