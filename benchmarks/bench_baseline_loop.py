@@ -7,6 +7,7 @@ of steps, so the controller's share is a ratio measured in the same run.
 
 from __future__ import annotations
 
+import argparse
 import json
 import time
 
@@ -43,4 +44,6 @@ def main(duration_s: float = 900.0) -> dict:
 
 
 if __name__ == "__main__":
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.parse_args()
     print(json.dumps(main()))

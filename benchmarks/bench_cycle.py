@@ -12,6 +12,7 @@ Run: .venv/bin/python benchmarks/bench_cycle.py [--quick]
 
 from __future__ import annotations
 
+import argparse
 import json
 import statistics
 import subprocess
@@ -127,4 +128,7 @@ def main() -> None:
 
 
 if __name__ == "__main__":
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--quick", action="store_true", help="a coarser, faster run")
+    ap.parse_args()
     main()

@@ -10,6 +10,7 @@ Run: .venv/bin/python benchmarks/bench_cycle_cases.py [--n-starts S]
 
 from __future__ import annotations
 
+import argparse
 import json
 import sys
 import time
@@ -66,4 +67,9 @@ def main() -> None:
 
 
 if __name__ == "__main__":
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--n-starts", type=int, default=3, help="generated starts per case")
+    a = ap.parse_args()
+    if a.n_starts < 1:
+        ap.error(f"--n-starts = {a.n_starts} must be >= 1")
     main()

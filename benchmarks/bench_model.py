@@ -7,6 +7,7 @@ ratio is meaningful on a shared, noisy machine.
 
 from __future__ import annotations
 
+import argparse
 import json
 import time
 
@@ -46,4 +47,6 @@ def main() -> dict:
 
 
 if __name__ == "__main__":
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.parse_args()
     print(json.dumps(main()))

@@ -22,10 +22,10 @@ decimated to 10 Hz).
 
 from __future__ import annotations
 
+import argparse
 import io
 import json
 import statistics
-import sys
 import tempfile
 import time
 from pathlib import Path
@@ -110,4 +110,10 @@ def main(duration_s: float = 900.0) -> dict:
 
 
 if __name__ == "__main__":
-    print(json.dumps(main(float(sys.argv[1]) if len(sys.argv) > 1 else 900.0)))
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("duration", nargs="?", type=float, default=900.0,
+                    help="simulated s per run (default 900)")
+    a = ap.parse_args()
+    if not 0 < a.duration <= 86400:
+        ap.error(f"duration = {a.duration!r} s must be in (0, 86400]")
+    print(json.dumps(main(a.duration)))

@@ -16,6 +16,7 @@ the single-point RK4, compiled too), and checks they give the same prior.
 
 from __future__ import annotations
 
+import argparse
 import json
 import time
 
@@ -154,4 +155,10 @@ def main(duration_s: float = 120.0) -> dict:
 
 
 if __name__ == "__main__":
-    print(json.dumps(main()))
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--duration", type=float, default=120.0,
+                    help="simulated s of the recorded flight (default 120)")
+    a = ap.parse_args()
+    if not 0 < a.duration <= 3600:
+        ap.error(f"--duration = {a.duration!r} s must be in (0, 3600]")
+    print(json.dumps(main(a.duration)))

@@ -7,6 +7,7 @@ Prints one JSON object on its last line.
 
 from __future__ import annotations
 
+import argparse
 import json
 import resource
 import time
@@ -47,4 +48,6 @@ def main() -> None:
 
 
 if __name__ == "__main__":
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.parse_args()
     main()

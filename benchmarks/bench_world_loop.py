@@ -11,6 +11,7 @@ Run: ``.venv/bin/python benchmarks/bench_world_loop.py``; last line: one JSON ob
 
 from __future__ import annotations
 
+import argparse
 import json
 import time
 
@@ -77,4 +78,6 @@ def main() -> dict:
 
 
 if __name__ == "__main__":
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.parse_args()
     print(json.dumps(main()))
