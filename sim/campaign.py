@@ -60,9 +60,21 @@ from sim.faults import Fault
 from sim.scenarios import Scenario, load_scenario
 from sim.wind import WindEvent
 
-__all__ = ["FAULT_CASES", "HARD_LIMIT_TOLERANCES", "RESULT_COLUMNS", "CampaignResult",
-           "CampaignSpec", "RunSpec", "execute_run", "fault_case", "load_results",
-           "plot_power_vs_wind", "run_campaign", "summarize"]
+__all__ = [
+    "FAULT_CASES",
+    "HARD_LIMIT_TOLERANCES",
+    "RESULT_COLUMNS",
+    "CampaignResult",
+    "CampaignSpec",
+    "RunSpec",
+    "added_violations",
+    "execute_run",
+    "fault_case",
+    "load_results",
+    "plot_power_vs_wind",
+    "run_campaign",
+    "summarize",
+]
 
 RESULTS_FILE = "results.csv"
 SPEC_FILE = "spec.json"
@@ -363,6 +375,19 @@ RESULT_COLUMNS: tuple[str, ...] = (
 def _hard_violations(viol: dict[str, Any]) -> list[str]:
     return [k for k, tol in HARD_LIMIT_TOLERANCES.items()
             if k in viol and viol[k].worst_excess > tol]
+
+
+def added_violations(row: dict[str, Any], twin: dict[str, Any]) -> dict[str, float]:
+    """The hard limits a faulted run passes by more than its no-fault twin (same seed,
+    same wind) does, beyond ``HARD_LIMIT_TOLERANCES``: ``{limit: excess over the twin's}``
+    (SI units of the limit). What the fault itself added, apart from what the wind did to
+    both."""
+    out = {}
+    for k, tol in HARD_LIMIT_TOLERANCES.items():
+        a, b = _num(row.get(f"{k}_excess")), _num(twin.get(f"{k}_excess"))
+        if math.isfinite(a) and math.isfinite(b) and a > b + tol:
+            out[k] = a - b
+    return out
 
 
 #: Recovery band: a faulted run has recovered once its rope length and rope speed stay
@@ -832,13 +857,21 @@ def _num(v: Any) -> float:
     return float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else math.nan
 
 
+def _twin_key(r: dict[str, Any]) -> tuple:
+    """A run's coordinates but its fault: its no-fault twin has the same."""
+    return tuple(_cell(r[k]) if isinstance(r[k], float) else r[k]
+                 for k in (*GROUP_KEYS[:-1], "seed_index"))
+
+
 def summarize(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     """One row per grid point over seeds: count, power mean/std/min/max (W), failures, the
-    longest recovery (s) and the faulted runs that did not recover."""
+    longest recovery (s), and the faulted runs that did not recover or that a fault took
+    past a hard limit beyond their twin's (``added_violations``)."""
     groups: dict[tuple, list[dict[str, Any]]] = {}
     for r in rows:
         key = tuple(_cell(r[k]) if isinstance(r[k], float) else r[k] for k in GROUP_KEYS)
         groups.setdefault(key, []).append(r)
+    twins = {_twin_key(r): r for r in rows if r["fault"] == "none" and r["status"] != "error"}
     out = []
     for rs in groups.values():
         p = np.array([_num(r["average_power_W"]) for r in rs])
@@ -865,6 +898,11 @@ def summarize(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
             # faulted runs that never came back onto their twin's path (see recovery_time)
             "unrecovered_runs": sum(r["fault"] != "none" and r["status"] != "error"
                                     and not math.isfinite(_num(r["recover_s"])) for r in rs),
+            # faulted runs past a hard limit by more than their no-fault twin, beyond the
+            # tolerance (see added_violations); runs without a finished twin do not count
+            "added_violation_runs": sum(
+                r["fault"] != "none" and r["status"] != "error" and _twin_key(r) in twins
+                and bool(added_violations(r, twins[_twin_key(r)])) for r in rs),
         })
     return out
 

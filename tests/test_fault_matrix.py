@@ -26,7 +26,14 @@ import pytest
 
 from magnus_mpc.cli.campaign import preset_path
 from magnus_mpc.cli.stack import build_stack
-from sim.campaign import FAULT_CASES, HARD_LIMIT_TOLERANCES, CampaignSpec, run_campaign
+from sim.campaign import (
+    FAULT_CASES,
+    HARD_LIMIT_TOLERANCES,
+    CampaignSpec,
+    added_violations,
+    run_campaign,
+    summarize,
+)
 
 CONTROLLERS = ("mpc", "baseline")
 SPEC = CampaignSpec.from_toml(preset_path("fault-matrix"))
@@ -151,6 +158,23 @@ def test_wind_past_the_cut_out_sends_each_controller_to_its_safe_reel_in(
     assert r["envelope_trips"] == 1 and r["safe_time_s"] >= 20.0, (
         r["envelope_trips"], r["safe_time_s"])
     assert twin["envelope_trips"] == 0 and twin["safe_time_s"] == 0.0
+
+
+def test_the_summary_counts_the_violations_each_fault_added(matrix: dict) -> None:
+    """The campaign summary's ``added_violation_runs`` (what the CLI prints as ``added=``)
+    flags exactly the rows this module's own twin comparison finds worse than their twin:
+    MPC force cap and rope snag, and four baseline rows (``ADDED_FAILS``)."""
+    groups = {(g["controller"], g["fault"]): g for g in summarize(list(matrix.values()))}
+    flagged = set()
+    for (c, f), g in groups.items():
+        if f == "none":
+            continue
+        worse = _worse_than_twin(matrix[(c, f)], matrix[(c, "none")])
+        assert g["added_violation_runs"] == int(bool(worse)), (c, f, worse)
+        assert set(added_violations(matrix[(c, f)], matrix[(c, "none")])) == set(worse)
+        if worse:
+            flagged.add((c, f))
+    assert flagged == set(ADDED_FAILS)
 
 
 def test_mpc_holds_the_rope_length_when_the_winch_cannot_deliver(matrix: dict) -> None:
