@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import argparse
 import io
+import os
+import shutil
+import sys
 from pathlib import Path
 
 from magnus_mpc.cli.common import non_negative_int, positive_float, write_json_atomic
@@ -80,9 +83,22 @@ def _main(args: argparse.Namespace) -> int:
     write_json_atomic(out / "summary.json", _clean(summary))
     plot_run(r, out / "run.png", title=f"MPC + UKF, {sc.name}, seed {args.seed}",
              reference=stack.reference)
-    print(f"the same run: magnus-mpc simulate --controller mpc --scenario {sc.name} "
+    prog = _program()
+    print(f"the same run: {prog} simulate --controller mpc --scenario {sc.name} "
           f"--duration {args.duration!r} --seed {args.seed}")
     print(f"summary: {out / 'summary.json'}")
     print(f"figure:  {out / 'run.png'}")
-    print(f"rerun:   {rrd}  (open it with `magnus-mpc view {rrd}` or `rerun {rrd}`)")
+    print(f"rerun:   {rrd}  (open it with `{prog} view {rrd}` or `rerun {rrd}`)")
     return 1 if r.terminated_early else 0
+
+
+def _program() -> str:
+    """How this command was called (``.venv/bin/magnus-mpc`` after ``make demo``), for
+    the commands it prints: those then work as shown without an activated environment."""
+    argv0 = sys.argv[0] if sys.argv else ""
+    on_path = shutil.which("magnus-mpc")
+    if os.path.basename(argv0) != "magnus-mpc" or (
+            on_path is not None and os.path.samefile(on_path, argv0)):
+        return "magnus-mpc"
+    rel = os.path.relpath(argv0)
+    return rel if not rel.startswith("..") else os.path.abspath(argv0)
