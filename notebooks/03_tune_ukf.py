@@ -5,6 +5,8 @@
 #     text_representation:
 #       extension: .py
 #       format_name: percent
+#       format_version: '1.3'
+#       jupytext_version: 1.19.7
 #   kernelspec:
 #     display_name: Python 3
 #     language: python
@@ -240,8 +242,12 @@ for name, rows in (("accel_psd_m2_s3", acc_rows), ("wind_std_m_s", wind_rows)):
 # ## The two knobs together, and a tuning file for the CLI
 #
 # The best value of each single-knob sweep is evaluated in combination (a combination is
-# never assumed to be good without a run). The most consistent of default, singles and
-# combination is written as an `[ukf]` table that `magnus-mpc simulate --config` reads.
+# never assumed to be good without a run). Of default, singles and combination, those no
+# less accurate than the default (position and wind RMSE each within `ACCURACY_SLACK` of
+# the default's: honesty bought with a larger error is not a better filter) are the
+# candidates, and the most consistent of them is written as an `[ukf]` table that
+# `magnus-mpc simulate --config` reads. With none better than the default, the default
+# is written.
 
 # %%
 best_a = min(acc_rows, key=lambda w: abs(np.log(w["nees_ratio"])))["cfg"]
@@ -251,7 +257,21 @@ combo_cfg = replace(BASE, accel_psd_m2_s3=best_a.accel_psd_m2_s3,
 candidates = [default, *acc_rows, *wind_rows]
 if combo_cfg not in [w["cfg"] for w in candidates]:
     candidates.append(evaluate(combo_cfg, "combination"))
-chosen = min(candidates, key=lambda w: abs(np.log(w["nees_ratio"])))
+ACCURACY_SLACK = 1.05  # at most 5 % more position or wind RMSE than the default's
+
+
+def accurate(w: dict) -> bool:
+    return (w["pos_rmse_m"] <= ACCURACY_SLACK * default["pos_rmse_m"]
+            and w["wind_rmse_m_s"] <= ACCURACY_SLACK * default["wind_rmse_m_s"])
+
+
+for w in candidates:
+    if not accurate(w):
+        print(f"  not a candidate: {w['label']:18s} position RMSE {w['pos_rmse_m']:.3f} m, "
+              f"wind RMSE {w['wind_rmse_m_s']:.2f} m/s (default {default['pos_rmse_m']:.3f}"
+              f" / {default['wind_rmse_m_s']:.2f})")
+chosen = min([w for w in candidates if accurate(w)],
+             key=lambda w: abs(np.log(w["nees_ratio"])))
 print(f"chosen: {chosen['label']} (accel_psd_m2_s3 = {chosen['cfg'].accel_psd_m2_s3:g} m^2/s^3, "
       f"wind_std_m_s = {chosen['cfg'].wind_std_m_s:g} m/s), NEES/dof {chosen['nees_ratio']:.2f}")
 
