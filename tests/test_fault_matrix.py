@@ -142,7 +142,7 @@ def test_the_mpc_comes_back_onto_its_twin_s_path(matrix: dict, controller: str,
                                                  fault: str) -> None:
     """After the disturbance the run flies its no-fault twin's cycle again, within 2 m and
     0.5 m/s of the twin's path and at most 10 s ahead of or behind it, before the last
-    judged sample (measured: 0-33.5 s after the disturbance's end)."""
+    judged sample (measured: 0-33 s after the disturbance's end)."""
     r = matrix[(controller, fault)]
     assert math.isfinite(r["recover_s"]), r["recover_s"]
 
