@@ -138,10 +138,13 @@ def test_ctrl_c_during_an_ipopt_solve_stops_the_optimization(tmp_path):
     import time
 
     env = dict(os.environ, MAGNUS_MPC_CACHE=str(tmp_path))
+    # SIGINT at its default in the child: a shell's background job (e.g. a CI script run
+    # with `&`) starts with SIGINT ignored, which the child would inherit and keep
     proc = subprocess.Popen([sys.executable, "-m", "magnus_mpc", "optimize", "--formulation",
                              "1", "--case", "1", "--n-starts", "1"],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-                            env=env)
+                            env=env,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     lines = []
     for line in proc.stderr:
         lines.append(line)
