@@ -88,12 +88,19 @@ class PackedFunction:
                               [ca.vertcat(*[ca.vec(ca.densify(v)) for v in outs])])
         self.n_in = int(z.numel())
         self.n_out = int(sum(r * c for r, c in self.out_shapes))
+        self._setup(compiled)
+
+    def _setup(self, compiled: bool) -> None:
+        """The buffers, then the compiled library when ``compiled`` and a compiler works,
+        else CasADi's buffer interface on the same vectors."""
         self.compiled = False
         self._buffers()
         if compiled:
             lib_path = _compile(self._f)
             if lib_path is not None:
                 self._bind(lib_path)
+        if not self.compiled:
+            self._bind_buffer()
 
     def _bind_buffer(self) -> None:
         """Without a compiled library: CasADi's buffer interface on the same input and
@@ -117,7 +124,6 @@ class PackedFunction:
             outs.append(self._zout[k:k + r * c].reshape((r, c), order="F"))
             k += r * c
         self._in_views, self._out_views = tuple(ins), tuple(outs)
-        self._bind_buffer()
 
     def _bind(self, lib_path: Path) -> None:
         f = self._f
@@ -198,9 +204,4 @@ class PackedFunction:
         self.in_sizes, self.out_shapes = state["in_sizes"], state["out_shapes"]
         self.n_in, self.n_out = state["n_in"], state["n_out"]
         self._in_shapes = state["in_shapes"]
-        self.compiled = False
-        self._buffers()
-        if state["compiled"]:
-            lib_path = _compile(self._f)
-            if lib_path is not None:
-                self._bind(lib_path)
+        self._setup(state["compiled"])

@@ -758,11 +758,7 @@ def _save_trace(path: Path, tr: dict[str, list[float]]) -> None:
 def _fill_recovery(all_runs: list[RunSpec], rows: dict[str, dict[str, Any]],
                    traces: Path) -> bool:
     """Set ``recover_s`` of faulted rows from their no-fault twins; whether any changed."""
-    twin_of = {}
-    for rs in all_runs:
-        if rs.fault == "none":
-            twin_of[(rs.controller, rs.estimator, rs.scenario, repr(rs.wind_speed_m_s),
-                     repr(rs.turbulence_intensity), rs.seed_index)] = rs.run_id
+    twin_of = {_twin_key(rs.coordinates()): rs.run_id for rs in all_runs if rs.fault == "none"}
     changed = False
     for rs in all_runs:
         row = rows.get(rs.run_id)
@@ -771,8 +767,7 @@ def _fill_recovery(all_runs: list[RunSpec], rows: dict[str, dict[str, Any]],
         cur = row.get("recover_s")
         if isinstance(cur, float) and math.isfinite(cur):
             continue
-        tid = twin_of.get((rs.controller, rs.estimator, rs.scenario, repr(rs.wind_speed_m_s),
-                           repr(rs.turbulence_intensity), rs.seed_index))
+        tid = twin_of.get(_twin_key(rs.coordinates()))
         p, q = traces / f"{rs.run_id}.npz", traces / f"{tid}.npz"
         if tid is None or tid not in rows or not p.exists() or not q.exists():
             continue
@@ -860,7 +855,7 @@ def _num(v: Any) -> float:
 def _twin_key(r: dict[str, Any]) -> tuple:
     """A run's coordinates but its fault: its no-fault twin has the same."""
     return tuple(_cell(r[k]) if isinstance(r[k], float) else r[k]
-                 for k in (*GROUP_KEYS[:-1], "seed_index"))
+                 for k in (*GROUP_KEYS, "seed_index") if k != "fault")
 
 
 def summarize(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:

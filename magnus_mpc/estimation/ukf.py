@@ -738,7 +738,7 @@ def _update_function(est: UnscentedKalmanEstimator, chans: tuple[str, ...]) -> c
     tau = ca.SX.sym("tau", k)
     F = ca.SX.sym("F_rw")
     pr = est.profile
-    rows, blocks_R = [], []
+    rows = []
     for i, ch in enumerate(chans):
         pos = X[0:2, :] - tau[i] * X[2:4, :]  # p - tau v, v kept
         vel = X[2:4, :]
@@ -755,14 +755,8 @@ def _update_function(est: UnscentedKalmanEstimator, chans: tuple[str, ...]) -> c
             ratio = pr.speed(est.anemometer_height_m) / pr.speed(pos[1, :])
             h = X[4:6, :] * ca.repmat(ratio, 2, 1)
         rows.append(h)
-        blocks_R.append(est._R[ch])
     Z = ca.vertcat(*rows)
-    R = np.zeros((m, m))
-    j = 0
-    for b in blocks_R:
-        R[j:j + b.shape[0], j:j + b.shape[0]] = b
-        j += b.shape[0]
-    R = ca.DM(R)
+    R = ca.DM(est._joint_R(tuple(zip(chans, dims, strict=True))))
     Wm = ca.DM(np.asarray(est.points.Wm, float))
     Wc = ca.diag(ca.DM(np.asarray(est.points.Wc, float)))
     zp = ca.mtimes(Z, Wm)
@@ -1331,7 +1325,6 @@ class UnscentedKalmanEstimator:
         if fu is None:
             return False
         ukf = self.ukf
-        c = self.config
         X, x_in, P_in, z_in, tau_in, F_in = fu.inputs()
         X.T[...] = ukf.sigmas_f
         x_in[:, 0] = ukf.x
@@ -1342,11 +1335,9 @@ class UnscentedKalmanEstimator:
         j = 0
         for r, i in enumerate(order):
             m = updates[i]
-            tau = t - float(m.t) if c.latency_model != "none" else 0.0
-            if tau > 1e-6:
+            tau = self._latency(t, m)
+            if tau > 0.0:
                 tau = taus.setdefault(round(tau, 9), tau)
-            else:
-                tau = 0.0
             tau_in[r, 0] = tau
             v = m.value
             d = v.size
@@ -1400,6 +1391,13 @@ class UnscentedKalmanEstimator:
             j += d
         raise IndexError(i)
 
+    def _latency(self, t: float, m: Any) -> float:
+        """How late sample ``m`` is at ``t`` (s) as the update compensates it: 0 for one
+        within 1 us or with ``latency_model = "none"``. Samples whose latencies round to
+        the same nanosecond share the first one's compensation."""
+        tau = t - float(m.t) if self.config.latency_model != "none" else 0.0
+        return tau if tau > 1e-6 else 0.0
+
     def _update(self, t: float, u: np.ndarray, updates: list[Any],
                 force: Any = None) -> None:
         c = self.config
@@ -1408,8 +1406,8 @@ class UnscentedKalmanEstimator:
         back: dict[float, np.ndarray] = {}
         blocks = []
         for m in updates:
-            tau = t - float(m.t) if c.latency_model != "none" else 0.0
-            if tau > 1e-6:
+            tau = self._latency(t, m)
+            if tau > 0.0:
                 key = round(tau, 9)
                 if key not in back:
                     if c.latency_model == "rk4":
