@@ -243,28 +243,13 @@ def stack_summary(run: Any, stack: Any) -> dict[str, Any]:
 
 def _load_configs(path: str | None) -> tuple[Any, Any, Any]:
     from magnus_mpc.cli.stack import DEFAULT_ENVELOPE
-    from magnus_mpc.control.supervisor import EnvelopeConfig
 
     if path is None:
         return None, None, DEFAULT_ENVELOPE
-    from magnus_mpc.control.mpc import MPCConfig
-    from magnus_mpc.estimation.ukf import UKFConfig
-    from magnus_mpc.params import load_toml_section
+    from magnus_mpc.settings import StackSettings
 
-    doc = load_toml_section(path)
-    loose = sorted(k for k, v in doc.items() if not isinstance(v, dict))
-    if loose:
-        given = ", ".join(f"{k} = {doc[k]!r}" for k in loose)
-        raise ValueError(f"{path}: {given} must sit in a table ([mpc], [ukf] or "
-                         f"[envelope]), not at the top level")
-    unknown = sorted(set(doc) - {"mpc", "ukf", "envelope"})
-    if unknown:
-        raise ValueError(f"{path}: unknown table(s) {', '.join(unknown)}; allowed: mpc, ukf, "
-                         f"envelope")
-    mpc = MPCConfig.from_dict(doc["mpc"]) if "mpc" in doc else None
-    ukf = UKFConfig.from_dict(doc["ukf"]) if "ukf" in doc else None
-    env = EnvelopeConfig.from_dict(doc["envelope"]) if "envelope" in doc else DEFAULT_ENVELOPE
-    return mpc, ukf, env
+    s = StackSettings.from_toml(path)
+    return s.mpc, s.ukf, s.envelope
 
 
 def _progress(msg: str) -> None:

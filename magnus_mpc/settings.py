@@ -1,0 +1,89 @@
+"""Controller-stack settings as one document: tables ``mpc``, ``ukf`` and ``envelope``.
+
+The same document is ``magnus-mpc simulate --config FILE.toml`` and one entry of a
+campaign grid's ``[settings.NAME]`` tables (``sim.campaign``)::
+
+    [mpc]
+    force_margin_per_sigma = 1000.0   # MPCConfig fields
+    [ukf]
+    accel_psd_m2_s3 = 0.3             # UKFConfig fields
+    [envelope]
+    cut_out_m_s = 24.0                # EnvelopeConfig fields
+
+A table left out keeps the defaults. Given explicitly, the ``[ukf]`` table is used as
+written: the stack does not widen the wind model to the site's turbulence (see
+``magnus_mpc.cli.stack.build_stack``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from magnus_mpc.control.mpc import MPCConfig
+from magnus_mpc.control.supervisor import EnvelopeConfig
+from magnus_mpc.estimation.ukf import UKFConfig
+from magnus_mpc.params import load_toml_section
+
+__all__ = ["SETTINGS_TABLES", "StackSettings"]
+
+#: The tables a settings document may hold.
+SETTINGS_TABLES: tuple[str, ...] = ("mpc", "ukf", "envelope")
+
+
+def _key(k: str) -> str:
+    """A key as an error message shows it: quoted unless a plain name."""
+    return k if k.isidentifier() else repr(k)
+
+
+@dataclass(frozen=True)
+class StackSettings:
+    """The settings of one controller stack.
+
+    Attributes
+    ----------
+    mpc : MPCConfig or None
+        The MPC's settings (``None``: the defaults, with the plant's actuators filled in
+        by the stack).
+    ukf : UKFConfig or None
+        The UKF's settings (``None``: the defaults, widened to the site's turbulence).
+    envelope : EnvelopeConfig
+        The operating envelope's supervisor settings.
+    """
+
+    mpc: MPCConfig | None = None
+    ukf: UKFConfig | None = None
+    envelope: EnvelopeConfig = field(default_factory=EnvelopeConfig)
+
+    @classmethod
+    def from_dict(cls, doc: dict[str, Any], where: str = "settings") -> StackSettings:
+        """Build from a mapping of tables; ``where`` names the document in errors.
+
+        A key outside the three tables, an unknown table or a bad field is a
+        ``ValueError`` naming it.
+        """
+        if not isinstance(doc, dict):
+            raise ValueError(f"{where} must be a table of tables ({', '.join(SETTINGS_TABLES)}),"
+                             f" got {doc!r}")
+        loose = sorted(k for k, v in doc.items() if not isinstance(v, dict))
+        if loose:
+            given = ", ".join(f"{_key(k)} = {doc[k]!r}" for k in loose)
+            raise ValueError(f"{where}: {given} must sit in a table ([mpc], [ukf] or "
+                             f"[envelope]), not at the top level")
+        unknown = sorted(set(doc) - set(SETTINGS_TABLES))
+        if unknown:
+            raise ValueError(f"{where}: unknown table(s) {', '.join(map(_key, unknown))}; allowed: "
+                             f"{', '.join(SETTINGS_TABLES)}")
+        try:
+            return cls(mpc=MPCConfig.from_dict(doc["mpc"]) if "mpc" in doc else None,
+                       ukf=UKFConfig.from_dict(doc["ukf"]) if "ukf" in doc else None,
+                       envelope=(EnvelopeConfig.from_dict(doc["envelope"])
+                                 if "envelope" in doc else EnvelopeConfig()))
+        except ValueError as exc:
+            raise ValueError(f"{where}: {exc}") from None
+
+    @classmethod
+    def from_toml(cls, path: str | Path) -> StackSettings:
+        """Load a settings file (TOML)."""
+        return cls.from_dict(load_toml_section(Path(path)), str(path))
