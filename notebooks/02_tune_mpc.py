@@ -257,5 +257,30 @@ if not math.isclose(cli_kw, chosen["Pavg_kW"], rel_tol=1e-3):
 # .venv/bin/magnus-mpc simulate --controller mpc --scenario turbulent-10 --duration 600 --seed 0
 # ```
 #
+# One seed does not decide it: in turbulence the closed loop is chaotic, and a small
+# change of the controller moves single 600 s runs by up to 2-3 % of the reference's
+# power either way (`docs/campaign.md`, "Comparing settings"). Fly both on many
+# seeds with a campaign whose grid names the two settings; it pairs them seed by seed and
+# gives the difference with its 95 % confidence interval (`comparison.csv`, see
+# `docs/campaign.md`). A grid file next to the tuning, e.g. `out/notebooks/02_tune_mpc/
+# grid.toml`:
+#
+# ```toml
+# name = "tuning"
+# controllers = ["mpc"]
+# estimators = ["ukf"]
+# scenarios = ["turbulent-10"]
+# seeds = 10
+# duration_s = 600.0
+# [settings.default]
+# [settings.tuned]
+# file = "mpc_tuned.toml"
+# ```
+#
+# ```sh
+# .venv/bin/magnus-mpc campaign --grid out/notebooks/02_tune_mpc/grid.toml \
+#     --out out/tuning --workers 2
+# ```
+#
 # `simulate --config` reads one file with `[mpc]`, `[ukf]` and `[envelope]` tables: to fly
 # this tuning with the UKF tuning of `03_tune_ukf`, put both tables in one file.

@@ -18,7 +18,9 @@ skips the finished ones. ``summarize`` groups the rows over seeds and
 
 ``sim`` does not import the CLI layer: the caller gives a ``stack_factory``
 (a picklable, top-level callable ``(controller, estimator, scenario) -> Stack``
-with ``controller``, ``estimator``, ``x0`` and ``reference``), and optionally a
+with ``controller``, ``estimator``, ``x0`` and ``reference``; called with a keyword
+``settings`` (a ``magnus_mpc.settings.StackSettings``) when the grid names settings), and
+optionally a
 ``row_extras`` callable ``(run, stack) -> dict`` whose flat values join the row.
 
 Grid TOML (every key optional except ``controllers``; unknown keys are an error)::
@@ -33,6 +35,19 @@ Grid TOML (every key optional except ``controllers``; unknown keys are an error)
     seeds = 3                          # number of seeds (>= 1), default 1
     faults = ["none", "load_cell.bias"]  # names of FAULT_CASES, default ["none"]
     duration_s = 600.0                 # simulated time of each run, s
+
+    [settings.default]                 # optional: named controller-stack settings, each
+    [settings.margin-1k.mpc]           # flown on every grid point and seed (tables mpc,
+    force_margin_per_sigma = 1000.0    # ukf, envelope as in simulate --config; empty =
+    [settings.tuned]                   # the defaults), or read from a file (relative to
+    file = "mpc_tuned.toml"            # the grid file)
+
+With more than one settings entry, ``compare_settings`` pairs every entry's runs with
+the first entry's on the same grid point and seed (the same wind, the same sensor noise)
+and gives the mean power difference with its 95 % confidence interval over the seeds:
+the closed loop is chaotic (a small change of the controller moves single 600 s
+turbulent-10 runs by up to 2-3 % of the reference's power either way), so a tuning is
+judged on many seeds, never on one.
 """
 
 from __future__ import annotations
@@ -56,6 +71,7 @@ import numpy as np
 
 from magnus_mpc.files import mkstemp_shared
 from magnus_mpc.params import Limits, check_range, load_toml_section
+from magnus_mpc.settings import StackSettings
 from sim.faults import Fault
 from sim.scenarios import Scenario, load_scenario
 from sim.wind import WindEvent
@@ -68,6 +84,7 @@ __all__ = [
     "CampaignSpec",
     "RunSpec",
     "added_violations",
+    "compare_settings",
     "execute_run",
     "fault_case",
     "load_results",
@@ -77,6 +94,7 @@ __all__ = [
 ]
 
 RESULTS_FILE = "results.csv"
+COMPARISON_FILE = "comparison.csv"
 SPEC_FILE = "spec.json"
 SUMMARY_FILE = "summary.csv"
 
@@ -171,6 +189,44 @@ def _str_list(where: str, v: Any) -> tuple[str, ...]:
     return tuple(v)
 
 
+def _settings_docs(v: Any) -> dict[str, dict[str, Any]]:
+    """Checked settings documents by name (each one a ``StackSettings`` document)."""
+    if not isinstance(v, dict) or not v:
+        raise ValueError(f"CampaignSpec.settings must be a non-empty table of named settings "
+                         f"([settings.NAME] with tables mpc, ukf, envelope), got {v!r}")
+    out: dict[str, dict[str, Any]] = {}
+    for lab, doc in v.items():
+        _check_label(lab)
+        if isinstance(doc, dict) and "file" in doc:
+            raise ValueError(f"settings.{lab}: file = {doc['file']!r} is read by "
+                             "CampaignSpec.from_toml / from_dict, not by the constructor")
+        StackSettings.from_dict(doc, f"settings.{lab}")  # a bad table or field -> ValueError
+        out[lab] = json.loads(json.dumps(doc))  # plain data, as spec.json holds it
+    return out
+
+
+def _check_label(lab: Any) -> None:
+    if not isinstance(lab, str) or not lab or lab != lab.strip() or not lab.isprintable():
+        raise ValueError(f"CampaignSpec.settings: {lab!r} is not a usable name (printable, "
+                         "no leading or trailing space)")
+
+
+def _settings_file(label: str, doc: Any, base_dir: str | Path | None) -> Any:
+    """A settings entry with its ``file`` (alone in the entry) replaced by the file's tables."""
+    _check_label(label)
+    if not isinstance(doc, dict) or "file" not in doc:
+        return doc
+    if set(doc) != {"file"} or not isinstance(doc["file"], str):
+        raise ValueError(f"settings.{label}: file = PATH stands alone in its entry (got keys "
+                         f"{', '.join(sorted(doc))})")
+    path = Path(doc["file"])
+    if not path.is_absolute() and base_dir is not None:
+        path = Path(base_dir) / path
+    if not path.is_file():
+        raise ValueError(f"settings.{label}: no such settings file {str(path)!r}")
+    return load_toml_section(path)
+
+
 @dataclass(frozen=True)
 class RunSpec:
     """One run of a campaign (its grid coordinates and seed).
@@ -193,12 +249,22 @@ class RunSpec:
     entropy: int
     spawn_key: tuple[int, ...]
     seed: int
+    settings: str = "default"
+    settings_doc: str = ""
 
     def coordinates(self) -> dict[str, Any]:
-        """The row's identifying fields (JSON-ready)."""
+        """The row's identifying fields (JSON-ready; the settings by name)."""
         d = asdict(self)
         d["spawn_key"] = json.dumps(list(self.spawn_key))
+        del d["settings_doc"]
         return d
+
+    def stack_settings(self) -> StackSettings | None:
+        """The run's controller-stack settings (``None``: the grid names none)."""
+        if not self.settings_doc:
+            return None
+        return StackSettings.from_dict(json.loads(self.settings_doc),
+                                       f"settings.{self.settings}")
 
 
 @dataclass(frozen=True)
@@ -225,6 +291,10 @@ class CampaignSpec:
         Entropy of the root ``SeedSequence`` (``None``: drawn when the campaign starts).
     name : str
         Label.
+    settings : dict or None
+        Named controller-stack settings documents (``magnus_mpc.settings``), flown on
+        every grid point and seed, in order (the first is the base of
+        ``compare_settings``); ``None``: the stack's defaults only.
     """
 
     controllers: tuple[str, ...]
@@ -237,8 +307,11 @@ class CampaignSpec:
     duration_s: float = 600.0
     entropy: int | None = None
     name: str = "campaign"
+    settings: dict[str, dict[str, Any]] | None = None
 
     def __post_init__(self) -> None:
+        if self.settings is not None:
+            object.__setattr__(self, "settings", _settings_docs(self.settings))
         for k in ("controllers", "estimators", "scenarios", "faults"):
             object.__setattr__(self, k, _str_list(k, getattr(self, k)))
         for k, lo, hi, lo_open in (("wind_speeds_m_s", 0.0, 60.0, True),
@@ -272,8 +345,12 @@ class CampaignSpec:
 
     # ----- TOML ------------------------------------------------------------------------------
     @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> CampaignSpec:
-        """Build from a TOML-shaped mapping; an unknown key is an error naming it."""
+    def from_dict(cls, data: dict[str, Any], base_dir: str | Path | None = None
+                  ) -> CampaignSpec:
+        """Build from a TOML-shaped mapping; an unknown key is an error naming it.
+
+        A settings entry ``file = PATH`` is replaced by that file's tables (a relative
+        ``PATH`` from ``base_dir``, default the working directory)."""
         allowed = {f.name for f in fields(cls)}
         bad = sorted(set(data) - allowed)
         if bad:
@@ -284,6 +361,9 @@ class CampaignSpec:
         for k in ("seeds", "entropy"):
             if isinstance(data.get(k), float):
                 raise ValueError(f"CampaignSpec.{k} must be a whole number, got {data[k]!r}")
+        if isinstance(data.get("settings"), dict):
+            data = {**data, "settings": {
+                lab: _settings_file(lab, doc, base_dir) for lab, doc in data["settings"].items()}}
         try:
             return cls(**data)
         except TypeError as exc:  # a value of the wrong type deep in a check
@@ -291,8 +371,12 @@ class CampaignSpec:
 
     @classmethod
     def from_toml(cls, source: str | Path) -> CampaignSpec:
-        """Load a grid TOML file (path) or TOML text."""
-        return cls.from_dict(load_toml_section(source))
+        """Load a grid TOML file (path) or TOML text (settings files: see ``from_dict``)."""
+        base = None
+        if isinstance(source, Path) or (isinstance(source, str) and "\n" not in source
+                                        and "=" not in source):
+            base = Path(source).parent
+        return cls.from_dict(load_toml_section(source), base)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON/TOML-ready mapping that ``from_dict`` reads back to an equal spec."""
@@ -312,7 +396,7 @@ class CampaignSpec:
         """Number of runs of the grid."""
         return (len(self.controllers) * len(self.estimators) * len(self.scenarios)
                 * len(self.wind_speeds_m_s or (0,)) * len(self.turbulence_intensities or (0,))
-                * self.seeds * len(self.faults))
+                * self.seeds * len(self.faults) * len(self.settings or (0,)))
 
     def runs(self) -> list[RunSpec]:
         """Every run of the grid, in a fixed order (needs ``entropy``; see ``with_entropy``)."""
@@ -322,6 +406,8 @@ class CampaignSpec:
         seeds = [(tuple(int(k) for k in c.spawn_key), int(c.generate_state(1, np.uint64)[0]))
                  for c in children]
         nan = math.nan
+        labels = ([(lab, json.dumps(doc, sort_keys=True)) for lab, doc in self.settings.items()]
+                  if self.settings else [("default", "")])
         out: list[RunSpec] = []
         for sc in self.scenarios:
             for v in self.wind_speeds_m_s or (nan,):
@@ -330,13 +416,17 @@ class CampaignSpec:
                         for j, (key, seed) in enumerate(seeds):
                             for est in self.estimators:
                                 for ctrl in self.controllers:
-                                    coords = (ctrl, est, sc, v, ti, j, fault,
-                                              self.duration_s, self.entropy)
-                                    h = hashlib.sha256(repr(coords).encode()).hexdigest()[:10]
-                                    out.append(RunSpec(f"r{len(out):05d}-{h}", len(out), ctrl,
-                                                       est, sc, v, ti, j, fault,
-                                                       self.duration_s, self.entropy, key,
-                                                       seed))
+                                    for lab, doc in labels:
+                                        coords = (ctrl, est, sc, v, ti, j, fault,
+                                                  self.duration_s, self.entropy)
+                                        if doc:  # ids of grids without settings as before
+                                            coords = (*coords, lab, doc)
+                                        h = hashlib.sha256(
+                                            repr(coords).encode()).hexdigest()[:10]
+                                        out.append(RunSpec(
+                                            f"r{len(out):05d}-{h}", len(out), ctrl, est, sc,
+                                            v, ti, j, fault, self.duration_s, self.entropy,
+                                            key, seed, lab, doc))
         return out
 
 
@@ -474,7 +564,9 @@ def execute_run(rs: RunSpec, stack_factory: Callable[..., Any],
     tic = time.perf_counter()
     try:
         sc = scenario_for(rs)
-        stack = stack_factory(rs.controller, rs.estimator, sc)
+        settings = rs.stack_settings()
+        stack = (stack_factory(rs.controller, rs.estimator, sc) if settings is None
+                 else stack_factory(rs.controller, rs.estimator, sc, settings=settings))
         row["build_s"] = time.perf_counter() - tic
         r = fly(stack.controller, scenario=sc, estimator=stack.estimator, seed=rs.seed,
                 x0=stack.x0, meta={"controller": rs.controller, "estimator": rs.estimator,
@@ -582,10 +674,13 @@ def load_results(path: str | Path) -> list[dict[str, Any]]:
     if not p.exists():
         return []
     with p.open(newline="") as fh:
-        return [{k: (v if k in ("run_id", "error", "events", "hard_violations", "spawn_key",
+        rows = [{k: (v if k in ("run_id", "error", "events", "hard_violations", "spawn_key",
                                 "worker", "status", "controller", "estimator", "scenario",
-                                "fault") else _parse(v)) for k, v in r.items()}
+                                "fault", "settings") else _parse(v)) for k, v in r.items()}
                 for r in csv.DictReader(fh)]
+    for r in rows:  # a table written before the settings axis
+        r.setdefault("settings", "default")
+    return rows
 
 
 @dataclass(frozen=True)
@@ -651,7 +746,8 @@ def run_campaign(
     out
         Output folder (created): ``spec.json`` (with the entropy), ``results.csv``.
     stack_factory
-        Picklable top-level ``(controller, estimator, scenario) -> Stack``.
+        Picklable top-level ``(controller, estimator, scenario) -> Stack``, taking a
+        keyword ``settings`` (``StackSettings``) too when ``spec.settings`` is set.
     workers
         Local worker processes (>= 1; 1 runs in this process). Ignored with ``scheduler``.
     scheduler
@@ -669,6 +765,11 @@ def run_campaign(
     """
     if isinstance(workers, bool) or not isinstance(workers, int) or workers < 1:
         raise ValueError(f"workers must be a whole number >= 1, got {workers!r}")
+    if spec.settings and not _takes_settings(stack_factory):
+        raise ValueError(f"the grid names settings ({', '.join(spec.settings)}) but the stack "
+                         f"factory {getattr(stack_factory, '__name__', stack_factory)!r} takes "
+                         "no keyword settings (the CLI's is "
+                         "magnus_mpc.cli.campaign.campaign_stack)")
     out = Path(out)
     spec = _prepare(spec, out)
     table = out / RESULTS_FILE
@@ -696,8 +797,10 @@ def run_campaign(
         if progress is not None:
             p = row["average_power_W"]
             ptxt = f"{p / 1e3:.2f} kW" if isinstance(p, float) and math.isfinite(p) else "n/a"
+            lab = f" [{row['settings']}]" if spec.settings else ""
             progress(f"[{len(rows)}/{len(all_runs)}] {row['run_id']} {row['controller']}+"
-                     f"{row['estimator']} {row['scenario']} v={_axis(row['wind_speed_m_s'])} "
+                     f"{row['estimator']}{lab} {row['scenario']} "
+                     f"v={_axis(row['wind_speed_m_s'])} "
                      f"ti={_axis(row['turbulence_intensity'])} seed#{row['seed_index']} "
                      f"{row['fault']}: {row['status']}, {ptxt}"
                      + (f" ({row['error']})" if row["error"] else ""))
@@ -728,6 +831,19 @@ def run_campaign(
         _write_table(table, sorted(rows.values(), key=lambda r: order[r["run_id"]]))
     ordered = sorted(rows.values(), key=lambda r: order[r["run_id"]])
     return CampaignResult(spec, ordered, len(rows) - n0, n0, time.perf_counter() - tic)
+
+
+def _takes_settings(factory: Callable[..., Any]) -> bool:
+    """Whether ``factory`` accepts a keyword ``settings`` (or any keyword)."""
+    import inspect
+
+    try:
+        ps = inspect.signature(factory).parameters.values()
+    except (TypeError, ValueError):  # no signature to read: let the runs tell
+        return True
+    kw = (inspect.Parameter.POSITIONAL_OR_KEYWORD, inspect.Parameter.KEYWORD_ONLY)
+    return any((p.name == "settings" and p.kind in kw) or p.kind == p.VAR_KEYWORD
+               for p in ps)
 
 
 def _execute(todo: list[RunSpec], scheduler: Any, workers: int,
@@ -844,18 +960,23 @@ def _run_dask(todo: list[RunSpec], scheduler: Any, stack_factory: Callable[..., 
 
 
 # ----- summary and figures -----------------------------------------------------------------
-GROUP_KEYS = ("controller", "estimator", "scenario", "wind_speed_m_s", "turbulence_intensity",
-              "fault")
+GROUP_KEYS = ("controller", "estimator", "settings", "scenario", "wind_speed_m_s",
+              "turbulence_intensity", "fault")
 
 
 def _num(v: Any) -> float:
     return float(v) if isinstance(v, (int, float)) and not isinstance(v, bool) else math.nan
 
 
+def _coord(r: dict[str, Any], k: str) -> Any:
+    """A row's grid coordinate ``k`` as a key (``settings``: "default" if absent)."""
+    v = r.get(k, "default") if k == "settings" else r[k]
+    return _cell(v) if isinstance(v, float) else v
+
+
 def _twin_key(r: dict[str, Any]) -> tuple:
     """A run's coordinates but its fault: its no-fault twin has the same."""
-    return tuple(_cell(r[k]) if isinstance(r[k], float) else r[k]
-                 for k in (*GROUP_KEYS, "seed_index") if k != "fault")
+    return tuple(_coord(r, k) for k in (*GROUP_KEYS, "seed_index") if k != "fault")
 
 
 def summarize(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -864,7 +985,7 @@ def summarize(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     past a hard limit beyond their twin's (``added_violations``)."""
     groups: dict[tuple, list[dict[str, Any]]] = {}
     for r in rows:
-        key = tuple(_cell(r[k]) if isinstance(r[k], float) else r[k] for k in GROUP_KEYS)
+        key = tuple(_coord(r, k) for k in GROUP_KEYS)
         groups.setdefault(key, []).append(r)
     twins = {_twin_key(r): r for r in rows if r["fault"] == "none" and r["status"] != "error"}
     out = []
@@ -877,7 +998,8 @@ def summarize(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
         ref = ref[np.isfinite(ref)]
         rec = np.array([_num(r["recover_s"]) for r in rs])
         out.append({
-            **{k: rs[0][k] for k in GROUP_KEYS},
+            **{k: rs[0].get(k, "default") if k == "settings" else rs[0][k]
+               for k in GROUP_KEYS},
             "runs": len(rs),
             "power_mean_W": float(fin.mean()) if fin.size else math.nan,
             "power_std_W": float(fin.std(ddof=1)) if fin.size > 1 else math.nan,
@@ -902,6 +1024,69 @@ def summarize(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     return out
 
 
+def compare_settings(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Each settings entry against the first one, paired over seeds, per grid point.
+
+    For every grid point (``GROUP_KEYS`` but ``settings``) and every settings name other
+    than the first to appear there (the grid's first entry: runs are in grid order), the
+    runs of the two with the same ``seed_index`` and a finite power in both are paired
+    (the same wind realization and sensor noise: common random numbers). Returns one row
+    per pair of settings: ``pairs``, ``power_diff_mean_W`` (this minus the base),
+    ``power_diff_std_W``, ``power_diff_ci95_W`` (half-width of the 95 % confidence interval
+    of the mean, Student's t over ``pairs - 1`` degrees of freedom; NaN below two pairs),
+    ``power_diff_rel`` (the mean difference over the base's mean power), ``wins`` (pairs
+    where this one harvested more), the base's and this one's hard-violation runs among
+    the pairs, and per hard limit ``k`` of ``HARD_LIMIT_TOLERANCES`` the mean over the
+    pairs of each run's worst excess (``{k}_excess_mean``, ``base_{k}_excess_mean``, SI
+    units of the limit). A difference whose interval holds 0 is not one the seeds can tell.
+    """
+    from scipy.stats import t as student_t
+
+    cells: dict[tuple, dict[str, dict[Any, dict[str, Any]]]] = {}
+    order: dict[tuple, list[str]] = {}
+    for r in rows:
+        key = tuple(_coord(r, k) for k in GROUP_KEYS if k != "settings")
+        lab = _coord(r, "settings")
+        cells.setdefault(key, {}).setdefault(lab, {})[r["seed_index"]] = r
+        labs = order.setdefault(key, [])
+        if lab not in labs:
+            labs.append(lab)
+    out: list[dict[str, Any]] = []
+    for key, by_lab in cells.items():
+        labs = order[key]
+        base = by_lab[labs[0]]
+        for lab in labs[1:]:
+            pairs = [(base[j], r) for j, r in by_lab[lab].items() if j in base
+                     and math.isfinite(_num(base[j]["average_power_W"]))
+                     and math.isfinite(_num(r["average_power_W"]))]
+            d = np.array([_num(b["average_power_W"]) for _, b in pairs]) - np.array(
+                [_num(a["average_power_W"]) for a, _ in pairs])
+            p0 = np.array([_num(a["average_power_W"]) for a, _ in pairs])
+            n = len(pairs)
+            sd = float(d.std(ddof=1)) if n > 1 else math.nan
+            ci = float(student_t.ppf(0.975, n - 1) * sd / math.sqrt(n)) if n > 1 else math.nan
+            mean = float(d.mean()) if n else math.nan
+            out.append({
+                **{k: v for k, v in zip((k for k in GROUP_KEYS if k != "settings"), key,
+                                        strict=True)},
+                "base_settings": labs[0], "settings": lab, "pairs": n,
+                "power_diff_mean_W": mean, "power_diff_std_W": sd, "power_diff_ci95_W": ci,
+                "power_diff_rel": mean / float(p0.mean()) if n and p0.mean() != 0 else math.nan,
+                "wins": int(np.sum(d > 0.0)),
+                "base_hard_violation_runs": sum(bool(a["hard_violations"]) and
+                                                isinstance(a["hard_violations"], str)
+                                                for a, _ in pairs),
+                "hard_violation_runs": sum(bool(b["hard_violations"]) and
+                                           isinstance(b["hard_violations"], str)
+                                           for _, b in pairs),
+                **{f"{who}{k}_excess_mean": float(np.mean([_num(r[i][f"{k}_excess"])
+                                                           for r in pairs]))
+                   if n else math.nan
+                   for k in HARD_LIMIT_TOLERANCES for who, i in (("base_", 0), ("", 1))},
+            })
+    return out
+
+
 def write_summary(path: str | Path, rows: Sequence[dict[str, Any]]) -> Path:
     """Write ``summarize(rows)`` as CSV atomically."""
     p = Path(path)
@@ -922,15 +1107,19 @@ def plot_power_vs_wind(rows: Sequence[dict[str, Any]], path: str | Path,
     if not summ:
         return None
     fig, ax = plt.subplots(figsize=(7, 4.5))
-    labels = sorted({(s["controller"], s["estimator"], s["fault"]) for s in summ})
+    def label(s: dict[str, Any]) -> tuple[str, str, str, str]:
+        return s["controller"], s["estimator"], s["fault"], s["settings"]
+
+    labels = sorted({label(s) for s in summ})
+    several = len({lab[3] for lab in labels}) > 1
     for lab in labels:
-        ss = sorted((s for s in summ if (s["controller"], s["estimator"], s["fault"]) == lab),
-                    key=lambda s: s["wind_speed_m_s"])
+        ss = sorted((s for s in summ if label(s) == lab), key=lambda s: s["wind_speed_m_s"])
         v = np.array([s["wind_speed_m_s"] for s in ss])
         m = np.array([s["power_mean_W"] for s in ss]) / 1e3
         lo = m - np.array([s["power_min_W"] for s in ss]) / 1e3
         hi = np.array([s["power_max_W"] for s in ss]) / 1e3 - m
-        name = f"{lab[0]} + {lab[1]}" + ("" if lab[2] == "none" else f" ({lab[2]})")
+        name = (f"{lab[0]} + {lab[1]}" + ("" if lab[2] == "none" else f" ({lab[2]})")
+                + (f" [{lab[3]}]" if several else ""))
         ax.errorbar(v, m, yerr=[lo, hi], marker="o", capsize=3, label=f"closed loop: {name}")
     refs = sorted({(s["wind_speed_m_s"], s["reference_power_W"]) for s in summ
                    if math.isfinite(s["reference_power_W"])})

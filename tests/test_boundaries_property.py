@@ -114,6 +114,33 @@ def test_grid_bad_values_give_one_line_errors(field: str, value: object) -> None
         assert msg
 
 
+def _settings_fields() -> list[tuple[str, str]]:
+    from magnus_mpc.control.mpc import MPCConfig
+    from magnus_mpc.control.supervisor import EnvelopeConfig
+    from magnus_mpc.estimation.ukf import UKFConfig
+
+    return [(t, f) for t, cls in (("mpc", MPCConfig), ("ukf", UKFConfig),
+                                  ("envelope", EnvelopeConfig))
+            for f in sorted(cls.__dataclass_fields__)]
+
+
+SETTINGS_DOCS = st.one_of(
+    BAD_VALUES,
+    st.dictionaries(st.text(max_size=6), BAD_VALUES, max_size=2),  # entries not tables
+    st.builds(lambda tf, v: {"a": {tf[0]: {tf[1]: v}}}, st.sampled_from(_settings_fields()),
+              BAD_VALUES),
+    st.builds(lambda t, k, v: {"a": {t: {k: v}}},
+              st.sampled_from(["mpc", "ukf", "envelope", "world", "file"]), KEYS, BAD_VALUES),
+    st.builds(lambda v: {"a": {"file": v}}, BAD_VALUES),
+)
+
+
+@SETTINGS
+@given(value=SETTINGS_DOCS)
+def test_grid_bad_settings_give_one_line_errors(value: object) -> None:
+    _one_line_value_error(CampaignSpec.from_dict, {**GRID_OK, "settings": value})
+
+
 @SETTINGS
 @given(key=KEYS)
 def test_grid_unknown_key_is_named(key: str) -> None:

@@ -11,7 +11,7 @@ from typing import Any
 
 from magnus_mpc.cli.common import positive_int, write_json_atomic
 
-__all__ = ["PRESETS", "add_parser", "campaign_row_extras", "preset_path"]
+__all__ = ["PRESETS", "add_parser", "campaign_row_extras", "campaign_stack", "preset_path"]
 
 
 #: Named grids (``--preset``) and what they fly: shipped grid files
@@ -71,6 +71,18 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--json", action="store_true",
                    help="print exactly one JSON object (the campaign summary) on stdout")
     p.set_defaults(func=_main)
+
+
+def campaign_stack(controller: str, estimator: str, scenario: Any,
+                   settings: Any = None) -> Any:
+    """The campaign's stack factory: ``build_stack`` with a grid's ``StackSettings``
+    (``None``: the defaults), as ``simulate --config`` builds it (picklable, top level)."""
+    from magnus_mpc.cli.stack import build_stack
+
+    if settings is None:
+        return build_stack(controller, estimator, scenario)
+    return build_stack(controller, estimator, scenario, mpc_config=settings.mpc,
+                       ukf_config=settings.ukf, envelope=settings.envelope)
 
 
 def campaign_row_extras(run: Any, stack: Any) -> dict[str, Any]:
@@ -172,7 +184,6 @@ def _optimal_cycles(speeds: list[float], path: Path | None = None
 def _main(args: argparse.Namespace) -> int:
     from magnus_mpc.cli import CliError
     from magnus_mpc.cli.simulate import _clean
-    from magnus_mpc.cli.stack import build_stack
     from sim import campaign as cp
 
     spec = _load_spec(args)
@@ -189,10 +200,14 @@ def _main(args: argparse.Namespace) -> int:
     prog = None if args.json else _progress
     if prog:
         prog(f"campaign {spec.name}: {spec.n_runs} runs -> {out}")
-    res = cp.run_campaign(spec, out, build_stack, workers=workers, scheduler=args.scheduler,
-                          row_extras=campaign_row_extras, progress=_progress)
+    res = cp.run_campaign(spec, out, campaign_stack, workers=workers,
+                          scheduler=args.scheduler, row_extras=campaign_row_extras,
+                          progress=_progress)
     summ = cp.summarize(res.rows)
     cp.write_summary(out / cp.SUMMARY_FILE, res.rows)
+    comparison = cp.compare_settings(res.rows)
+    if comparison:
+        cp._write_table(out / cp.COMPARISON_FILE, comparison)
     figures: list[str] = []
     optimal: dict[float, dict[str, float]] = {}
     if args.preset == "power-curve" or spec.name == "power-curve":
@@ -218,6 +233,9 @@ def _main(args: argparse.Namespace) -> int:
                "runs_per_min": 60.0 * res.ran / res.wall_s if res.wall_s > 0 else None,
                "results": str(out / cp.RESULTS_FILE), "summary": str(out / cp.SUMMARY_FILE),
                "figures": figures, "groups": summ}
+    if comparison:
+        summary["comparison"] = str(out / cp.COMPARISON_FILE)
+        summary["settings_comparison"] = comparison
     write_json_atomic(out / "campaign.json", _clean(summary))
     if args.json:
         json.dump(_clean(summary), sys.stdout, default=str)
@@ -227,9 +245,11 @@ def _main(args: argparse.Namespace) -> int:
               f"({res.ran} now, {res.skipped} before), {errors} errors, "
               f"{summary['hard_violation_runs']} with a hard-limit violation, "
               f"{res.wall_s:.1f} s")
+        several = len({s["settings"] for s in summ}) > 1
         for s in summ:
             p = s["power_mean_W"]
-            print(f"  {s['controller']:>15} + {s['estimator']:<5} {s['scenario']:<14} "
+            print(f"  {s['controller']:>15} + {s['estimator']:<5} "
+                  + (f"[{s['settings']}] " if several else "") + f"{s['scenario']:<14} "
                   f"v={_g(s['wind_speed_m_s'])} ti={_g(s['turbulence_intensity'])} "
                   f"{s['fault']:<18} n={s['runs']} P={_g(p / 1e3)} kW "
                   f"(sd {_g(s['power_std_W'] / 1e3)}) errors={s['errors']} "
@@ -237,6 +257,24 @@ def _main(args: argparse.Namespace) -> int:
                   + ("" if s["fault"] == "none" else f" added={s['added_violation_runs']}")
                   + f" recover={_g(s['recover_s_max'])} s"
                   + (f" ({s['unrecovered_runs']} not)" if s["unrecovered_runs"] else ""))
+        for c in comparison:
+            d, ci = c["power_diff_mean_W"], c["power_diff_ci95_W"]
+            verdict = ("the same runs" if d == 0.0 and c["power_diff_std_W"] == 0.0 else
+                       "not told apart by these seeds" if not math.isfinite(ci) or abs(d) <= ci
+                       else ("more" if d > 0 else "less") + " power")
+            print(f"  [{c['settings']}] vs [{c['base_settings']}] {c['controller']} + "
+                  f"{c['estimator']} {c['scenario']} v={_g(c['wind_speed_m_s'])} "
+                  f"ti={_g(c['turbulence_intensity'])} {c['fault']}: "
+                  f"{d / 1e3:+.2f} kW ({100 * c['power_diff_rel']:+.2f} %), 95 % CI "
+                  f"+-{_g(ci / 1e3)} kW over {c['pairs']} seeds, better on {c['wins']}: "
+                  f"{verdict}; hard-limit runs {c['hard_violation_runs']} "
+                  f"(base {c['base_hard_violation_runs']}); mean worst excess: rope force "
+                  f"{_g(c['rope_force_abm_max_excess_mean'] / 1e3)} kN (base "
+                  f"{_g(c['base_rope_force_abm_max_excess_mean'] / 1e3)}), drum reel-out "
+                  f"{_g(c['rope_speed_max_excess_mean'])} m/s (base "
+                  f"{_g(c['base_rope_speed_max_excess_mean'])})")
+        if comparison:
+            print(f"  written: {out / cp.COMPARISON_FILE}")
         for f in figures:
             print(f"  written: {f}")
     if errors:
@@ -268,8 +306,11 @@ def _rerun(args: argparse.Namespace, spec: Any, out: Path) -> int:
                          f"ids like {next(iter(runs))!r})")
     stored = {r["run_id"]: r for r in cp.load_results(out)}.get(rs.run_id)
     sc = cp.scenario_for(rs)
+    st = rs.stack_settings()
     stack = build_stack(rs.controller, rs.estimator, sc,
-                        progress=None if args.json else _progress)
+                        progress=None if args.json else _progress,
+                        **({} if st is None else {"mpc_config": st.mpc, "ukf_config": st.ukf,
+                                                  "envelope": st.envelope}))
     logger = rerun_logger_from_arg(args.viz)
     r = fly(stack.controller, scenario=sc, estimator=stack.estimator, seed=rs.seed,
             x0=stack.x0, logger=logger,
@@ -289,8 +330,9 @@ def _rerun(args: argparse.Namespace, spec: Any, out: Path) -> int:
     else:
         from magnus_mpc.cli.simulate import summary_table
 
-        print(f"rerun {rs.run_id}: {rs.controller} + {rs.estimator}, {rs.scenario}, "
-              f"fault {rs.fault}, seed #{rs.seed_index} ({rs.seed})")
+        print(f"rerun {rs.run_id}: {rs.controller} + {rs.estimator}"
+              + ("" if st is None else f" [{rs.settings}]")
+              + f", {rs.scenario}, fault {rs.fault}, seed #{rs.seed_index} ({rs.seed})")
         print(summary_table(s))
         if "reproduces_stored_row" in s:
             print(f"  reproduces the stored row: {s['reproduces_stored_row']}")

@@ -1,0 +1,193 @@
+"""Campaign settings axis: named controller-stack settings flown on the same seeds, and
+their paired comparison (``sim.campaign.compare_settings``)."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy import stats
+
+from magnus_mpc.cli import main
+from magnus_mpc.cli.campaign import campaign_stack, preset_path
+from magnus_mpc.cli.stack import build_stack
+from magnus_mpc.estimation.ukf import UKFConfig
+from magnus_mpc.settings import StackSettings
+from sim.campaign import CampaignSpec, compare_settings, load_results, run_campaign, summarize
+from sim.closed_loop import run as fly
+
+GRID = """\
+name = "settings"
+entropy = 31337
+controllers = ["mpc"]
+estimators = ["ukf"]
+scenarios = ["turbulent-10"]
+seeds = 3
+duration_s = 120.0
+
+[settings.default]
+[settings.same.envelope]
+cut_out_m_s = {cut_out}
+[settings.psd]
+file = "psd.toml"
+"""
+PSD = "[ukf]\naccel_psd_m2_s3 = {psd}\n"
+
+
+def _grid(tmp_path: Path) -> Path:
+    from magnus_mpc.control.supervisor import EnvelopeConfig
+
+    (tmp_path / "psd.toml").write_text(PSD.format(psd=3.0 * UKFConfig().accel_psd_m2_s3))
+    g = tmp_path / "grid.toml"
+    g.write_text(GRID.format(cut_out=EnvelopeConfig().cut_out_m_s))
+    return g
+
+
+def test_grids_without_settings_keep_their_run_ids() -> None:
+    # ids recorded before the settings axis existed: old campaign folders still resume
+    ids = {"fault-matrix": ("r00000-a7d4da9ad0", "r00021-a88976e63e"),
+           "power-curve": ("r00000-4dcecaebb7", "r00017-28652c1bc1"),
+           "campaign-200": ("r00000-9d0e7b568c", "r00199-0badd80efc")}
+    for name, (first, last) in ids.items():
+        runs = CampaignSpec.from_toml(preset_path(name)).runs()
+        assert (runs[0].run_id, runs[-1].run_id) == (first, last)
+        assert {r.settings for r in runs} == {"default"} and not runs[0].settings_doc
+
+
+def test_settings_multiply_the_grid_and_share_the_seeds(tmp_path: Path) -> None:
+    spec = CampaignSpec.from_toml(_grid(tmp_path))
+    runs = spec.runs()
+    assert spec.n_runs == len(runs) == 3 * 3 and list(spec.settings) == ["default", "same",
+                                                                           "psd"]
+    assert spec.settings["psd"] == {"ukf": {"accel_psd_m2_s3": 3.0 * UKFConfig().accel_psd_m2_s3}}
+    assert len({r.run_id for r in runs}) == len(runs)
+    for j in range(3):  # common random numbers across the settings of one seed
+        assert len({r.seed for r in runs if r.seed_index == j}) == 1
+    assert runs[2].stack_settings() == StackSettings(ukf=UKFConfig(
+        accel_psd_m2_s3=3.0 * UKFConfig().accel_psd_m2_s3))
+    assert runs[0].stack_settings() == StackSettings()
+    # the spec round-trips through spec.json's form without the file
+    assert CampaignSpec.from_dict(json.loads(json.dumps(spec.to_dict()))) == spec
+
+
+@pytest.mark.parametrize("table, words", [
+    ("[settings]\n", ["settings", "non-empty"]),
+    ("[settings.a.mpc]\nhorizon = 5.0\n", ["settings.a", "horizon"]),
+    ("[settings.a.mpc]\nw_econ = -1.0\n", ["settings.a", "w_econ", "-1"]),
+    ("[settings.a.ukf]\naccel_psd_m2_s3 = 'x'\n", ["settings.a", "accel_psd_m2_s3"]),
+    ("[settings.a.world]\nx = 1\n", ["settings.a", "world", "allowed"]),
+    ("[settings.a]\nw_econ = 3.0\n", ["settings.a", "w_econ", "table"]),
+    ("[settings.a]\nfile = 'nowhere.toml'\n", ["settings.a", "nowhere.toml"]),
+    ("[settings.a]\nfile = 'x.toml'\n[settings.a.mpc]\nw_econ = 1.0\n",
+     ["settings.a", "file", "alone"]),
+])
+def test_bad_settings_are_a_value_error_naming_the_entry(table: str, words: list[str]) -> None:
+    with pytest.raises(ValueError) as e:
+        CampaignSpec.from_toml("controllers = ['mpc']\n" + table)
+    assert all(w in str(e.value) for w in words), str(e.value)
+
+
+@pytest.fixture(scope="module")
+def flown(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, list[dict]]:
+    tmp = tmp_path_factory.mktemp("settings")
+    grid, out = _grid(tmp), tmp / "out"
+    res = run_campaign(CampaignSpec.from_toml(grid), out, campaign_stack, workers=2)
+    assert res.ran == 9 and all(r["status"] == "ok" for r in res.rows)
+    return grid, out, load_results(out)
+
+
+def test_each_run_flies_its_own_settings(flown: tuple[Path, Path, list[dict]]) -> None:
+    _, _, rows = flown
+    by = {(r["settings"], r["seed_index"]): r for r in rows}
+    for j in range(3):
+        # the defaults written out are the defaults: the same run, bit for bit
+        assert by[("same", j)]["average_power_W"] == by[("default", j)]["average_power_W"]
+        assert by[("psd", j)]["average_power_W"] != by[("default", j)]["average_power_W"]
+    # the campaign's psd run against the same stack built by hand, the same seed
+    spec_run = next(r for r in CampaignSpec.from_toml(flown[0]).runs()
+                    if r.settings == "psd" and r.seed_index == 1)
+    from sim.campaign import scenario_for
+
+    sc = scenario_for(spec_run)
+    st = build_stack("mpc", "ukf", sc,
+                     ukf_config=UKFConfig(accel_psd_m2_s3=3.0 * UKFConfig().accel_psd_m2_s3))
+    r = fly(st.controller, scenario=sc, estimator=st.estimator, seed=spec_run.seed, x0=st.x0)
+    assert r.metrics.average_power_W == by[("psd", 1)]["average_power_W"]
+    groups = {g["settings"]: g for g in summarize(rows)}
+    assert set(groups) == {"default", "same", "psd"} and all(g["runs"] == 3
+                                                             for g in groups.values())
+
+
+def test_the_paired_comparison_matches_a_paired_t_test(
+        flown: tuple[Path, Path, list[dict]]) -> None:
+    _, _, rows = flown
+    comp = {c["settings"]: c for c in compare_settings(rows)}
+    assert set(comp) == {"same", "psd"}
+    same = comp["same"]
+    assert same["base_settings"] == "default" and same["pairs"] == 3
+    assert same["power_diff_mean_W"] == 0.0 and same["power_diff_std_W"] == 0.0
+    assert same["wins"] == 0
+    p = {(r["settings"], r["seed_index"]): r["average_power_W"] for r in rows}
+    a = np.array([p[("default", j)] for j in range(3)])
+    b = np.array([p[("psd", j)] for j in range(3)])
+    ci = stats.ttest_rel(b, a).confidence_interval(0.95)
+    c = comp["psd"]
+    assert c["pairs"] == 3 and c["wins"] == int(np.sum(b > a))
+    assert math.isclose(c["power_diff_mean_W"], 0.5 * (ci.low + ci.high), rel_tol=1e-12)
+    assert math.isclose(c["power_diff_ci95_W"], 0.5 * (ci.high - ci.low), rel_tol=1e-9)
+    assert math.isclose(c["power_diff_rel"], np.mean(b - a) / np.mean(a), rel_tol=1e-12)
+    for k in ("rope_force_abm_max", "rope_speed_max"):
+        ex = {(r["settings"], r["seed_index"]): r[f"{k}_excess"] for r in rows}
+        assert c[f"{k}_excess_mean"] == pytest.approx(np.mean([ex[("psd", j)]
+                                                               for j in range(3)]))
+        assert c[f"base_{k}_excess_mean"] == pytest.approx(np.mean([ex[("default", j)]
+                                                                    for j in range(3)]))
+        assert same[f"{k}_excess_mean"] == same[f"base_{k}_excess_mean"]
+
+
+def test_cli_writes_the_comparison_and_refuses_changed_settings(
+        flown: tuple[Path, Path, list[dict]], capsys: pytest.CaptureFixture) -> None:
+    grid, out, rows = flown
+    assert main(["campaign", "--grid", str(grid), "--out", str(out), "--no-figures"]) == 0
+    text = capsys.readouterr().out
+    assert "[same] vs [default]" in text and "the same runs" in text
+    assert "[psd] vs [default]" in text
+    with (out / "comparison.csv").open() as fh:
+        assert [r["settings"] for r in csv.DictReader(fh)] == ["same", "psd"]
+    psd = next(r for r in rows if r["settings"] == "psd")
+    assert main(["campaign", "--grid", str(grid), "--out", str(out), "--rerun",
+                 psd["run_id"], "--json"]) == 0
+    assert json.loads(capsys.readouterr().out.strip())["reproduces_stored_row"] is True
+    # the settings file changed: another campaign, refused in this folder
+    (grid.parent / "psd.toml").write_text(PSD.format(psd=2.0 * UKFConfig().accel_psd_m2_s3))
+    assert main(["campaign", "--grid", str(grid), "--out", str(out)]) == 2
+    assert "different campaign" in capsys.readouterr().err
+
+
+def test_a_table_from_before_the_settings_axis_resumes(tmp_path: Path) -> None:
+    spec = CampaignSpec.from_toml(GRID.split("\n[settings")[0].replace("seeds = 3",
+                                                                      "seeds = 1"))
+    run_campaign(spec, tmp_path, build_stack)
+    table = tmp_path / "results.csv"
+    with table.open() as fh:
+        old = list(csv.DictReader(fh))
+    with table.open("w", newline="") as fh:  # the table without its settings column
+        cols = [k for k in old[0] if k != "settings"]
+        w = csv.DictWriter(fh, fieldnames=cols, lineterminator="\n")
+        w.writeheader()
+        w.writerows({k: r[k] for k in cols} for r in old)
+    again = run_campaign(spec, tmp_path, build_stack)
+    assert again.ran == 0 and again.skipped == 1
+    assert summarize(again.rows)[0]["settings"] == "default"
+    assert compare_settings(again.rows) == []
+
+
+def test_a_factory_without_settings_is_refused_before_any_run(tmp_path: Path) -> None:
+    spec = CampaignSpec.from_toml(_grid(tmp_path))
+    with pytest.raises(ValueError, match="takes no keyword settings"):
+        run_campaign(spec, tmp_path / "out", build_stack)
+    assert not (tmp_path / "out").exists()
