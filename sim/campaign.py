@@ -909,9 +909,25 @@ def _run_pool(todo: list[RunSpec], workers: int, stack_factory: Callable[..., An
                 for f in fin:
                     finish(f.result())
         except BaseException:
-            for f in pending:
-                f.cancel()
+            # no cancel() of the pending futures: the pool's manager thread sets the broken
+            # pool's error on each, and a cancelled one makes it raise (Python 3.11)
+            _stop_workers(pool)
             raise
+
+
+def _stop_workers(pool: Any) -> None:
+    """End a process pool's workers now: on Ctrl-C or any abort, the runs in flight cannot
+    be recorded, and a worker would otherwise finish its run and the one queued next
+    (measured: 10.6 s to stop a 2-worker campaign of 300 s runs after Ctrl-C, 16.6 s when
+    only the parent got the signal)."""
+    stop = getattr(pool, "terminate_workers", None)  # Python 3.14+
+    if stop is not None:
+        with contextlib.suppress(Exception):
+            stop()
+        return
+    for proc in list((getattr(pool, "_processes", None) or {}).values()):
+        with contextlib.suppress(Exception):
+            proc.terminate()
 
 
 def _run_dask(todo: list[RunSpec], scheduler: Any, stack_factory: Callable[..., Any],

@@ -273,6 +273,38 @@ def test_killed_campaign_resumes_without_loss_or_duplicates(tmp_path: Path) -> N
         assert r["worker"] == by_id[r["run_id"]]["worker"]
 
 
+def test_ctrl_c_stops_the_pool_s_workers_without_finishing_their_runs(tmp_path: Path) -> None:
+    grid = tmp_path / "grid.toml"
+    grid.write_text(SMALL.replace("seeds = 2", "seeds = 8").replace("20.0", "1200.0"))
+    out = tmp_path / "out"
+    cmd = [sys.executable, "-m", "magnus_mpc", "campaign", "--grid", str(grid), "--out",
+           str(out), "--workers", "2", "--json", "--no-figures"]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                            start_new_session=True, text=True)
+    try:
+        deadline = time.monotonic() + 300.0
+        while len(load_results(out)) < 2 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        rows = load_results(out)
+        assert len(rows) >= 2, proc.stderr.read() if proc.poll() is not None else "slow"
+        os.kill(proc.pid, signal.SIGINT)  # the campaign alone, not its workers' group
+        tic = time.monotonic()
+        rc = proc.wait(timeout=120)
+        took = time.monotonic() - tic
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    assert rc == 130
+    # the runs in flight were stopped, not flown to their end (nor the next one queued):
+    # the campaign ended well within the time one run takes on this machine (~3 s here;
+    # 0.3-0.5 s to stop)
+    run_s = min(r["sim_wall_s"] + r["build_s"] for r in rows)
+    assert took < 0.5 * run_s, (took, run_s)
+    by_id = {r["run_id"]: r for r in load_results(out)}
+    assert all(_same(r, by_id[r["run_id"]]) for r in rows)  # what was written stays
+
+
 def test_cli_json_summary_and_rerun(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     grid = tmp_path / "g.toml"
     grid.write_text(SMALL.replace("seeds = 2", "seeds = 1").replace(
