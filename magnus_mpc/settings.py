@@ -69,8 +69,10 @@ class StackSettings:
         loose = sorted(k for k, v in doc.items() if not isinstance(v, dict))
         if loose:
             given = ", ".join(f"{_key(k)} = {doc[k]!r}" for k in loose)
+            hint = (" (this looks like a campaign grid: magnus-mpc campaign --grid)"
+                    if "controllers" in doc else "")
             raise ValueError(f"{where}: {given} must sit in a table ([mpc], [ukf] or "
-                             f"[envelope]), not at the top level")
+                             f"[envelope]), not at the top level{hint}")
         unknown = sorted(set(doc) - set(SETTINGS_TABLES))
         if unknown:
             raise ValueError(f"{where}: unknown table(s) {', '.join(map(_key, unknown))}; allowed: "

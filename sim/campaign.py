@@ -90,6 +90,7 @@ __all__ = [
     "load_results",
     "plot_power_vs_wind",
     "run_campaign",
+    "spec_difference",
     "summarize",
 ]
 
@@ -216,15 +217,20 @@ def _settings_file(label: str, doc: Any, base_dir: str | Path | None) -> Any:
     _check_label(label)
     if not isinstance(doc, dict) or "file" not in doc:
         return doc
-    if set(doc) != {"file"} or not isinstance(doc["file"], str):
+    if set(doc) != {"file"}:
         raise ValueError(f"settings.{label}: file = PATH stands alone in its entry (got keys "
                          f"{', '.join(sorted(doc))})")
+    if not isinstance(doc["file"], str) or not doc["file"]:
+        raise ValueError(f"settings.{label}: file must be a path (a string), got "
+                         f"{doc['file']!r}")
     path = Path(doc["file"])
     if not path.is_absolute() and base_dir is not None:
         path = Path(base_dir) / path
     if not path.is_file():
         raise ValueError(f"settings.{label}: no such settings file {str(path)!r}")
-    return load_toml_section(path)
+    tables = load_toml_section(path)
+    StackSettings.from_dict(tables, f"settings.{label} (from {path})")  # names the file
+    return tables
 
 
 @dataclass(frozen=True)
@@ -558,6 +564,7 @@ def execute_run(rs: RunSpec, stack_factory: Callable[..., Any],
     from sim.closed_loop import run as fly
 
     row: dict[str, Any] = rs.coordinates()
+    lab = row.pop("settings")  # the last column: tables from before the axis keep their order
     row.update({k: "" for k in RESULT_COLUMNS})
     row["worker"] = f"{os.uname().nodename}:{os.getpid()}"
     r = None
@@ -618,6 +625,7 @@ def execute_run(rs: RunSpec, stack_factory: Callable[..., Any],
         row["error"] = f"{type(exc).__name__}: {exc}{where}".replace("\n", " ")[:500]
     if not row["build_s"]:
         row["build_s"] = time.perf_counter() - tic
+    row["settings"] = lab
     return (row, r) if return_run else row
 
 
@@ -708,6 +716,32 @@ class CampaignResult:
     wall_s: float
 
 
+def spec_difference(old: CampaignSpec, new: CampaignSpec, most: int = 3) -> str:
+    """What differs between two grids, for a message: the first ``most`` differing keys
+    (settings entries by name and table), e.g. ``settings.tuned.mpc: {...} -> {...}``."""
+    a, b = old.to_dict(), new.to_dict()
+    diffs = []
+    for k in sorted(set(a) | set(b)):
+        if a.get(k) == b.get(k):
+            continue
+        if k == "settings" and isinstance(a.get(k), dict) and isinstance(b.get(k), dict):
+            sa, sb = a[k], b[k]
+            for lab in [*sa, *(x for x in sb if x not in sa)]:
+                ta, tb = sa.get(lab), sb.get(lab)
+                if ta == tb:
+                    continue
+                if ta is None or tb is None:
+                    diffs.append(f"settings.{lab} {'added' if ta is None else 'removed'}")
+                    continue
+                for t in sorted(set(ta) | set(tb)):
+                    if ta.get(t) != tb.get(t):
+                        diffs.append(f"settings.{lab}.{t}: {ta.get(t)} -> {tb.get(t)}")
+        else:
+            diffs.append(f"{k}: {a.get(k)} -> {b.get(k)}")
+    more = f" and {len(diffs) - most} more" if len(diffs) > most else ""
+    return "; ".join(diffs[:most]) + more
+
+
 def _prepare(spec: CampaignSpec, out: Path) -> CampaignSpec:
     out.mkdir(parents=True, exist_ok=True)
     sp = out / SPEC_FILE
@@ -716,8 +750,9 @@ def _prepare(spec: CampaignSpec, out: Path) -> CampaignSpec:
         if spec.entropy is None:
             spec = replace(spec, entropy=old.entropy)
         if old != spec:
-            raise ValueError(f"{out} holds a different campaign ({sp}); use another --out "
-                             "or the same grid")
+            raise ValueError(f"{out} holds a different campaign ({sp}: "
+                             f"{spec_difference(old, spec)}); use another --out or the same "
+                             "grid")
         return spec
     spec = spec.with_entropy()
     fd, tmp = mkstemp_shared(out, f".{SPEC_FILE}.", ".tmp")
@@ -976,8 +1011,8 @@ def _run_dask(todo: list[RunSpec], scheduler: Any, stack_factory: Callable[..., 
 
 
 # ----- summary and figures -----------------------------------------------------------------
-GROUP_KEYS = ("controller", "estimator", "settings", "scenario", "wind_speed_m_s",
-              "turbulence_intensity", "fault")
+GROUP_KEYS = ("controller", "estimator", "scenario", "wind_speed_m_s",
+              "turbulence_intensity", "fault", "settings")
 
 
 def _num(v: Any) -> float:
@@ -1014,8 +1049,7 @@ def summarize(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
         ref = ref[np.isfinite(ref)]
         rec = np.array([_num(r["recover_s"]) for r in rs])
         out.append({
-            **{k: rs[0].get(k, "default") if k == "settings" else rs[0][k]
-               for k in GROUP_KEYS},
+            **{k: rs[0][k] for k in GROUP_KEYS if k != "settings"},
             "runs": len(rs),
             "power_mean_W": float(fin.mean()) if fin.size else math.nan,
             "power_std_W": float(fin.std(ddof=1)) if fin.size > 1 else math.nan,
@@ -1036,6 +1070,7 @@ def summarize(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
             "added_violation_runs": sum(
                 r["fault"] != "none" and r["status"] != "error" and _twin_key(r) in twins
                 and bool(added_violations(r, twins[_twin_key(r)])) for r in rs),
+            "settings": _coord(rs[0], "settings"),  # last: older tables' columns keep place
         })
     return out
 
@@ -1050,7 +1085,8 @@ def compare_settings(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     per pair of settings: ``pairs``, ``power_diff_mean_W`` (this minus the base),
     ``power_diff_std_W``, ``power_diff_ci95_W`` (half-width of the 95 % confidence interval
     of the mean, Student's t over ``pairs - 1`` degrees of freedom; NaN below two pairs),
-    ``power_diff_rel`` (the mean difference over the base's mean power), ``wins`` (pairs
+    ``power_diff_rel`` and ``power_diff_ci95_rel`` (the mean difference and the
+    half-width over the base's mean power), ``wins`` (pairs
     where this one harvested more), the base's and this one's hard-violation runs among
     the pairs, and per hard limit ``k`` of ``HARD_LIMIT_TOLERANCES`` the mean over the
     pairs of each run's worst excess (``{k}_excess_mean``, ``base_{k}_excess_mean``, SI
@@ -1060,8 +1096,10 @@ def compare_settings(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
 
     cells: dict[tuple, dict[str, dict[Any, dict[str, Any]]]] = {}
     order: dict[tuple, list[str]] = {}
+    first: dict[tuple, dict[str, Any]] = {}
     for r in rows:
         key = tuple(_coord(r, k) for k in GROUP_KEYS if k != "settings")
+        first.setdefault(key, r)
         lab = _coord(r, "settings")
         cells.setdefault(key, {}).setdefault(lab, {})[r["seed_index"]] = r
         labs = order.setdefault(key, [])
@@ -1082,12 +1120,12 @@ def compare_settings(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
             sd = float(d.std(ddof=1)) if n > 1 else math.nan
             ci = float(student_t.ppf(0.975, n - 1) * sd / math.sqrt(n)) if n > 1 else math.nan
             mean = float(d.mean()) if n else math.nan
+            base_mean = float(p0.mean()) if n and p0.mean() != 0 else math.nan
             out.append({
-                **{k: v for k, v in zip((k for k in GROUP_KEYS if k != "settings"), key,
-                                        strict=True)},
+                **{k: first[key][k] for k in GROUP_KEYS if k != "settings"},
                 "base_settings": labs[0], "settings": lab, "pairs": n,
                 "power_diff_mean_W": mean, "power_diff_std_W": sd, "power_diff_ci95_W": ci,
-                "power_diff_rel": mean / float(p0.mean()) if n and p0.mean() != 0 else math.nan,
+                "power_diff_rel": mean / base_mean, "power_diff_ci95_rel": ci / base_mean,
                 "wins": int(np.sum(d > 0.0)),
                 "base_hard_violation_runs": sum(bool(a["hard_violations"]) and
                                                 isinstance(a["hard_violations"], str)

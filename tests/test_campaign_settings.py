@@ -13,7 +13,7 @@ import pytest
 from scipy import stats
 
 from magnus_mpc.cli import main
-from magnus_mpc.cli.campaign import campaign_stack, preset_path
+from magnus_mpc.cli.campaign import campaign_row_extras, campaign_stack, preset_path
 from magnus_mpc.cli.stack import build_stack
 from magnus_mpc.estimation.ukf import UKFConfig
 from magnus_mpc.settings import StackSettings
@@ -84,11 +84,22 @@ def test_settings_multiply_the_grid_and_share_the_seeds(tmp_path: Path) -> None:
     ("[settings.a]\nfile = 'nowhere.toml'\n", ["settings.a", "nowhere.toml"]),
     ("[settings.a]\nfile = 'x.toml'\n[settings.a.mpc]\nw_econ = 1.0\n",
      ["settings.a", "file", "alone"]),
+    ("[settings.a]\nfile = 3\n", ["settings.a", "file", "path", "3"]),
 ])
 def test_bad_settings_are_a_value_error_naming_the_entry(table: str, words: list[str]) -> None:
     with pytest.raises(ValueError) as e:
         CampaignSpec.from_toml("controllers = ['mpc']\n" + table)
     assert all(w in str(e.value) for w in words), str(e.value)
+
+
+def test_an_error_in_a_settings_file_names_the_file(tmp_path: Path) -> None:
+    (tmp_path / "bad.toml").write_text("[mpc]\nw_econ = 'x'\n")
+    g = tmp_path / "g.toml"
+    g.write_text("controllers = ['mpc']\n[settings.a]\nfile = 'bad.toml'\n")
+    with pytest.raises(ValueError) as e:
+        CampaignSpec.from_toml(g)
+    assert "settings.a" in str(e.value) and "bad.toml" in str(e.value)
+    assert "w_econ" in str(e.value)
 
 
 @pytest.fixture(scope="module")
@@ -158,6 +169,15 @@ def test_cli_writes_the_comparison_and_refuses_changed_settings(
     assert "[psd] vs [default]" in text
     with (out / "comparison.csv").open() as fh:
         assert [r["settings"] for r in csv.DictReader(fh)] == ["same", "psd"]
+    for name in ("results.csv", "summary.csv"):  # the new column last: old columns keep place
+        with (out / name).open() as fh:
+            assert next(csv.reader(fh))[-1] == "settings"
+    from sim.campaign import execute_run
+
+    row = execute_run(CampaignSpec.from_toml(grid).runs()[1], campaign_stack,
+                      campaign_row_extras)
+    row.pop("_trace")
+    assert list(row)[-1] == "settings" and any(k.startswith("x_") for k in row)
     psd = next(r for r in rows if r["settings"] == "psd")
     assert main(["campaign", "--grid", str(grid), "--out", str(out), "--rerun",
                  psd["run_id"], "--json"]) == 0
@@ -165,7 +185,12 @@ def test_cli_writes_the_comparison_and_refuses_changed_settings(
     # the settings file changed: another campaign, refused in this folder
     (grid.parent / "psd.toml").write_text(PSD.format(psd=2.0 * UKFConfig().accel_psd_m2_s3))
     assert main(["campaign", "--grid", str(grid), "--out", str(out)]) == 2
-    assert "different campaign" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "different campaign" in err and "settings.psd.ukf" in err, err
+    assert main(["campaign", "--grid", str(grid), "--out", str(out), "--rerun",
+                 psd["run_id"]]) == 2  # the id is the old grid's: the message says why
+    err = capsys.readouterr().err
+    assert "no run" in err and "differs from the campaign" in err and "settings.psd" in err
 
 
 def test_a_table_from_before_the_settings_axis_resumes(tmp_path: Path) -> None:

@@ -259,14 +259,18 @@ def _main(args: argparse.Namespace) -> int:
                   + (f" ({s['unrecovered_runs']} not)" if s["unrecovered_runs"] else ""))
         for c in comparison:
             d, ci = c["power_diff_mean_W"], c["power_diff_ci95_W"]
+            head = (f"  [{c['settings']}] vs [{c['base_settings']}] {c['controller']} + "
+                    f"{c['estimator']} {c['scenario']} v={_g(c['wind_speed_m_s'])} "
+                    f"ti={_g(c['turbulence_intensity'])} {c['fault']}: ")
+            if not c["pairs"]:
+                print(head + "no comparable pairs (no seed with a whole cycle in both)")
+                continue
             verdict = ("the same runs" if d == 0.0 and c["power_diff_std_W"] == 0.0 else
                        "not told apart by these seeds" if not math.isfinite(ci) or abs(d) <= ci
                        else ("more" if d > 0 else "less") + " power")
-            print(f"  [{c['settings']}] vs [{c['base_settings']}] {c['controller']} + "
-                  f"{c['estimator']} {c['scenario']} v={_g(c['wind_speed_m_s'])} "
-                  f"ti={_g(c['turbulence_intensity'])} {c['fault']}: "
-                  f"{d / 1e3:+.2f} kW ({100 * c['power_diff_rel']:+.2f} %), 95 % CI "
-                  f"+-{_g(ci / 1e3)} kW over {c['pairs']} seeds, better on {c['wins']}: "
+            print(head + f"{d / 1e3:+.2f} kW ({100 * c['power_diff_rel']:+.2f} %), 95 % CI "
+                  f"+-{_g(ci / 1e3)} kW (+-{_g(100 * c['power_diff_ci95_rel'])} %) over "
+                  f"{c['pairs']} seeds, better on {c['wins']}: "
                   f"{verdict}; hard-limit runs {c['hard_violation_runs']} "
                   f"(base {c['base_hard_violation_runs']}); mean worst excess: rope force "
                   f"{_g(c['rope_force_abm_max_excess_mean'] / 1e3)} kN (base "
@@ -302,8 +306,14 @@ def _rerun(args: argparse.Namespace, spec: Any, out: Path) -> int:
     runs = {r.run_id: r for r in spec.runs()}
     rs = runs.get(args.rerun)
     if rs is None:
+        hint = ""
+        if sp.exists():
+            old = cp.CampaignSpec.from_dict(json.loads(sp.read_text()))
+            if old != spec:
+                hint = (f"; the grid differs from the campaign in {out} "
+                        f"({cp.spec_difference(old, spec)})")
         raise ValueError(f"--rerun: no run {args.rerun!r} in this grid ({len(runs)} runs, "
-                         f"ids like {next(iter(runs))!r})")
+                         f"ids like {next(iter(runs))!r}){hint}")
     stored = {r["run_id"]: r for r in cp.load_results(out)}.get(rs.run_id)
     sc = cp.scenario_for(rs)
     st = rs.stack_settings()
