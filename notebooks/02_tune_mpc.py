@@ -262,20 +262,9 @@ if not math.isclose(cli_kw, chosen["Pavg_kW"], rel_tol=1e-3):
 # power either way (`docs/campaign.md`, "Comparing settings"). Fly both on many
 # seeds with a campaign whose grid names the two settings; it pairs them seed by seed and
 # gives the difference with its 95 % confidence interval (`comparison.csv`, see
-# `docs/campaign.md`). A grid file next to the tuning, e.g. `out/notebooks/02_tune_mpc/
-# grid.toml`:
-#
-# ```toml
-# name = "tuning"
-# controllers = ["mpc"]
-# estimators = ["ukf"]
-# scenarios = ["turbulent-10"]
-# seeds = 10
-# duration_s = 600.0
-# [settings.default]
-# [settings.tuned]
-# file = "mpc_tuned.toml"
-# ```
+# `docs/campaign.md`). The next cell writes such a grid next to the tuning
+# (`grid.toml`, 10 seeds of 600 s: about 3 minutes on 2 workers) and checks that it
+# parses; then run, from the project's folder (with the default `OUT_DIR`):
 #
 # ```sh
 # .venv/bin/magnus-mpc campaign --grid out/notebooks/02_tune_mpc/grid.toml \
@@ -284,3 +273,20 @@ if not math.isclose(cli_kw, chosen["Pavg_kW"], rel_tol=1e-3):
 #
 # `simulate --config` reads one file with `[mpc]`, `[ukf]` and `[envelope]` tables: to fly
 # this tuning with the UKF tuning of `03_tune_ukf`, put both tables in one file.
+
+# %%
+from sim.campaign import CampaignSpec
+
+grid_path = out / "grid.toml"
+grid = {"name": "tuning", "controllers": ["mpc"], "estimators": ["ukf"],
+        "scenarios": ["turbulent-10"], "seeds": 10, "duration_s": 600.0,
+        "settings": {"default": {}, "tuned": {"file": toml_path.name}}}
+tmp = grid_path.with_suffix(".toml.tmp")
+tmp.write_text("# the tuning against the defaults on many seeds: magnus-mpc campaign --grid\n"
+               + tomli_w.dumps(grid))
+os.replace(tmp, grid_path)
+spec = CampaignSpec.from_toml(grid_path)
+print(grid_path.read_text())
+print(f"{spec.n_runs} runs; settings {list(spec.settings)}; tuned = {spec.settings['tuned']}")
+if spec.settings["tuned"] != {"mpc": doc["mpc"]}:
+    raise RuntimeError("the grid's tuned settings are not the saved tuning")
