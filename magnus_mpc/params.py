@@ -22,7 +22,7 @@ import numpy as np
 import tomli_w
 
 __all__ = ["Limits", "SystemParams", "check_range", "check_types", "from_mapping",
-           "load_toml_section"]
+           "load_toml_section", "toml_source_path"]
 
 T = TypeVar("T")
 
@@ -172,12 +172,21 @@ class _TomlMixin:
         return cls.from_dict(load_toml_section(source, section))
 
 
+def toml_source_path(source: str | Path) -> Path | None:
+    """The file ``source`` names, or ``None`` when it is TOML text (a string with a line
+    break or an ``=``), as ``load_toml_section`` reads it."""
+    if isinstance(source, Path):
+        return source
+    if isinstance(source, str) and "\n" not in source and "=" not in source:
+        return Path(source)
+    return None
+
+
 def load_toml_section(source: str | Path, section: str | None = None) -> dict[str, Any]:
     """Parse TOML from a path or text and return the table ``section`` (or the whole document)."""
     where = "TOML"
-    if isinstance(source, Path) or (isinstance(source, str) and "\n" not in source
-                                    and "=" not in source):
-        path = Path(source)
+    path = toml_source_path(source)
+    if path is not None:
         where = f"TOML file {str(path)!r}"
         try:
             text = path.read_text()

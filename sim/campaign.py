@@ -70,7 +70,7 @@ from typing import Any
 import numpy as np
 
 from magnus_mpc.files import mkstemp_shared
-from magnus_mpc.params import Limits, check_range, load_toml_section
+from magnus_mpc.params import Limits, check_range, load_toml_section, toml_source_path
 from magnus_mpc.settings import StackSettings
 from sim.faults import Fault
 from sim.scenarios import Scenario, load_scenario
@@ -378,11 +378,8 @@ class CampaignSpec:
     @classmethod
     def from_toml(cls, source: str | Path) -> CampaignSpec:
         """Load a grid TOML file (path) or TOML text (settings files: see ``from_dict``)."""
-        base = None
-        if isinstance(source, Path) or (isinstance(source, str) and "\n" not in source
-                                        and "=" not in source):
-            base = Path(source).parent
-        return cls.from_dict(load_toml_section(source), base)
+        path = toml_source_path(source)
+        return cls.from_dict(load_toml_section(source), None if path is None else path.parent)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON/TOML-ready mapping that ``from_dict`` reads back to an equal spec."""
@@ -1020,9 +1017,15 @@ def _num(v: Any) -> float:
 
 
 def _coord(r: dict[str, Any], k: str) -> Any:
-    """A row's grid coordinate ``k`` as a key (``settings``: "default" if absent)."""
-    v = r.get(k, "default") if k == "settings" else r[k]
+    """A row's grid coordinate ``k`` as a key (a float as the table writes it)."""
+    v = r[k]
     return _cell(v) if isinstance(v, float) else v
+
+
+def _hard(r: dict[str, Any]) -> bool:
+    """Whether a row's run passed a hard limit beyond its tolerance."""
+    v = r["hard_violations"]
+    return isinstance(v, str) and bool(v)
 
 
 def _twin_key(r: dict[str, Any]) -> tuple:
@@ -1059,8 +1062,7 @@ def summarize(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
             "ratio_mean": float(ratio.mean()) if ratio.size else math.nan,
             "errors": sum(r["status"] == "error" for r in rs),
             "terminated": sum(r["status"] == "terminated" for r in rs),
-            "hard_violation_runs": sum(isinstance(r["hard_violations"], str)
-                                       and bool(r["hard_violations"]) for r in rs),
+            "hard_violation_runs": sum(map(_hard, rs)),
             "recover_s_max": float(np.nanmax(rec)) if np.isfinite(rec).any() else math.nan,
             # faulted runs that never came back onto their twin's path (see recovery_time)
             "unrecovered_runs": sum(r["fault"] != "none" and r["status"] != "error"
@@ -1070,7 +1072,7 @@ def summarize(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
             "added_violation_runs": sum(
                 r["fault"] != "none" and r["status"] != "error" and _twin_key(r) in twins
                 and bool(added_violations(r, twins[_twin_key(r)])) for r in rs),
-            "settings": _coord(rs[0], "settings"),  # last: older tables' columns keep place
+            "settings": rs[0]["settings"],  # last: older tables' columns keep their place
         })
     return out
 
@@ -1094,45 +1096,36 @@ def compare_settings(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     """
     from scipy.stats import t as student_t
 
+    point_keys = [k for k in GROUP_KEYS if k != "settings"]
+    # grid point -> settings name (in order of appearance) -> seed index -> row
     cells: dict[tuple, dict[str, dict[Any, dict[str, Any]]]] = {}
-    order: dict[tuple, list[str]] = {}
-    first: dict[tuple, dict[str, Any]] = {}
     for r in rows:
-        key = tuple(_coord(r, k) for k in GROUP_KEYS if k != "settings")
-        first.setdefault(key, r)
-        lab = _coord(r, "settings")
-        cells.setdefault(key, {}).setdefault(lab, {})[r["seed_index"]] = r
-        labs = order.setdefault(key, [])
-        if lab not in labs:
-            labs.append(lab)
+        key = tuple(_coord(r, k) for k in point_keys)
+        cells.setdefault(key, {}).setdefault(r["settings"], {})[r["seed_index"]] = r
     out: list[dict[str, Any]] = []
-    for key, by_lab in cells.items():
-        labs = order[key]
+    for by_lab in cells.values():
+        labs = list(by_lab)
         base = by_lab[labs[0]]
+        point = next(iter(base.values()))
         for lab in labs[1:]:
             pairs = [(base[j], r) for j, r in by_lab[lab].items() if j in base
                      and math.isfinite(_num(base[j]["average_power_W"]))
                      and math.isfinite(_num(r["average_power_W"]))]
-            d = np.array([_num(b["average_power_W"]) for _, b in pairs]) - np.array(
-                [_num(a["average_power_W"]) for a, _ in pairs])
-            p0 = np.array([_num(a["average_power_W"]) for a, _ in pairs])
             n = len(pairs)
+            p0 = np.array([_num(a["average_power_W"]) for a, _ in pairs])
+            d = np.array([_num(b["average_power_W"]) for _, b in pairs]) - p0
             sd = float(d.std(ddof=1)) if n > 1 else math.nan
             ci = float(student_t.ppf(0.975, n - 1) * sd / math.sqrt(n)) if n > 1 else math.nan
             mean = float(d.mean()) if n else math.nan
             base_mean = float(p0.mean()) if n and p0.mean() != 0 else math.nan
             out.append({
-                **{k: first[key][k] for k in GROUP_KEYS if k != "settings"},
+                **{k: point[k] for k in point_keys},
                 "base_settings": labs[0], "settings": lab, "pairs": n,
                 "power_diff_mean_W": mean, "power_diff_std_W": sd, "power_diff_ci95_W": ci,
                 "power_diff_rel": mean / base_mean, "power_diff_ci95_rel": ci / base_mean,
                 "wins": int(np.sum(d > 0.0)),
-                "base_hard_violation_runs": sum(bool(a["hard_violations"]) and
-                                                isinstance(a["hard_violations"], str)
-                                                for a, _ in pairs),
-                "hard_violation_runs": sum(bool(b["hard_violations"]) and
-                                           isinstance(b["hard_violations"], str)
-                                           for _, b in pairs),
+                "base_hard_violation_runs": sum(_hard(a) for a, _ in pairs),
+                "hard_violation_runs": sum(_hard(b) for _, b in pairs),
                 **{f"{who}{k}_excess_mean": float(np.mean([_num(r[i][f"{k}_excess"])
                                                            for r in pairs]))
                    if n else math.nan

@@ -74,15 +74,16 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def campaign_stack(controller: str, estimator: str, scenario: Any,
-                   settings: Any = None) -> Any:
+                   settings: Any = None, progress: Any = None) -> Any:
     """The campaign's stack factory: ``build_stack`` with a grid's ``StackSettings``
     (``None``: the defaults), as ``simulate --config`` builds it (picklable, top level)."""
     from magnus_mpc.cli.stack import build_stack
 
     if settings is None:
-        return build_stack(controller, estimator, scenario)
+        return build_stack(controller, estimator, scenario, progress=progress)
     return build_stack(controller, estimator, scenario, mpc_config=settings.mpc,
-                       ukf_config=settings.ukf, envelope=settings.envelope)
+                       ukf_config=settings.ukf, envelope=settings.envelope,
+                       progress=progress)
 
 
 def campaign_row_extras(run: Any, stack: Any) -> dict[str, Any]:
@@ -292,7 +293,6 @@ def _rerun(args: argparse.Namespace, spec: Any, out: Path) -> int:
     from dataclasses import replace
 
     from magnus_mpc.cli.simulate import _clean, _json_default, run_summary, stack_summary
-    from magnus_mpc.cli.stack import build_stack
     from magnus_mpc.viz.rerun_log import rerun_logger_from_arg
     from sim import campaign as cp
     from sim.closed_loop import run as fly
@@ -317,10 +317,8 @@ def _rerun(args: argparse.Namespace, spec: Any, out: Path) -> int:
     stored = {r["run_id"]: r for r in cp.load_results(out)}.get(rs.run_id)
     sc = cp.scenario_for(rs)
     st = rs.stack_settings()
-    stack = build_stack(rs.controller, rs.estimator, sc,
-                        progress=None if args.json else _progress,
-                        **({} if st is None else {"mpc_config": st.mpc, "ukf_config": st.ukf,
-                                                  "envelope": st.envelope}))
+    stack = campaign_stack(rs.controller, rs.estimator, sc, st,
+                           progress=None if args.json else _progress)
     logger = rerun_logger_from_arg(args.viz)
     r = fly(stack.controller, scenario=sc, estimator=stack.estimator, seed=rs.seed,
             x0=stack.x0, logger=logger,
