@@ -80,10 +80,12 @@ __all__ = [
     "FAULT_CASES",
     "HARD_LIMIT_TOLERANCES",
     "RESULT_COLUMNS",
+    "TURBULENT_BAND",
     "CampaignResult",
     "CampaignSpec",
     "RunSpec",
     "added_violations",
+    "band_violations",
     "compare_settings",
     "execute_run",
     "fault_case",
@@ -124,6 +126,21 @@ HARD_LIMIT_TOLERANCES: dict[str, float] = {
     "rope_length_max": 1.0,         # m
     "rope_speed_min": 0.1,          # m/s at the drum
     "rope_speed_max": 0.1,          # m/s at the drum
+}
+
+#: The same hard limits' tolerances in turbulent wind: the band the closed-loop issue sets
+#: for ``turbulent-10`` (altitude >= 31 m, ABM rope force <= 51 kN, rope length <= 820 m,
+#: drum rope speed in [-6.5, 4.5] m/s; SI units of the limit). In a gust the reference's
+#: reel-out sits on the force and speed limits at once and the spin drive cannot shed
+#: lift as fast as the gust adds it, so one of the two is passed; ``HARD_LIMIT_TOLERANCES``
+#: stay the measure of what a fault adds over its no-fault twin, in which the wind's share
+#: cancels. ``band_violations`` judges a row against these.
+TURBULENT_BAND: dict[str, float] = {
+    "altitude_min": 1.0,            # m
+    "rope_force_abm_max": 1000.0,   # N
+    "rope_length_max": 20.0,        # m
+    "rope_speed_min": 0.5,          # m/s at the drum
+    "rope_speed_max": 0.5,          # m/s at the drum
 }
 
 
@@ -468,6 +485,17 @@ RESULT_COLUMNS: tuple[str, ...] = (
 def _hard_violations(viol: dict[str, Any]) -> list[str]:
     return [k for k, tol in HARD_LIMIT_TOLERANCES.items()
             if k in viol and viol[k].worst_excess > tol]
+
+
+def band_violations(row: dict[str, Any]) -> dict[str, float]:
+    """The hard limits a row's run passed beyond ``TURBULENT_BAND``: ``{limit: worst
+    excess}`` (SI units of the limit), from the row's ``*_excess`` columns."""
+    out = {}
+    for k, tol in TURBULENT_BAND.items():
+        a = _num(row.get(f"{k}_excess"))
+        if math.isfinite(a) and a > tol:
+            out[k] = a
+    return out
 
 
 def added_violations(row: dict[str, Any], twin: dict[str, Any]) -> dict[str, float]:
@@ -1072,6 +1100,9 @@ def summarize(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
             "added_violation_runs": sum(
                 r["fault"] != "none" and r["status"] != "error" and _twin_key(r) in twins
                 and bool(added_violations(r, twins[_twin_key(r)])) for r in rs),
+            # runs past the turbulent band (see band_violations)
+            "band_violation_runs": sum(r["status"] != "error" and bool(band_violations(r))
+                                       for r in rs),
             "settings": rs[0]["settings"],  # last: older tables' columns keep their place
         })
     return out

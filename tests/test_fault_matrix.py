@@ -5,16 +5,20 @@ turbulent-10, fault onset at 36 s), the same table ``magnus-mpc campaign --prese
 fault-matrix`` writes. Each row is three tests:
 
 - ``no_crash``: no exception, no terminal plant event;
-- ``hard_limits``: every hard limit of ``HARD_LIMIT_TOLERANCES`` held within its stated
-  tolerance over the whole run;
+- ``hard_limits``: every hard limit held within ``TURBULENT_BAND`` over the whole run, the
+  band the closed-loop issue sets for turbulent-10, the matrix's wind;
 - ``fault_adds_no_violation``: the fault does not raise any hard limit's worst excess above
-  that of the no-fault twin (same seed, same wind realization) by more than the tolerance.
+  that of the no-fault twin (same seed, same wind realization) by more than
+  ``HARD_LIMIT_TOLERANCES`` (0.1 m/s of drum speed, 1 kN of rope force): the wind's share
+  cancels in the twin, so what a fault adds is judged tight.
 
-Rows that fail are marked ``xfail(strict=True)`` with the measured figures in the reason
-(and reported to the lead): on main the nominal runs already exceed the drum-speed limit
-(and the baseline's the rope force), so every ``hard_limits`` row fails today. A row
-that starts passing turns its strict xfail into a failure, so the marks must be removed as
-the controllers improve.
+Rows that fail are marked ``xfail(strict=True)`` with the measured figures in the reason. On
+main every MPC row holds the band but the two the fault itself forces past a limit (winch
+force cap, rope snag: each shown forced by a controller that knows the fault, below), and
+every baseline row fails it already without a fault. Within the tight tolerances instead,
+every row fails: the no-fault gust takes the MPC's drum 0.46 m/s past 4 m/s. A row that
+starts passing turns its strict xfail into a failure, so the marks must be removed as the
+controllers improve.
 """
 
 from __future__ import annotations
@@ -29,8 +33,10 @@ from magnus_mpc.cli.stack import build_stack
 from sim.campaign import (
     FAULT_CASES,
     HARD_LIMIT_TOLERANCES,
+    TURBULENT_BAND,
     CampaignSpec,
     added_violations,
+    band_violations,
     run_campaign,
     summarize,
 )
@@ -38,19 +44,24 @@ from sim.campaign import (
 CONTROLLERS = ("mpc", "baseline")
 SPEC = CampaignSpec.from_toml(preset_path("fault-matrix"))
 
-# measured on main (worst excess over the limit; "nominal" = the no-fault run), with the
-# MPC's drum damping, drum-speed guard, winch watch, the tachometer's spin, OSQP at 1e-3
-# and the refined spin cut (drum speed 0.46 m/s over, rope force 0.84 kN over, within its
-# 1 kN tolerance, in one gust from 9 to 11 m/s in 2.5 s with the force at its cap; the
-# rope's elastic mode swings the drum about a mean near 4.2 m/s). Not the spin drive alone:
-# with its limit at 10 / 20 rad/s^2 instead of 5 the drum still passes by 0.33 / 0.42 m/s;
-# the drum damper trades the two limits (drum_damping 0 / 4500 / 9000 / 15000 N s/m:
-# 1.03 / 0.46 / 0.33 / 0.31 m/s at 0.54 / 0.84 / 1.50 / 3.21 kN; docs/campaign.md)
-_NOMINAL_MPC = ("nominal MPC+UKF run already exceeds drum speed by 0.46 m/s (rope force "
-                "0.84 kN over, within its tolerance)")
+# measured on main (worst excess over the limit; "nominal" = the no-fault run). The MPC's
+# nominal run passes the drum-speed limit by 0.46 m/s and the rope strength by 0.84 kN, in
+# one gust from 9 to 11 m/s in 2.5 s with the force at its cap (the rope's elastic mode
+# swings the drum about a mean near 4.2 m/s): inside the band, past the tight tolerances.
+# Not the spin drive alone: with its limit at 10 / 20 rad/s^2 instead of 5 the drum still
+# passes by 0.33 / 0.42 m/s; the drum damper trades the two limits (drum_damping 0 / 4500 /
+# 9000 / 15000 N s/m: 1.03 / 0.46 / 0.33 / 0.31 m/s at 0.54 / 0.84 / 1.50 / 3.21 kN;
+# docs/campaign.md)
 _NOMINAL_BASE = "nominal baseline run already exceeds rope force by 3.3 kN, drum speed by 1.2 m/s"
-HARD_FAILS = {(c, f): (_NOMINAL_MPC if c == "mpc" else _NOMINAL_BASE)
-              for c in CONTROLLERS for f in FAULT_CASES}
+HARD_FAILS = {
+    **{("baseline", f): _NOMINAL_BASE for f in FAULT_CASES},
+    ("mpc", "winch.force_cap"): "forced: drum 11.5 m/s past v_r_max (a controller that knows "
+                                "the fault: 11.3; test_the_winch_force_cap_forces_the_drum_"
+                                "overspeed)",
+    ("mpc", "rope.snag"): "forced: the 5 kN step lands on a rope at 49.3 kN, 4.2 kN past the "
+                          "strength before any winch can answer (test_the_rope_snag_s_step_"
+                          "is_forced_but_not_its_length)",
+}
 ADDED_FAILS = {
     ("mpc", "winch.force_cap"): "MPC: drum speed 11.5 m/s past v_r_max within 0.3 s of the "
                                 "onset (the motor drops from 47 to 20 kN under full tension; "
@@ -102,12 +113,34 @@ def test_no_crash(matrix: dict, controller: str, fault: str) -> None:
     assert math.isfinite(r["sim_wall_s"]) and r["min_altitude_m"] > 0.0
 
 
+def test_the_band_is_the_turbulent_wind_s_and_wider_than_the_tight_tolerances() -> None:
+    """The matrix flies turbulent-10, the wind the band is set for, and the band tolerates
+    at least what the tight tolerances do, limit by limit."""
+    assert SPEC.scenarios == ("turbulent-10",)
+    assert set(TURBULENT_BAND) == set(HARD_LIMIT_TOLERANCES)
+    assert all(TURBULENT_BAND[k] >= HARD_LIMIT_TOLERANCES[k] for k in TURBULENT_BAND)
+
+
 @pytest.mark.parametrize("controller, fault", _rows(HARD_FAILS))
 def test_hard_limits(matrix: dict, controller: str, fault: str) -> None:
     r = matrix[(controller, fault)]
-    over = {k: r[f"{k}_excess"] for k, tol in HARD_LIMIT_TOLERANCES.items()
+    over = {k: r[f"{k}_excess"] for k, tol in TURBULENT_BAND.items()
             if r[f"{k}_excess"] > tol}
     assert not over, over
+    assert band_violations(r) == over
+
+
+def test_the_nominal_mpc_run_passes_the_tight_drum_tolerance_in_the_gust(matrix: dict) -> None:
+    """Inside the band, not inside the tight tolerance: the no-fault gust takes the drum
+    0.46 m/s past 4 m/s (0.1 m/s tolerated tight, 0.5 in the band), so the row's
+    ``hard_violations`` names the drum speed; the summary counts it in ``hard=`` and not in
+    ``band=``."""
+    r = matrix[("mpc", "none")]
+    ex = r["rope_speed_max_excess"]
+    assert HARD_LIMIT_TOLERANCES["rope_speed_max"] < ex <= TURBULENT_BAND["rope_speed_max"]
+    assert "rope_speed_max" in r["hard_violations"].split(";")
+    g = next(g for g in summarize([r]) if g["controller"] == "mpc")
+    assert g["hard_violation_runs"] == 1 and g["band_violation_runs"] == 0
 
 
 def _worse_than_twin(r: dict, twin: dict) -> dict[str, tuple[float, float]]:

@@ -254,7 +254,7 @@ def _main(args: argparse.Namespace) -> int:
                   f"v={_g(s['wind_speed_m_s'])} ti={_g(s['turbulence_intensity'])} "
                   f"{s['fault']:<18} n={s['runs']} P={_g(p / 1e3)} kW "
                   f"(sd {_g(s['power_std_W'] / 1e3)}) errors={s['errors']} "
-                  f"hard={s['hard_violation_runs']}"
+                  f"hard={s['hard_violation_runs']} band={s['band_violation_runs']}"
                   + ("" if s["fault"] == "none" else f" added={s['added_violation_runs']}")
                   + f" recover={_g(s['recover_s_max'])} s"
                   + (f" ({s['unrecovered_runs']} not)" if s["unrecovered_runs"] else ""))
