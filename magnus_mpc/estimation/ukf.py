@@ -712,19 +712,52 @@ def _every(conds: ca.SX) -> ca.SX:
     return out
 
 
+def _measurement(ch: str, pos: Any, vel: Any, wind: Any, F_rw: Any, rope_EA_N: float,
+                 profile: WindProfile, anemometer_height_m: float,
+                 norm: Callable[[Any, Any], Any], stack: Callable[[list[Any]], Any]) -> Any:
+    """Channel ``ch``'s measurement model, the one both update paths use: the rows (each
+    over the sigma points) from the points' position, velocity and ABM wind (each 2 x N:
+    NumPy arrays or CasADi ``SX``) and the winch's rope force ``F_rw`` (N).
+
+    ``norm(a, b)`` is ``sqrt(a^2 + b^2)`` and ``stack`` stacks rows, in the caller's kind
+    (``np.hypot`` / ``np.vstack``, or CasADi's). Winch length: the ABM's distance shortened
+    by the rope's stretch under ``F_rw`` (``rope_EA_N``, N); winch speed: the radial
+    velocity; anemometer: the ABM's wind scaled by ``profile``'s speed ratio between
+    ``anemometer_height_m`` and the ABM's height (m)."""
+    if ch == GNSS_POS:
+        return pos
+    if ch == GNSS_VEL:
+        return vel
+    lr = norm(pos[0, :], pos[1, :])
+    if ch == WINCH_LENGTH:
+        return stack([lr / (1.0 + F_rw / rope_EA_N)])
+    if ch == WINCH_SPEED:
+        return stack([(pos[0, :] * vel[0, :] + pos[1, :] * vel[1, :]) / lr])
+    ratio = profile.speed(anemometer_height_m) / profile.speed(pos[1, :])
+    return stack([wind[0, :] * ratio, wind[1, :] * ratio])
+
+
+def _casadi_norm(a: Any, b: Any) -> Any:
+    return ca.sqrt(a ** 2 + b ** 2)
+
+
+def _casadi_rows(rows: list[Any]) -> Any:
+    return ca.vertcat(*rows)
+
+
 def _update_function(est: UnscentedKalmanEstimator, chans: tuple[str, ...]) -> ca.Function:
     """One joint update of one sample of each channel in ``chans`` (in that order), all
     accepted: ``(X (6 x N) prior points, x, P, z (m), tau (k), F_rw) -> (x_post, P_sym,
     nis (k), y (m), S (m x m), SI (m x m), K (6 x m), Z (m x N), nis_joint, ok (2))``.
 
-    The measurement points are ``est._h``'s, written on the columns of ``X``: position
-    moved back along the velocity over each sample's ``tau`` (the ``kinematic`` latency
-    model; ``tau = 0`` for none), the anemometer scaled by ``est.profile``'s ratio (its
-    ``speed`` on CasADi values). Per sample, its NIS on its own block of ``S`` (the gate's
-    test); the joint Kalman update as ``SigmaPointFilter.update_batch`` (``S^-1`` through
-    the symbolic Cholesky factor of ``S``). ``ok[0]`` is 1 when ``S`` and every block
-    factor (positive pivots) and the results are finite; ``ok[1]`` certifies ``P_sym``
-    within ``[cov_floor, cov_ceiling]`` as in ``_predict_function``."""
+    The measurement points are ``_measurement``'s, as in ``est._h``, on the columns of
+    ``X``: position moved back along the velocity over each sample's ``tau`` (the
+    ``kinematic`` latency model; ``tau = 0`` for none). Per sample, its NIS on its own
+    block of ``S`` (the gate's test); the joint Kalman update as
+    ``SigmaPointFilter.update_batch`` (``S^-1`` through the symbolic Cholesky factor of
+    ``S``). ``ok[0]`` is 1 when ``S`` and every block factor (positive pivots) and the
+    results are finite; ``ok[1]`` certifies ``P_sym`` within ``[cov_floor, cov_ceiling]``
+    as in ``_predict_function``."""
     c = est.config
     n = _DIM_X
     N = est.n_sigma
@@ -737,25 +770,10 @@ def _update_function(est: UnscentedKalmanEstimator, chans: tuple[str, ...]) -> c
     z = ca.SX.sym("z", m)
     tau = ca.SX.sym("tau", k)
     F = ca.SX.sym("F_rw")
-    pr = est.profile
-    rows = []
-    for i, ch in enumerate(chans):
-        pos = X[0:2, :] - tau[i] * X[2:4, :]  # p - tau v, v kept
-        vel = X[2:4, :]
-        if ch == GNSS_POS:
-            h = pos
-        elif ch == GNSS_VEL:
-            h = vel
-        elif ch == WINCH_LENGTH:
-            h = ca.sqrt(pos[0, :] ** 2 + pos[1, :] ** 2) / (1.0 + F / c.rope_EA_N)
-        elif ch == WINCH_SPEED:
-            lr = ca.sqrt(pos[0, :] ** 2 + pos[1, :] ** 2)
-            h = (pos[0, :] * vel[0, :] + pos[1, :] * vel[1, :]) / lr
-        else:  # anemometer
-            ratio = pr.speed(est.anemometer_height_m) / pr.speed(pos[1, :])
-            h = X[4:6, :] * ca.repmat(ratio, 2, 1)
-        rows.append(h)
-    Z = ca.vertcat(*rows)
+    Z = ca.vertcat(*(_measurement(ch, X[0:2, :] - tau[i] * X[2:4, :], X[2:4, :], X[4:6, :],
+                                  F, c.rope_EA_N, est.profile, est.anemometer_height_m,
+                                  _casadi_norm, _casadi_rows)
+                     for i, ch in enumerate(chans)))  # position p - tau v, v kept
     R = ca.DM(est._joint_R(tuple(zip(chans, dims, strict=True))))
     Wm = ca.DM(np.asarray(est.points.Wm, float))
     Wc = ca.diag(ca.DM(np.asarray(est.points.Wc, float)))
@@ -1275,20 +1293,11 @@ class UnscentedKalmanEstimator:
         return F_read - self._lc_excess
 
     def _h(self, ch: str, xs: np.ndarray, winds: np.ndarray) -> np.ndarray:
-        """Measurement sigmas of one channel from position/velocity rows ``xs`` (N, 4)."""
-        if ch == GNSS_POS:
-            return xs[:, 0:2]
-        if ch == GNSS_VEL:
-            return xs[:, 2:4]
-        lr = np.hypot(xs[:, 0], xs[:, 1])
-        if ch == WINCH_LENGTH:
-            return (lr / (1.0 + self._u_cur[0] / self.config.rope_EA_N))[:, None]
-        if ch == WINCH_SPEED:
-            return ((xs[:, 0] * xs[:, 2] + xs[:, 1] * xs[:, 3]) / lr)[:, None]
-        # anemometer: ABM wind scaled by the mean profile's ratio
-        ratio = (np.asarray(self.profile.speed(self.anemometer_height_m), float)
-                 / np.asarray(self.profile.speed(xs[:, 1]), float))
-        return winds * ratio[:, None]
+        """Measurement sigmas (N, m) of one channel (``_measurement``) from the points'
+        position/velocity rows ``xs`` (N, 4) and wind rows ``winds`` (N, 2)."""
+        return _measurement(ch, xs[:, 0:2].T, xs[:, 2:4].T, winds.T, self._u_cur[0],
+                            self.config.rope_EA_N, self.profile, self.anemometer_height_m,
+                            np.hypot, np.vstack).T
 
     def _joint_R(self, key: tuple[tuple[str, int], ...]) -> np.ndarray:
         """Block-diagonal measurement noise of the samples ``(channel, dimension)`` in
