@@ -19,7 +19,7 @@ reference. Reported per case:
 - power over whole cycles and its ratio to the reference cycle's; the limits seen
   at the plant's rate; accepted / degraded / rejected solve counts;
 - where the time of a solve goes: the benchmark wraps (on the instance only,
-  nothing in the package changes) the linearization call (``_stage_outputs``: the
+  nothing in the package changes) the linearization call (``TrackingQP.stage_outputs``: the
   compiled CasADi maps of RK4 stages and their Jacobians), the data update of
   OSQP (``_update_qp``: finiteness checks + ``update_data_vec`` /
   ``update_data_mat``), the warm start and the OSQP solve itself (``_osqp_solve``) with
@@ -76,7 +76,7 @@ class _Timer:
             tic = time.perf_counter()
             out = fn(*a, **k)
             self.current[name] += time.perf_counter() - tic
-            if name == "osqp_solve":  # MPCController._osqp_solve: (info, x)
+            if name == "osqp_solve":  # TrackingQP._osqp_solve: (info, x)
                 self.osqp.append((float(out[0].solve_time), float(out[0].update_time)))
             return out
         return timed
@@ -87,11 +87,18 @@ def instrument(ctrl: MPCController) -> _Timer:
     tm = _Timer()
     ctrl.table.sync = tm.wrap("sync", ctrl.table.sync)  # type: ignore[method-assign]
     ctrl.table.at = tm.wrap("reference_lookup", ctrl.table.at)  # type: ignore[method-assign]
-    ctrl._stage_outputs = tm.wrap("linearize",  # type: ignore[method-assign]
-                                  ctrl._stage_outputs)
-    ctrl._update_qp = tm.wrap("qp_update", ctrl._update_qp)  # type: ignore[method-assign]
-    ctrl._solver.warm_start = tm.wrap("warm_start", ctrl._solver.warm_start)
-    ctrl._osqp_solve = tm.wrap("osqp_solve", ctrl._osqp_solve)  # type: ignore[method-assign]
+    qp = ctrl.qp
+    qp.stage_outputs = tm.wrap("linearize", qp.stage_outputs)  # type: ignore[method-assign]
+    qp._update_qp = tm.wrap("qp_update", qp._update_qp)  # type: ignore[method-assign]
+    setup = qp.setup_solver
+
+    def setup_solver() -> None:  # a run's reset makes a new solver: wrap each one
+        setup()
+        qp._solver.warm_start = tm.wrap("warm_start", qp._solver.warm_start)
+
+    qp.setup_solver = setup_solver  # type: ignore[method-assign]
+    qp._solver.warm_start = tm.wrap("warm_start", qp._solver.warm_start)
+    qp._osqp_solve = tm.wrap("osqp_solve", qp._osqp_solve)  # type: ignore[method-assign]
     inner_solve = ctrl.solve
 
     def solve(*a: Any, **k: Any) -> Any:

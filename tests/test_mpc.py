@@ -135,18 +135,18 @@ def test_unusable_bounds_are_a_rejection_not_an_osqp_error(reference, capfd, row
     w = np.array([10.0, 0.0])
     assert mpc.solve(20.0, x0, w).action == "accepted"
     capfd.readouterr()
-    r = mpc._soft_row_idx[0]
-    lo, hi = mpc._l.copy(), mpc._u.copy()
-    q = np.zeros(mpc._n)
-    A_data = mpc._coo_vals[mpc._perm]
-    P_data = mpc._P_coo[mpc._Pperm]
+    r = mpc.qp._soft_row_idx[0]
+    lo, hi = mpc.qp._l.copy(), mpc.qp._u.copy()
+    q = np.zeros(mpc.qp._n)
+    A_data = mpc.qp._coo_vals[mpc.qp._perm]
+    P_data = mpc.qp._P_coo[mpc.qp._Pperm]
     value = {"lower +inf": math.inf, "lower huge": 1e31,
              "upper -inf": -math.inf, "upper huge": -1e31}[row_kind]
     if row_kind.startswith("lower"):
         lo[r], hi[r] = value, math.inf
     else:
         lo[r], hi[r] = -math.inf, value
-    assert mpc._update_qp(q, lo, hi, A_data, P_data) is False
+    assert mpc.qp._update_qp(q, lo, hi, A_data, P_data) is False
     ctypes.CDLL(None).fflush(None)  # OSQP prints through C stdio
     out = capfd.readouterr()
     assert "osqp" not in (out.out + out.err).lower()
@@ -161,7 +161,7 @@ def test_stage_jacobians_match_finite_differences_of_rk4(reference):
     xs = np.tile(x, (mpc.N + 1, 1))
     us = np.tile(u, (mpc.N + 1, 1))
     ws = np.tile(w, (mpc.N + 1, 1))
-    xn, A, B, *_ = mpc._linearize(xs, us, ws)
+    xn, A, B, *_ = mpc.qp.linearize(xs, us, ws)
     step = rk4_function(Model().dynamics(smooth=True), "ref", 2)
     p = SystemParams().vector()
 
@@ -293,7 +293,8 @@ def test_the_rope_length_stop_asks_less_speed_of_a_weaker_winch(reference):
 def test_scalar_interp_and_clip_are_numpy_s():
     """The guard's one-point ``np.interp`` and the rate rows' ``np.clip`` give NumPy's
     numbers (including the ends, a point on a knot, NaN and signed zeros)."""
-    from magnus_mpc.control.mpc import _clip, _interp
+    from magnus_mpc.control.mpc import _interp
+    from magnus_mpc.control.qp import _clip
 
     rng = np.random.default_rng(11)
     xp = np.cumsum(rng.uniform(0.05, 0.5, 28))

@@ -228,7 +228,7 @@ def test_no_negative_spin_near_the_ground_on_a_cycle_that_never_reverses_it(refe
         assert w == pytest.approx(max(-20.0, -w_max * f), abs=1e-9), (z, vz)
         assert free._inner_loop(10.0, x, demand, wind, track=False)[1] == -20.0
     # the QP at a reel-in state moved down to 60 m / 120 m (fresh controllers)
-    from magnus_mpc.control.mpc import _SU
+    from magnus_mpc.control.qp import _SU
 
     plans = {}
     for z, w_last in ((60.0, 2.0), (120.0, -6.0)):
@@ -243,8 +243,8 @@ def test_no_negative_spin_near_the_ground_on_a_cycle_that_never_reverses_it(refe
                 continue
             plans[(z, ramp)] = m._plan_u[:, 1].copy()
             if m._floored:
-                lo = m._l[m._row_ubox + 1:m._row_ubox + 2 * m.N:2] * _SU[1]
-                reach = w_last + np.cumsum(m._rate_step[1::2]) * _SU[1]  # spin rate limit
+                lo = m.qp._l[m.qp._row_ubox + 1:m.qp._row_ubox + 2 * m.N:2] * _SU[1]
+                reach = w_last + np.cumsum(m.qp._rate_step[1::2]) * _SU[1]  # spin rate limit
                 assert np.allclose(lo, np.minimum(m._spin_floor(xz), reach))
                 assert np.all(plans[(z, ramp)] >= lo - 0.2)  # OSQP at its 1e-3 tolerances
     assert (60.0, c.spin_floor_ramp_m) in plans and (120.0, c.spin_floor_ramp_m) in plans
