@@ -43,7 +43,7 @@ def test_damping_adds_the_relative_drum_speed_after_the_rope_cap(reference):
     mpc._wind_mean, mpc._wind_var = wind.copy(), np.zeros(2)
     v_r = float(x[:2] @ x[2:] / np.hypot(*x[:2]))
     assert -5.5 < v_r < 3.5
-    F_hold = mpc._winch.force(x, u[1], wind, 0.0)  # holds the rope speed: no guard acts
+    F_hold = mpc.guard.winch.force(x, u[1], wind, 0.0)  # holds the rope speed: no guard acts
     for demand in (np.array([F_hold, u[1]]), np.array([80_000.0, u[1]])):  # free, capped
         F0 = mpc._inner_loop(45.0, x, demand, wind, track=False)[0]
         F1 = mpc._inner_loop(45.0, x, demand, wind, track=False, v_d=v_r + 0.2)[0]
@@ -74,17 +74,17 @@ def test_damper_compares_the_drum_with_its_own_low_pass_without_a_velocity_fix(r
     def estimate(age):
         return Estimate(45.0, x, np.array([10.0, 0.0]), extra={"velocity_fix_age_s": age})
 
-    assert mpc._damper_reference(estimate(0.2), 3.0) is None
+    assert mpc.guard.damper_reference(estimate(0.2), 3.0) is None
     a = mpc.dt / c.damping_lowpass_s
-    assert mpc._damper_reference(estimate(1.5), 3.5) == pytest.approx(3.0 + a * 0.5)
+    assert mpc.guard.damper_reference(estimate(1.5), 3.5) == pytest.approx(3.0 + a * 0.5)
     for n in range(2, 30):
-        v = mpc._damper_reference(estimate(1.5), 3.5)
+        v = mpc.guard.damper_reference(estimate(1.5), 3.5)
         assert v == pytest.approx(3.5 - 0.5 * (1.0 - a) ** n, rel=1e-12)
-    assert mpc._damper_reference(estimate(0.1), 3.5) is None  # the fix is back
+    assert mpc.guard.damper_reference(estimate(0.1), 3.5) is None  # the fix is back
     # the damping acts on the drum's speed relative to that reference
     wind = np.array([10.0, 0.0])
     mpc._wind_mean, mpc._wind_var = wind.copy(), np.zeros(2)
-    F_hold = mpc._winch.force(x, 0.0, wind, 0.0)
+    F_hold = mpc.guard.winch.force(x, 0.0, wind, 0.0)
     demand = np.array([F_hold, 0.0])
     F0 = mpc._inner_loop(45.0, x, demand, wind, track=False)[0]
     F1 = mpc._inner_loop(45.0, x, demand, wind, track=False, v_d=2.2, v_abm=2.0)[0]
@@ -103,10 +103,10 @@ def test_guard_holds_the_drum_speed_when_it_is_nearer_the_limit(reference):
     # a drum running 0.5 m/s past the reel-out limit: the guard brakes with
     # m * gain * (v_d - (v_max - margin)) more than the force that holds the ABM's speed
     c, lim = mpc.config, mpc.limits
-    F_hold = mpc._winch.force(x, demand[1], wind, 0.0)
+    F_hold = mpc.guard.winch.force(x, demand[1], wind, 0.0)
     over = mpc._inner_loop(45.0, x, demand, wind, track=False, v_d=lim.v_r_max + 0.5)[0]
-    expect = F_hold + mpc._winch.m * c.guard_gain * (0.5 + c.guard_margin)
-    cap = mpc._winch.force_cap(x, lim.F_r_max, lim.F_rw_max, mpc.dt)
+    expect = F_hold + mpc.guard.winch.m * c.guard_gain * (0.5 + c.guard_margin)
+    cap = mpc.guard.winch.force_cap(x, lim.F_r_max, lim.F_rw_max, mpc.dt)
     assert over == pytest.approx(min(expect, cap), rel=1e-9)
     assert over > F_abm
 

@@ -262,14 +262,14 @@ def _reel_out_state(reference, l_target):
 def test_the_rope_length_stop_checks_only_within_reach_and_brakes_past_the_limit(reference):
     mpc = MPCController(reference)
     x, v, l_r, w, wind = _reel_out_state(reference, 700.0)
-    assert mpc._rope_stop(x, v, l_r, w, wind, 50_000.0) == (math.inf, False)  # 98 m to go
+    assert mpc.guard.rope_stop(x, v, l_r, w, wind, 50_000.0) == (math.inf, False)  # 98 m to go
     # past the back-off line (798 m) no room is left: the ceiling is zero; within half a
     # metre of the limit itself (799.5 m) it brakes with everything
     x, v, l_r, w, wind = _reel_out_state(reference, 790.0)
-    assert mpc._rope_stop(x, v, 798.5, w, wind, 50_000.0) == (0.0, False)
-    assert mpc._rope_stop(x, v, 799.6, w, wind, 50_000.0) == (0.0, True)
+    assert mpc.guard.rope_stop(x, v, 798.5, w, wind, 50_000.0) == (0.0, False)
+    assert mpc.guard.rope_stop(x, v, 799.6, w, wind, 50_000.0) == (0.0, True)
     off = MPCController(reference, config=MPCConfig(stop_check_s=0.0))
-    assert off._rope_stop(x, v, 799.6, w, wind, 50_000.0) == (math.inf, False)
+    assert off.guard.rope_stop(x, v, 799.6, w, wind, 50_000.0) == (math.inf, False)
 
 
 def test_the_rope_length_stop_asks_less_speed_of_a_weaker_winch(reference):
@@ -282,11 +282,11 @@ def test_the_rope_length_stop_asks_less_speed_of_a_weaker_winch(reference):
                                                     spin_drive_accel_max=5.0))
     x, v, _, w, wind = _reel_out_state(reference, 780.0)
     l_r = 790.0  # 8 m of room to the back-off line
-    ceilings = [mpc._rope_stop(x, v, l_r, w, wind, F)[0] for F in (50e3, 30e3, 20e3, 10e3)]
+    ceilings = [mpc.guard.rope_stop(x, v, l_r, w, wind, F)[0] for F in (50e3, 30e3, 20e3, 10e3)]
     assert ceilings[0] == math.inf  # the full winch stops it well within the room
     assert all(a >= b for a, b in itertools.pairwise(ceilings)), ceilings
     assert ceilings[-1] < v  # a 10 kN winch must slow down here
-    ceiling, hard = mpc._rope_stop(x, v, l_r, w, 1.5 * wind, 0.0)
+    ceiling, hard = mpc.guard.rope_stop(x, v, l_r, w, 1.5 * wind, 0.0)
     assert hard and 0.0 < ceiling < v
 
 

@@ -41,7 +41,7 @@ def _euler(w0: float, u: float, h: float, n: int = 20000) -> tuple[float, float]
 @pytest.mark.parametrize(("w0", "u", "h"), [(10.0, 10.5, 0.02), (10.0, 9.0, 0.1),
                                             (20.0, 30.0, 0.02), (5.0, -5.0, 0.05)])
 def test_drive_response_matches_an_independent_integration(driven, w0, u, h):
-    w, mean = driven._drive_response(w0, u, h)
+    w, mean = driven.guard.drive.response(w0, u, h)
     w_ref, mean_ref = _euler(w0, u, h)
     assert w == pytest.approx(w_ref, abs=2e-3)
     assert mean == pytest.approx(mean_ref, abs=2e-3)
@@ -50,7 +50,7 @@ def test_drive_response_matches_an_independent_integration(driven, w0, u, h):
 def test_spin_command_inverts_the_drive(driven):
     """In the drive's linear range the command lands the spin on the target in one period."""
     w0, target, h = 12.0, 12.08, 0.02
-    cmd = driven._spin_command(target, w0, h)
+    cmd = driven.guard.drive.command(target, w0, h)
     assert abs(cmd - w0) <= ACC * TAU  # inside the linear range: no acceleration limit
     assert _euler(w0, cmd, h)[0] == pytest.approx(target, abs=1e-4)
     # asking for the drive's full acceleration is not clipped by the plan's bound
@@ -214,8 +214,8 @@ def test_no_negative_spin_near_the_ground_on_a_cycle_that_never_reverses_it(refe
     c = MPCConfig()
     mpc = MPCController(reference, config=c)
     free = MPCController(reference, config=MPCConfig(spin_floor_ramp_m=math.inf))
-    assert not reverses_spin(mpc.table.u[:, 1]) and mpc._floored and not free._floored
-    assert not MPCController(tracking_reference(wind=WindProfile(6.0)))._floored
+    assert not reverses_spin(mpc.table.u[:, 1]) and mpc.guard.floored and not free.guard.floored
+    assert not MPCController(tracking_reference(wind=WindProfile(6.0))).guard.floored
     w_max, z_min = min(mpc.limits.w_cyl_max, c.spin_bound), mpc.limits.z_min
     wind = np.array([12.0, 0.0])
     for m in (mpc, free):
@@ -242,10 +242,10 @@ def test_no_negative_spin_near_the_ground_on_a_cycle_that_never_reverses_it(refe
             if m.solve(250.0, xz, wind).action == "rejected":
                 continue
             plans[(z, ramp)] = m._plan_u[:, 1].copy()
-            if m._floored:
+            if m.guard.floored:
                 lo = m.qp._l[m.qp._row_ubox + 1:m.qp._row_ubox + 2 * m.N:2] * _SU[1]
                 reach = w_last + np.cumsum(m.qp._rate_step[1::2]) * _SU[1]  # spin rate limit
-                assert np.allclose(lo, np.minimum(m._spin_floor(xz), reach))
+                assert np.allclose(lo, np.minimum(m.guard.spin_floor(xz), reach))
                 assert np.all(plans[(z, ramp)] >= lo - 0.2)  # OSQP at its 1e-3 tolerances
     assert (60.0, c.spin_floor_ramp_m) in plans and (120.0, c.spin_floor_ramp_m) in plans
     # unfloored the plan reverses the spin to -10 rad/s; floored it stops where the rate

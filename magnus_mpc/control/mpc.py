@@ -81,9 +81,9 @@ import osqp
 
 from magnus_mpc.control.base import Command, running_mean
 from magnus_mpc.control.baseline import BaselineController
+from magnus_mpc.control.guard import WinchGuard
 from magnus_mpc.control.qp import _SU, _SX, TrackingQP
 from magnus_mpc.control.tracking import ReferenceTable, reverses_spin
-from magnus_mpc.control.winch import RopeForceSolver
 from magnus_mpc.estimation.base import Estimate
 from magnus_mpc.model import Model
 from magnus_mpc.params import (
@@ -147,9 +147,6 @@ def _interp(x: float, xp: list[float], fp: np.ndarray) -> float:
 
 
 
-#: Longest braking the rope-length stop integrates, s (a machine that has not stopped by
-#: then counts the distance run so far, already far past any room it checks).
-_STOP_HORIZON_S = 20.0
 
 
 @dataclass(frozen=True)
@@ -286,7 +283,7 @@ class MPCConfig:
         ``spin_reading_gain``); the QP's spin input is
         the actual spin trajectory, its first stage starts from the actual spin and its rate
         is bounded by ``spin_drive_accel_max``, and between solves the command inverts the
-        drive so that the actual spin follows the plan (see ``_spin_command``).
+        drive so that the actual spin follows the plan (see ``SpinDriveModel.command``).
     spin_drive_accel_max : float
         Spin acceleration limit of that drive, rad/s^2; the QP's spin rate is bounded at
         ``spin_drive_margin`` times it.
@@ -661,8 +658,6 @@ class MPCController:
         self.wind_profile = wind_profile
         self._mean_profile = wind_profile if wind_profile is not None else WindProfile()
         self.dt = c.dt_guard
-        #: ``c.has_spin_drive`` (a property of the frozen config), read every step
-        self._has_drive = c.has_spin_drive
         self._solve_every = round(c.dt_fine / c.dt_guard)
         self.table = ReferenceTable(cycle)
         self.cycle = cycle
@@ -675,19 +670,16 @@ class MPCController:
         self._plan_grid: tuple[float, np.ndarray, np.ndarray, list[float],
                                list[float]] | None = None
         self.N = self.qp.N
-        self._winch = RopeForceSolver(self.model)
         self._fallback = BaselineController(self.model, self.limits)
-        #: the spin drive's sub-steps and decay factors per step length (``_drive_steps``)
-        self._drive_cache: dict[float, tuple[int, float, float]] = {}
-        self._command_cache: dict[float, float] = {}
-        #: the last ``_drive_response``: its arguments (the same objects) and its answer
-        self._drive_memo: tuple[float, float, float, tuple[float, float]] | None = None
         self._terminal = (self.qp.periodic_riccati(self.table, self._mean_profile)
                           if c.terminal_weight > 0 else None)
         self._family = self._build_family(cycle, family)
-        #: Whether the spin floor near the ground applies (``MPCConfig.spin_floor_*``).
-        self._floored = (math.isfinite(c.spin_floor_ramp_m)
-                         and not any(reverses_spin(m[2].u[:, 1]) for m in self._family))
+        #: The winch loop between solves, with the assumed spin drive; the spin floor near
+        #: the ground applies (``MPCConfig.spin_floor_*``) unless a reference dives with
+        #: negative lift.
+        self.guard = WinchGuard(self.model, self.limits, c, self.qp.w_max,
+                                floored=(math.isfinite(c.spin_floor_ramp_m) and not any(
+                                    reverses_spin(m[2].u[:, 1]) for m in self._family)))
         self._i_main = next(i for i, m in enumerate(self._family) if m[0] == 1.0)
         self.counts = {"solves": 0, "accepted": 0, "degraded": 0, "rejected": 0,
                        "shifted": 0, "baseline": 0, "reference_switches": 0}
@@ -695,12 +687,6 @@ class MPCController:
         self.reset()
 
     # ----- construction --------------------------------------------------------------------
-
-
-
-
-
-
 
     def _build_family(self, cycle: Any, family: Sequence[tuple[float, Any]]
                       ) -> list[tuple[float, Any, ReferenceTable, Any]]:
@@ -790,7 +776,6 @@ class MPCController:
         self._z_prev: np.ndarray | None = None
         self._u_prev: np.ndarray | None = None
         self._w_act: float | None = None
-        self._v_d_lp: float | None = None
         self._w_read_t: float | None = None
         self._w_innov_var: float | None = None
         self._wind_mean: np.ndarray | None = None
@@ -804,10 +789,7 @@ class MPCController:
         self._u_hold = np.zeros(2)
         self._last: MpcSolution | None = None
         self._fallback.reset()
-        self._F_avail: float | None = None  # what the winch is seen to deliver, N
-        self._short_s = self._low_s = 0.0
-        self._stop_mode = 0.0  # rope-length stop at the last guard step: 0 off, 1 its
-        #                        speed ceiling binds, 2 it brakes with all
+        self.guard.reset()
         if u_last is not None:
             self._u_prev = np.asarray(u_last, dtype=float).copy()
         if w_actual is not None:
@@ -892,7 +874,7 @@ class MPCController:
         else:
             PN = np.zeros((4, 4))
         got = self.qp.solve(x0, xl, ul, ws, xr, ur, u_prev,
-                            self._spin_floor(x0) if self._floored else None,
+                            self.guard.spin_floor(x0) if self.guard.floored else None,
                             self.turbulence_m_s, self.econ_weight, PN, self._z_prev)
         if got is None:
             return self._reject(t, tau, "qp data invalid", tic)
@@ -931,8 +913,6 @@ class MPCController:
         self._last = sol
         return sol
 
-
-
     def _reject(self, t: float, tau: float, status: str, tic: float) -> MpcSolution:
         """Record a solve that produced no usable answer."""
         self.status_counts[status] = self.status_counts.get(status, 0) + 1
@@ -942,7 +922,6 @@ class MPCController:
                           math.nan, np.full((self.N + 1, 4), np.nan), tau)
         self._last = sol
         return sol
-
 
     def _plan_edges(self) -> tuple[np.ndarray, np.ndarray, list[float], list[float]]:
         """Stage edges of the accepted plan (s) and their middles (s), as arrays and as
@@ -992,48 +971,6 @@ class MPCController:
             return None
         return _interp(t, mids, self._plan_u[:, 1])
 
-    def _drive_response(self, w0: float, w_cmd: float, h: float) -> tuple[float, float]:
-        """Spin after ``h`` s under the held command ``w_cmd`` (rad/s) from ``w0`` (rad/s),
-        and its mean over the interval, through the assumed drive (first order with an
-        acceleration limit, exact per sub-step)."""
-        memo = self._drive_memo  # the guard's last call is often asked again at the step's end
-        if memo is not None and memo[0] is w0 and memo[1] is w_cmd and memo[2] == h:
-            return memo[3]
-        c = self.config
-        tau, a = c.spin_drive_tau_s, c.spin_drive_accel_max
-        n, dt, e = self._drive_steps(h)
-        w, total = w0, 0.0
-        for _ in range(n):
-            err = w_cmd - w
-            if abs(err) > a * tau:  # saturated: constant acceleration (sub-step granularity)
-                w_new = w + math.copysign(a * dt, err)
-                total += 0.5 * (w + w_new) * dt
-            else:
-                w_new = w_cmd - err * e
-                total += (w_cmd - err * tau / dt * (1.0 - e)) * dt
-            w = w_new
-        self._drive_memo = (w0, w_cmd, h, (w, total / h))
-        return w, total / h
-
-    def _drive_steps(self, h: float) -> tuple[int, float, float]:
-        """``_drive_response``'s sub-steps over ``h`` s: their number, length (s) and
-        linear decay factor; computed once per ``h``."""
-        got = self._drive_cache.get(h)
-        if got is None:
-            n = max(1, math.ceil(h / 0.005 - 1e-9))
-            dt = h / n
-            got = self._drive_cache[h] = (n, dt, math.exp(-dt / self.config.spin_drive_tau_s))
-        return got
-
-    def _spin_command(self, w_target: float, w0: float, h: float) -> float:
-        """Command (rad/s) that brings the assumed drive from ``w0`` to ``w_target`` in
-        ``h`` seconds (inverse of its linear response; the drive's acceleration limit
-        clips what that cannot reach)."""
-        e = self._command_cache.get(h)
-        if e is None:
-            e = self._command_cache[h] = math.exp(-h / self.config.spin_drive_tau_s)
-        return (w_target - w0 * e) / (1.0 - e)
-
     def _planned_rope_speed(self, t: float) -> tuple[float, float] | None:
         """Rope speed (m/s) and its rate (m/s^2) of the accepted plan at time ``t`` (s)."""
         if self._plan_x is None:
@@ -1049,189 +986,13 @@ class MPCController:
         f = (t - edges[k]) / h
         return va + f * (vb - va), (vb - va) / h
 
-    def _watch_winch(self, F_meas: float | None) -> None:
-        """Update what the winch is seen to deliver from the load cell (see
-        ``MPCConfig.winch_shortfall_N``)."""
-        c = self.config
-        if c.winch_shortfall_N <= 0 or self._u_prev is None or F_meas is None:
-            return
-        gap = self._u_prev[0] - F_meas
-        if self._F_avail is None:
-            self._short_s = self._short_s + self.dt if gap > c.winch_shortfall_N else 0.0
-            if self._short_s >= c.winch_shortfall_s:
-                self._F_avail = max(F_meas, self.limits.F_rw_min)
-            return
-        # watched: the cap probes upward while the winch follows, and drops back to what
-        # it delivers once it has not for winch_shortfall_s (within a tenth of the detection
-        # margin); a decelerating drum takes tension from the rope for a moment, so the
-        # rope-length stop's braking does not count
-        if gap > 0.1 * c.winch_shortfall_N:
-            if not self._stop_mode:
-                self._low_s += self.dt
-                if self._low_s >= c.winch_shortfall_s:
-                    self._F_avail = max(min(self._F_avail, F_meas), self.limits.F_rw_min)
-        else:
-            self._low_s = 0.0
-            self._F_avail += c.winch_recovery_N_s * self.dt
-            if self._F_avail >= self.limits.F_r_max:
-                self._F_avail, self._short_s = None, 0.0
-
     def _inner_loop(self, t: float, x: np.ndarray, u: np.ndarray, wind: np.ndarray,
                     track: bool, v_d: float | None = None,
                     v_abm: float | None = None) -> tuple[float, float, bool]:
-        """The winch loop between solves (see module doc); returns ``(F_rw, w_cyl, acted)``.
-
-        ``u[1]`` is the spin wanted over the interval; with a modelled spin drive the
-        command inverts the drive from the actual spin, and the winch force is computed at
-        the spin the drive will actually deliver (its mean over the interval).
-        """
-        c, lim = self.config, self.limits
-        F, w = float(u[0]), float(u[1])
-        # the state and wind as Python floats (the same arithmetic as on NumPy's scalars)
-        xs = x0, x1, x2, x3 = x.tolist()
-        wx, wz = wind.tolist()
-        vrel = math.hypot(wx - x2, wz - x3)
-        w_om = lim.omega_max * vrel / self.model.params.r_cyl
-        w_cap = min(w_om, lim.w_cyl_max)
-        floor = self._spin_floor_at(x1, x3)
-        w = float(min(max(w, -w_cap, floor), w_cap))  # np.clip, without its cost
-        drive = self._has_drive and self._w_act is not None
-        w_cmd, w_eff = self._delivered(w, drive)
-        l_r = math.hypot(x0, x1)
-        v_r = (x0 * x2 + x1 * x3) / l_r
-        F0 = self._winch.force(x, w_eff, wind, 0.0)
-        m = self._winch.m
-        if track:
-            plan = self._planned_rope_speed(t)
-            if plan is not None:  # follow the plan's rope speed: F = F0 - m a
-                v_p, a_p = plan
-                F = F0 - m * (a_p + c.speed_gain * (v_p - v_r))
-        sigma = self.turbulence_m_s
-        margin = c.guard_margin + c.guard_margin_per_sigma * sigma
-        v_hi = v_lo = v_r
-        if v_d is not None:  # the judged speed is the drum's: guard whichever is nearer
-            v_hi, v_lo = max(v_r, v_d), min(v_r, v_d)
-        cap = self._winch.force_cap(xs, lim.F_r_max - c.force_margin_per_sigma * sigma,
-                                    lim.F_rw_max, self.dt)
-        if self._F_avail is not None:  # the winch delivers less than asked: ask no more
-            cap = min(cap, self._F_avail)
-        # the rope-length stop: no faster than the ABM can still stop at, before the limit
-        v_top = lim.v_r_max - margin
-        v_stop, hard = (self._rope_stop(x, v_r, l_r, w_eff, wind, cap) if v_r > 0.0
-                        else (math.inf, False))
-        self._stop_mode = 2.0 if hard else 1.0 if v_stop < v_top else 0.0
-        if hard:  # braking with everything now barely stops it in time
-            w_cmd, _ = self._delivered(max(min(w_eff, 0.0), floor), drive)
-            return max(cap, lim.F_rw_min), w_cmd, True
-        a_up = c.guard_gain * (min(v_top, v_stop) - v_hi)
-        a_dn = c.guard_gain * (lim.v_r_min + margin - v_lo)
-        F_lo, F_hi = F0 - m * a_up, F0 - m * a_dn
-        F_g = min(max(F, F_lo), F_hi)
-        acted = F_g != F
-        # damp the drum-rope-ABM mode: brake the drum when it runs ahead of the ABM (added
-        # after the rope-strength cap: zero on average, it must not be clipped one-sided)
-        v_ref = min(max(v_r if v_abm is None else v_abm, lim.v_r_min + margin),
-                    lim.v_r_max - margin)
-        damp = c.effective_drum_damping * (v_d - v_ref) if v_d is not None else 0.0
-        if F_g > cap:
-            acted = True
-            if F_lo > cap and w_eff > 0:  # holding the speed needs more than the rope may take
-                w_cut, _ = self._winch.spin_cut(x, w_eff, wind, a_up, cap)
-                w_cmd, _ = self._delivered(w_cut, drive)
-            elif self._F_avail is not None and w_eff > 0:
-                # the winch cannot deliver the plan's force: shed spin so that the plan's
-                # rope acceleration fits under what it delivers (else the ABM runs out
-                # past the rope length)
-                w_cut, _ = self._winch.spin_cut(x, w_eff, wind, (F0 - F_g) / m, cap)
-                w_cmd, _ = self._delivered(w_cut, drive)
-            F_g = cap
-        return max(F_g + damp, lim.F_rw_min), w_cmd, acted
-
-    def _delivered(self, w_tgt: float, drive: bool) -> tuple[float, float]:
-        """The guard's spin command for the wanted spin ``w_tgt`` (rad/s) and the mean spin
-        the drive delivers under it over one guard step (rad/s); both ``w_tgt`` without a
-        modelled drive (``drive`` False)."""
-        if not drive:
-            return w_tgt, w_tgt
-        lim, h = self.limits, self.dt
-        cmd = float(min(max(self._spin_command(w_tgt, self._w_act, h), -lim.w_cyl_max),
-                        lim.w_cyl_max))
-        return cmd, self._drive_response(self._w_act, cmd, h)[1]
-
-    def _rope_stop(self, x: np.ndarray, v_r: float, l_r: float, w_eff: float,
-                   wind: np.ndarray, F_brake: float) -> tuple[float, bool]:
-        """The rope-length stop: a reel-out speed ceiling (m/s; ``inf`` while the limit
-        is out of reach) and whether to brake with everything now.
-
-        The stopping distance from ``v_r`` (m/s) is integrated with the winch braking at
-        ``F_brake`` (N) and the spin shed from ``w_eff`` (rad/s) to zero at the drive's
-        acceleration limit (at once without a modelled drive), after the command's delay
-        (one guard step plus the drive's lag); the pull at each spin comes from the model
-        (``RopeForceSolver``) on the estimated state and wind. Once that distance passes
-        half the room left to ``l_r_max - backoff_l_r``, the ceiling scales ``v_r`` down to
-        stop within half of it; once it passes the room left to ``l_r_max - backoff_l_r /
-        4``, the winch must brake at ``F_brake`` with the spin shed at once. (The model's
-        mass leaves out the added mass and the drum: the spin cut that the ceiling asks
-        for decelerates the machine several times more slowly than the model says, hence
-        the hard stop.) Checked only within ``MPCConfig.stop_check_s`` of reel-out from
-        the limit.
-        """
-        c = self.config
-        room = self.limits.l_r_max - c.backoff_l_r - l_r
-        if c.stop_check_s <= 0.0 or room > v_r * c.stop_check_s:
-            return math.inf, False
-        d = v_r * (self.dt + (c.spin_drive_tau_s if c.has_spin_drive else 0.0))
-        w0 = max(w_eff, 0.0)
-        solver = self._winch
-        pull = solver.forces(x, solver.spin_grid(w0), wind, 0.0)  # N
-        rate = c.spin_drive_accel_max if c.has_spin_drive else math.inf
-        h, t, v, m = 0.05, 0.0, v_r, solver.m
-        last, t_zero = solver.batch - 1, w0 / rate  # s: when the spin reaches zero
-        while v > 0.0 and t < _STOP_HORIZON_S:
-            # grid index of the spin max(w0 - rate t, 0): 0 at w0, the last one at zero
-            k = last if t >= t_zero else min(round(t / t_zero * last), last)
-            v += (float(pull[k]) - F_brake) / m * h
-            d += max(v, 0.0) * h
-            t += h
-        hard = d >= room + 0.75 * c.backoff_l_r
-        if d <= 0.5 * room:
-            return math.inf, hard
-        return (0.5 * v_r * room / d if room > 0.0 else 0.0), hard
-
-    def _spin_floor(self, x: np.ndarray) -> float:
-        """Lowest spin allowed at estimated state ``x`` (rad/s; see
-        ``MPCConfig.spin_floor_height_m``), ``-inf`` where no floor applies."""
-        return self._spin_floor_at(float(x[1]), float(x[3]))
-
-    def _spin_floor_at(self, z: float, v_z: float) -> float:
-        """``_spin_floor`` at altitude ``z`` (m) and climb rate ``v_z`` (m/s)."""
-        if not self._floored:
-            return -math.inf
-        c = self.config
-        z_e = z + c.spin_floor_lookahead_s * min(v_z, 0.0)
-        f = (z_e - self.limits.z_min - c.spin_floor_height_m) / c.spin_floor_ramp_m
-        return -self.qp.w_max * min(max(f, 0.0), 1.0)
-
-    def _damper_reference(self, estimate: Estimate, v_d: float | None) -> float | None:
-        """The ABM's rope speed the drum damper compares the drum with, m/s; ``None``:
-        the estimate's.
-
-        While the estimate's velocity fix (``Estimate.extra["velocity_fix_age_s"]``) is
-        older than ``damping_fix_age_s``, the drum's own speed low-passed over
-        ``damping_lowpass_s``: a dead-reckoned velocity drifts (a GNSS dropout of 10 s
-        put it 1 m/s off, and the damper turned that into up to 7.1 kN of brake past the
-        force cap), while the mode the damper is for (period 0.5-0.9 s) passes the
-        low-pass's complement nearly whole.
-        """
-        if v_d is None:
-            self._v_d_lp = None
-            return None
-        a = min(1.0, self.dt / self.config.damping_lowpass_s)
-        self._v_d_lp = v_d if self._v_d_lp is None else self._v_d_lp + a * (v_d - self._v_d_lp)
-        age = estimate.reading("velocity_fix_age_s")
-        if age is None or age <= self.config.damping_fix_age_s:
-            return None
-        return self._v_d_lp
+        """The guard's step at time ``t`` (s) on the plan's input ``u``, following the
+        plan's rope speed when ``track`` (``WinchGuard.step``): ``(F_rw, w_cyl, acted)``."""
+        return self.guard.step(x, u, wind, self.turbulence_m_s, self._w_act,
+                               self._planned_rope_speed(t) if track else None, v_d, v_abm)
 
     def _read_spin(self, estimate: Estimate) -> None:
         """Blend the tachometer's reading, if any, into the assumed actual spin.
@@ -1272,7 +1033,7 @@ class MPCController:
         x = np.asarray(estimate.x, dtype=float)
         wind = np.asarray(estimate.wind, dtype=float)
         info: dict[str, float] = {}
-        if self._has_drive:
+        if self.guard.has_drive:
             self._read_spin(estimate)
         # usable: finite, and not at the winch (rope length 0: no rope direction)
         usable = (all(map(math.isfinite, x.ravel().tolist()))
@@ -1299,7 +1060,7 @@ class MPCController:
         stale = self._shifted_in_row > self.config.max_shifted_solves
         if u_plan is not None and not stale and (self._shifted_in_row == 0 and usable):
             mode, u = "mpc", np.array(u_plan, dtype=float)
-            if self._has_drive:  # the actual spin follows the plan's ramp
+            if self.guard.has_drive:  # the actual spin follows the plan's ramp
                 w_next = self._plan_spin_at(t + self.dt)
                 u[1] = u[1] if w_next is None else w_next
         elif u_plan is not None and not stale:
@@ -1318,23 +1079,24 @@ class MPCController:
             info["fallback_hold"] = 1.0
         if usable:
             v_d = estimate.reading("v_d")
-            self._watch_winch(estimate.reading("F_winch"))
-            if self._F_avail is not None:
-                info["F_winch_available"] = self._F_avail
-            F, w, acted = self._inner_loop(t, x, u, wind,
-                                           track=(mode == "mpc" and self.config.speed_tracking),
-                                           v_d=v_d, v_abm=self._damper_reference(estimate, v_d))
+            self.guard.watch_winch(estimate.reading("F_winch"),
+                                   None if self._u_prev is None else self._u_prev[0])
+            if self.guard.F_avail is not None:
+                info["F_winch_available"] = self.guard.F_avail
+            F, w, acted = self._inner_loop(
+                t, x, u, wind, track=(mode == "mpc" and self.config.speed_tracking), v_d=v_d,
+                v_abm=self.guard.damper_reference(estimate, v_d))
         else:
             F, w, acted = float(u[0]), float(u[1]), False
-            self._stop_mode = 0.0
+            self.guard.stop_mode = 0.0
         info["guard_active"] = float(acted)
-        info["rope_stop"] = self._stop_mode
+        info["rope_stop"] = self.guard.stop_mode
         info["F_plan"] = float(u[0])
-        if self._has_drive:
+        if self.guard.has_drive:
             if self._w_act is None:  # the drive starts settled at the first command
                 self._w_act = w
             info["w_cyl_assumed"] = self._w_act
-            self._w_act = self._drive_response(self._w_act, w, self.dt)[0]
+            self._w_act = self.guard.drive.response(self._w_act, w, self.dt)[0]
         self._u_prev = np.array([F, w])
         if mode in ("mpc", "shifted"):  # the plan the inputs come from, for the viewer
             return Command(F, w, mode, info, predicted=self._plan_x, reference=self._plan_ref)
