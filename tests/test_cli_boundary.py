@@ -56,6 +56,12 @@ def _exit_code(args: list[str]) -> int:
     (["view", "x.rrd", "--web-port", "99999"],
      ["argument --web-port", "'99999'", "[1, 65535]"]),
     (["view", "x.rrd", "--grpc-port", "0"], ["argument --grpc-port", "'0'", "[1, 65535]"]),
+    (["simulate", "--scenario", "calm", "--seed", "abc"],
+     ["argument --seed", "'abc'", "whole number >= 0"]),
+    (["simulate", "--scenario", "calm", "--seed", "-3"], ["argument --seed", "'-3'", ">= 0"]),
+    (["simulate", "--duration", "1e300"], ["--duration = 1e+300", "(0, 1e+07] s"]),
+    (["optimize", "--wind-speed", "abc"], ["argument --wind-speed", "'abc'", "a number"]),
+    (["optimize", "--case", "abc"], ["argument --case", "'abc'", "a whole number"]),
 ])
 def test_bad_flag_exits_2_with_one_line_naming_flag_and_value(args, needles, capsys):
     assert _exit_code(args) == 2
@@ -68,6 +74,57 @@ def test_demo_rejects_a_file_as_out_before_printing(tmp_path, capsys):
     f.write_text("x")
     assert main(["demo", "--out", str(f)]) == 2
     assert _one_line_error(capsys, "--out", str(f)) == ""
+
+
+@pytest.mark.parametrize("args", [
+    ["simulate", "--controller", "baseline", "--duration", "1", "--plot", "{f}/x.png"],
+    ["simulate", "--controller", "baseline", "--duration", "1", "--out", "{f}/x.json"],
+    ["simulate", "--controller", "baseline", "--duration", "1", "--rerun", "save:{f}/x.rrd"],
+    ["optimize", "--out", "{f}/sub/x.npz"],
+    ["optimize", "--plot", "{f}/x.png"],
+    ["wind", "--scenario", "calm", "--plot", "{f}/x.png"],
+    ["campaign", "--preset", "fault-matrix", "--out", "{f}/x"],
+    ["demo", "--out", "{f}/x"],
+])
+def test_an_output_path_under_a_file_is_refused_before_any_work(args, tmp_path, capsys):
+    """A path whose parent is a file cannot be written: one line naming the flag and the
+    file, exit 2, before the run (which used to fly to its end and then fail with a
+    traceback, losing the run)."""
+    f = tmp_path / "a_file"
+    f.write_text("x")
+    args = [a.replace("{f}", str(f)) for a in args]
+    flag = next(a for a in args if str(f) in a)
+    assert _exit_code(args) == 2
+    out = _one_line_error(capsys, "cannot be written", f"{str(f)!r} is not a folder")
+    assert out == "" and len(list(tmp_path.iterdir())) == 1, flag
+
+
+def test_a_folder_given_as_an_output_file_is_refused(tmp_path, capsys):
+    assert _exit_code(["simulate", "--controller", "baseline", "--duration", "1",
+                       "--out", str(tmp_path)]) == 2
+    _one_line_error(capsys, "--out", "is a folder, not a file")
+
+
+def test_a_file_error_in_a_job_is_one_line_not_a_traceback(tmp_path, monkeypatch, capsys):
+    """An OSError the checks cannot foresee (the disk fills, the folder goes away) ends the
+    command with one line naming the file and exit 1."""
+    import magnus_mpc.cli as cli
+
+    def boom(args):
+        raise OSError(28, "No space left on device", str(tmp_path / "x.json"))
+
+    parser = cli.build_parser()
+    monkeypatch.setattr(cli, "build_parser", lambda: _with_func(parser, boom))
+    assert main(["scenarios"]) == 1
+    _one_line_error(capsys, "magnus-mpc scenarios: error: No space left on device",
+                    str(tmp_path / "x.json"))
+
+
+def _with_func(parser, func):
+    """``parser`` whose ``scenarios`` sub-command runs ``func``."""
+    sub = next(a for a in parser._actions if a.dest == "command")
+    sub.choices["scenarios"].set_defaults(func=func)
+    return parser
 
 
 @pytest.fixture

@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from magnus_mpc.cli.common import positive_int, write_json_atomic
+from magnus_mpc.cli.common import check_output, positive_int, write_json_atomic
 
 __all__ = ["PRESETS", "add_parser", "campaign_row_extras", "campaign_stack", "preset_path"]
 
@@ -189,9 +189,11 @@ def _main(args: argparse.Namespace) -> int:
 
     spec = _load_spec(args)
     out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise ValueError(f"--out {args.out!r} exists and is not a folder")
+    check_output("--out", args.out, folder=True)
     if args.rerun is not None:
+        from magnus_mpc.viz.rerun_log import parse_rerun_mode
+
+        check_output("--viz", parse_rerun_mode(args.viz).path)
         return _rerun(args, spec, out)
     if args.viz != "off":
         raise ValueError("--viz needs --rerun RUN_ID")
@@ -251,7 +253,7 @@ def _main(args: argparse.Namespace) -> int:
             p = s["power_mean_W"]
             print(f"  {s['controller']:>15} + {s['estimator']:<5} "
                   + (f"[{s['settings']}] " if several else "") + f"{s['scenario']:<14} "
-                  f"v={_g(s['wind_speed_m_s'])} ti={_g(s['turbulence_intensity'])} "
+                  f"v={_g(s['wind_speed_m_s']):<3} ti={_g(s['turbulence_intensity']):<4} "
                   f"{s['fault']:<18} n={s['runs']} P={_g(p / 1e3)} kW "
                   f"(sd {_g(s['power_std_W'] / 1e3)}) errors={s['errors']} "
                   f"hard={s['hard_violation_runs']} band={s['band_violation_runs']}"

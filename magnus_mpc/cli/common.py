@@ -12,9 +12,25 @@ from typing import Any
 
 from magnus_mpc.files import mkstemp_shared
 
-__all__ = ["check_flag", "int_at_least", "non_negative_float", "non_negative_int",
-           "port_number", "positive_float", "positive_int", "write_json_atomic",
-           "write_text_atomic"]
+__all__ = ["check_flag", "check_output", "int_at_least", "non_negative_float",
+           "non_negative_int", "number", "port_number", "positive_float", "positive_int",
+           "whole_number", "write_json_atomic", "write_text_atomic"]
+
+
+def number(text: str) -> float:
+    """argparse type: a number (its range is checked where it is used, naming the flag)."""
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+
+
+def whole_number(text: str) -> int:
+    """argparse type: a whole number (its range or choices are checked where it is used)."""
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a whole number, got {text!r}") from None
 
 
 def positive_float(text: str) -> float:
@@ -91,6 +107,30 @@ def check_flag(flag: str, value: float, lo: float = -math.inf, hi: float = math.
         raise ValueError(f"{flag} = {v!r} is outside the allowed range {rng}"
                          f"{' ' + unit if unit else ''}{' ' + note if note else ''}")
     return v
+
+
+def check_output(flag: str, path: str | Path | None, folder: bool = False) -> None:
+    """Refuse, before any work, an output path that cannot be written: one whose nearest
+    existing ancestor is not a folder or not writable, or (``folder``: the path is a
+    folder to write into) that exists and is not a folder. ``ValueError`` naming the flag,
+    the path and why; ``None`` passes."""
+    if path is None:
+        return
+    p = Path(path)
+    if folder and p.exists() and not p.is_dir():
+        raise ValueError(f"{flag} {str(path)!r} exists and is not a folder")
+    if not folder and p.is_dir():
+        raise ValueError(f"{flag} {str(path)!r} is a folder, not a file")
+    anc = p if folder else p.parent
+    anc = anc.absolute()
+    while not anc.exists():
+        anc = anc.parent
+    if not anc.is_dir():
+        raise ValueError(f"{flag} {str(path)!r} cannot be written: {str(anc)!r} is not a "
+                         "folder")
+    if not os.access(anc, os.W_OK | os.X_OK):
+        raise ValueError(f"{flag} {str(path)!r} cannot be written: no write permission in "
+                         f"{str(anc)!r}")
 
 
 def write_text_atomic(path: str | Path, text: str) -> Path:

@@ -9,7 +9,12 @@ import shutil
 import sys
 from pathlib import Path
 
-from magnus_mpc.cli.common import non_negative_int, positive_float, write_json_atomic
+from magnus_mpc.cli.common import (
+    check_output,
+    non_negative_int,
+    positive_float,
+    write_json_atomic,
+)
 
 __all__ = ["add_parser"]
 
@@ -48,8 +53,7 @@ def _main(args: argparse.Namespace) -> int:
     from sim.scenarios import load_scenario
 
     out = Path(args.out)
-    if out.exists() and not out.is_dir():  # checked before any work or output
-        raise ValueError(f"--out {args.out!r} exists and is not a folder")
+    check_output("--out", args.out, folder=True)  # before any work or output
     try:
         sc = load_scenario("turbulent-10").with_(duration_s=args.duration)
     except ValueError as exc:

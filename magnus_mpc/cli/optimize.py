@@ -19,7 +19,15 @@ from typing import Any
 import numpy as np
 
 from magnus_mpc.cli import EXIT_FAILED, EXIT_OK, CliError
-from magnus_mpc.cli.common import check_flag, int_at_least, non_negative_int, positive_int
+from magnus_mpc.cli.common import (
+    check_flag,
+    check_output,
+    int_at_least,
+    non_negative_int,
+    number,
+    positive_int,
+    whole_number,
+)
 from magnus_mpc.cycle import Cycle, CycleOptimizationError, formulation, optimize
 from magnus_mpc.cycle.formulations import CASES
 from magnus_mpc.cycle.reference import json_safe
@@ -57,21 +65,21 @@ def add_parser(sub: Any) -> None:
         "average power (case 1: rope <= 800 m, 2: <= 1600 m, 3: <= 800 m with periodic "
         "controls). Exit codes: 0 converged and verified, 1 not converged or the replay "
         "disagrees by more than 1 %, 2 bad input.")
-    p.add_argument("--formulation", type=int, default=None, choices=sorted(CASES),
+    p.add_argument("--formulation", type=whole_number, default=None, choices=sorted(CASES),
                    help="formulation of the study (default 4)")
-    p.add_argument("--case", type=int, default=None,
+    p.add_argument("--case", type=whole_number, default=None,
                    help=f"case of the formulation: {_cases_text()} (default 3, or 1 for "
                    "formulations without a case 3)")
-    p.add_argument("--spin-limit-rpm", type=float, default=None, metavar="RPM",
+    p.add_argument("--spin-limit-rpm", type=number, default=None, metavar="RPM",
                    help=f"limit |w_cyl| to RPM, in {_RPM_RANGE_TEXT} rpm (default: no limit)")
-    p.add_argument("--wind-slope-deg", type=float, default=0.0, metavar="DEG",
+    p.add_argument("--wind-slope-deg", type=number, default=0.0, metavar="DEG",
                    help="wind inclination in deg, in [-45, 45] (+ = upward; default 0)")
-    p.add_argument("--wind-speed", type=float, default=10.0, metavar="V",
+    p.add_argument("--wind-speed", type=number, default=10.0, metavar="V",
                    help="wind speed in m/s (at --z-ref with shear), in (0, 60] (default 10)")
-    p.add_argument("--shear-alpha", type=float, default=None, metavar="ALPHA",
+    p.add_argument("--shear-alpha", type=number, default=None, metavar="ALPHA",
                    help="power-law shear exponent in [0, 1], wind speed given at --z-ref "
                    "(default: uniform wind)")
-    p.add_argument("--z-ref", type=float, default=10.0, metavar="Z",
+    p.add_argument("--z-ref", type=number, default=10.0, metavar="Z",
                    help="shear reference height in m, in (0, 10000] (default 10)")
     p.add_argument("--n-starts", type=positive_int, default=None, metavar="N",
                    help="number of starts, >= 1 (default 5 for formulation 1, whose "
@@ -81,7 +89,7 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--intervals", type=int_at_least(2), default=None, metavar="N",
                    help="collocation intervals per phase, >= 2 (default: 300 for formulation "
                    "1, 50 for 2-1, 30 for 2-2 and 3, 60 for 4)")
-    p.add_argument("--penalty-scale", type=float, default=1.0, metavar="K",
+    p.add_argument("--penalty-scale", type=number, default=1.0, metavar="K",
                    help="multiplier on the rate-penalty weight lambda, in [0, 1e6] (default 1)")
     p.add_argument("--penalty-units", choices=("SI", "kN"), default="SI",
                    help="force-rate unit of the penalty integrand (N/s or kN/s; default SI)")
@@ -245,6 +253,8 @@ def _load_warm_start(path: str | None) -> Cycle | None:
 def run(args: argparse.Namespace) -> int:
     """Run the command; returns the exit code."""
     _check_args(args)
+    check_output("--out", args.out)
+    check_output("--plot", args.plot)
     wind = _wind(args)
     homotopy = _parse_homotopy(args.homotopy)
     if args.sweep == "spin-limit":

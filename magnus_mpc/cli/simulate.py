@@ -8,7 +8,14 @@ import math
 import sys
 from typing import Any
 
-from magnus_mpc.cli.common import positive_float, write_json_atomic
+from magnus_mpc.cli.common import (
+    check_flag,
+    check_output,
+    non_negative_int,
+    number,
+    positive_float,
+    write_json_atomic,
+)
 
 __all__ = ["add_parser", "run_summary", "summary_table"]
 
@@ -37,7 +44,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--reference-family", action="store_true",
                    help="also give the MPC tracking references for 0.8-1.2 x the mean wind, "
                    "switched at cycle wraps on the estimated mean wind (not with --cycle)")
-    p.add_argument("--reference-speed-margin", type=float, default=None, metavar="M",
+    p.add_argument("--reference-speed-margin", type=number, default=None, metavar="M",
                    help="optimize the tracking reference M m/s inside the rope-speed limits "
                    "(default 0.1; 0.4 held every turbulent-10 limit at ~3 %% less power; "
                    "not with --cycle)")
@@ -61,8 +68,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--scenario", metavar="NAME|PATH", default=None,
                    help="fly a world scenario: a built-in name (see 'magnus-mpc scenarios') "
                    "or a scenario TOML file; full truth plant, wind field, sensors, faults")
-    p.add_argument("--seed", type=int, default=None, metavar="N",
-                   help="seed of the scenario's random processes (default: the scenario's)")
+    p.add_argument("--seed", type=non_negative_int, default=None, metavar="N",
+                   help="seed of the scenario's random processes, >= 0 (default: the "
+                   "scenario's)")
     p.add_argument("--json", action="store_true",
                    help="print exactly one JSON object on stdout instead of the table")
     p.add_argument("--out", metavar="PATH", help="also write the JSON summary to PATH")
@@ -259,11 +267,14 @@ def _progress(msg: str) -> None:
 def _main(args: argparse.Namespace) -> int:
     from magnus_mpc.cli.progress import ProgressLogger, TeeLogger
     from magnus_mpc.cli.stack import build_stack
-    from magnus_mpc.viz.rerun_log import rerun_logger_from_arg
+    from magnus_mpc.viz.rerun_log import parse_rerun_mode, rerun_logger_from_arg
     from sim.closed_loop import run
 
-    if args.seed is not None and args.seed < 0:
-        raise ValueError(f"--seed must be >= 0, got {args.seed}")
+    if args.duration is not None:
+        check_flag("--duration", args.duration, 0.0, 1e7, lo_open=True, unit="s")
+    for flag, path in (("--out", args.out), ("--plot", args.plot),
+                       ("--rerun", parse_rerun_mode(args.rerun).path)):
+        check_output(flag, path)  # before the run, not after it
     mpc_cfg, ukf_cfg, env_cfg = _load_configs(args.config)
     if args.no_envelope:
         env_cfg = None
@@ -311,7 +322,6 @@ def _main(args: argparse.Namespace) -> int:
             raise ValueError("--reference-speed-margin needs --controller mpc and no --cycle")
     wind = None
     if sc is None and args.wind_speed is not None:  # the reference is made for this wind
-        from magnus_mpc.cli.common import check_flag
         from magnus_mpc.site import WindProfile
 
         check_flag("--wind-speed", args.wind_speed, 0.0, 60.0, lo_open=True, unit="m/s")

@@ -9,7 +9,14 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from magnus_mpc.cli.common import check_flag, non_negative_float, non_negative_int, positive_float
+from magnus_mpc.cli.common import (
+    check_flag,
+    check_output,
+    non_negative_float,
+    non_negative_int,
+    number,
+    positive_float,
+)
 
 __all__ = ["add_parser", "wind_summary"]
 
@@ -31,7 +38,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--height", type=non_negative_float, default=None, metavar="Z",
                    help="height in m, from 0 to the top of the scenario's wind grid "
                    "(turbulence z_max_m); default: the turbulence reference height z_hub_m")
-    p.add_argument("--x", type=float, default=0.0, metavar="X",
+    p.add_argument("--x", type=number, default=0.0, metavar="X",
                    help="horizontal position in m, inside the scenario's wind grid "
                    "(turbulence x_min_m to x_max_m); default 0, above the winch")
     p.add_argument("--seed", type=non_negative_int, default=None, metavar="N",
@@ -126,6 +133,7 @@ def _plot(path: str, summary: dict[str, Any], wf: Any, rec: Any) -> None:
 def _main(args: argparse.Namespace) -> int:
     from sim.scenarios import load_scenario
 
+    check_output("--plot", args.plot)
     sc = load_scenario(args.scenario)
     summary, wf, rec = wind_summary(sc, args.duration, args.height, args.x, args.seed)
     if args.plot:
