@@ -234,3 +234,21 @@ def test_a_reference_that_cannot_be_optimized_is_a_one_line_failure(monkeypatch,
     assert err.count("\n") == 1 and "Traceback" not in err, err
     assert "the MPC's tracking reference for 50 m/s could not be optimized" in err
     assert "Infeasible_Problem_Detected" in err and "--cycle" in err
+
+
+def test_optimize_json_reports_a_failed_solve_as_an_object(monkeypatch, capsys):
+    """With --json a failed optimization still prints one JSON object on stdout (status,
+    ``accepted`` false, the error), besides the one-line error and exit 1."""
+    import magnus_mpc.cli.optimize as opt
+    from magnus_mpc.cycle import CycleOptimizationError
+
+    def infeasible(*args, **kwargs):
+        raise CycleOptimizationError("Infeasible_Problem_Detected", None)
+
+    monkeypatch.setattr(opt, "optimize", infeasible)
+    assert main(["optimize", "--json", "--quiet"]) == 1
+    out, err = capsys.readouterr()
+    got = json.loads(out)
+    assert got["accepted"] is False and got["status"] == "Infeasible_Problem_Detected"
+    assert got["formulation"] == "4-3" and "Infeasible_Problem_Detected" in got["error"]
+    assert err.count("\n") == 1 and "Traceback" not in err

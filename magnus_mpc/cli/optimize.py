@@ -269,6 +269,9 @@ def run(args: argparse.Namespace) -> int:
                          homotopy=homotopy,
                          best_effort=args.best_effort, progress=_progress(args))
     except CycleOptimizationError as exc:
+        if args.json:  # a script reading stdout gets the failure as an object too
+            print(json.dumps({"formulation": form.name, "status": exc.status,
+                              "accepted": False, "error": str(exc)}))
         raise CliError(f"{exc} (try --n-starts more, or --best-effort to inspect the iterate)",
                        EXIT_FAILED) from None
     replay = replay_cycle(cycle)
