@@ -319,6 +319,12 @@ def test_cli_json_summary_and_rerun(tmp_path: Path, capsys: pytest.CaptureFixtur
     assert len(s["groups"]) == 2 and {g["wind_speed_m_s"] for g in s["groups"]} == {8.0, 12.0}
     rows = load_results(out)
     assert summarize(rows)[0]["runs"] == 1
+    # 20 s hold no whole cycle: the table gives each point's energy over the run's time
+    assert main(["campaign", "--grid", str(grid), "--out", str(out)]) == 0
+    table = capsys.readouterr().out
+    for r in rows:
+        line = next(ln for ln in table.splitlines() if f"v={r['wind_speed_m_s']:g} " in ln)
+        assert f"P=- kW (no whole cycle; energy/time {r['x_energy_J'] / 20e3:.3g} kW)" in line
     assert main(["campaign", "--grid", str(grid), "--out", str(out), "--rerun",
                  rows[1]["run_id"], "--json"]) == 0
     r = json.loads(capsys.readouterr().out.strip())

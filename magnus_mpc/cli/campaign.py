@@ -249,13 +249,17 @@ def _main(args: argparse.Namespace) -> int:
               f"{summary['hard_violation_runs']} with a hard-limit violation, "
               f"{res.wall_s:.1f} s")
         several = len({s["settings"] for s in summ}) > 1
+        run_mean = _run_mean_power(res.rows, res.spec.duration_s)
         for s in summ:
             p = s["power_mean_W"]
+            if math.isfinite(p) or not math.isfinite(run_mean.get(_group(s), math.nan)):
+                power = f"P={_g(p / 1e3)} kW (sd {_g(s['power_std_W'] / 1e3)})"
+            else:  # no whole cycle in these runs: their energy over the run's time
+                power = f"P=- kW (no whole cycle; energy/time {_g(run_mean[_group(s)] / 1e3)} kW)"
             print(f"  {s['controller']:>15} + {s['estimator']:<5} "
                   + (f"[{s['settings']}] " if several else "") + f"{s['scenario']:<14} "
                   f"v={_g(s['wind_speed_m_s']):<3} ti={_g(s['turbulence_intensity']):<4} "
-                  f"{s['fault']:<18} n={s['runs']} P={_g(p / 1e3)} kW "
-                  f"(sd {_g(s['power_std_W'] / 1e3)}) errors={s['errors']} "
+                  f"{s['fault']:<18} n={s['runs']} {power} errors={s['errors']} "
                   f"hard={s['hard_violation_runs']} band={s['band_violation_runs']}"
                   + ("" if s["fault"] == "none" else f" added={s['added_violation_runs']}")
                   + f" recover={_g(s['recover_s_max'])} s"
@@ -349,6 +353,24 @@ def _rerun(args: argparse.Namespace, spec: Any, out: Path) -> int:
     if logger is not None:
         logger.keep_alive()
     return 1 if r.terminated_early else 0
+
+
+def _group(row: dict[str, Any]) -> tuple[str, ...]:
+    """A row's grid point (``sim.campaign.GROUP_KEYS``) as text, NaN axes included."""
+    from sim.campaign import GROUP_KEYS
+
+    return tuple(repr(row[k]) for k in GROUP_KEYS)
+
+
+def _run_mean_power(rows: list[dict[str, Any]], duration_s: float) -> dict[tuple, float]:
+    """Per grid point, the mean over its runs of the energy over the run's time, W (the
+    row's ``x_energy_J``; the runs that have one)."""
+    got: dict[tuple, list[float]] = {}
+    for r in rows:
+        e = r.get("x_energy_J")
+        if isinstance(e, (int, float)) and math.isfinite(e) and duration_s > 0:
+            got.setdefault(_group(r), []).append(float(e) / duration_s)
+    return {k: sum(v) / len(v) for k, v in got.items()}
 
 
 def _g(v: Any) -> str:
