@@ -12,7 +12,7 @@ acceleration limit, inverted to command the spin the plan wants.
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -20,6 +20,9 @@ from magnus_mpc.control.winch import RopeForceSolver
 from magnus_mpc.estimation.base import Estimate
 from magnus_mpc.model import Model
 from magnus_mpc.params import Limits
+
+if TYPE_CHECKING:
+    from magnus_mpc.control.mpc import MPCConfig
 
 __all__ = ["SpinDriveModel", "WinchGuard"]
 
@@ -100,7 +103,7 @@ class WinchGuard:
         Whether the spin floor near the ground applies (``MPCConfig.spin_floor_*``).
     """
 
-    def __init__(self, model: Model, limits: Limits, config: Any, w_max: float,
+    def __init__(self, model: Model, limits: Limits, config: MPCConfig, w_max: float,
                  floored: bool) -> None:
         self.model, self.limits, self.config = model, limits, config
         self.dt = config.dt_guard

@@ -10,7 +10,7 @@ values and bounds in place and runs OSQP warm-started.
 from __future__ import annotations
 
 import math
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import casadi as ca
 import control
@@ -24,6 +24,9 @@ from magnus_mpc.model import Model, model_terms
 from magnus_mpc.packed import PackedFunction
 from magnus_mpc.params import Limits
 from magnus_mpc.site import WindProfile
+
+if TYPE_CHECKING:
+    from magnus_mpc.control.mpc import MPCConfig
 
 __all__ = ["TrackingQP"]
 
@@ -100,7 +103,7 @@ class TrackingQP:
         settings.
     """
 
-    def __init__(self, model: Model, limits: Limits, config: Any) -> None:
+    def __init__(self, model: Model, limits: Limits, config: MPCConfig) -> None:
         self.model, self.limits, self.config = model, limits, config
         c = config
         self._p = model.params.vector()
