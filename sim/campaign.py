@@ -89,6 +89,7 @@ __all__ = [
     "compare_settings",
     "execute_run",
     "fault_case",
+    "group_key",
     "load_results",
     "plot_power_vs_wind",
     "run_campaign",
@@ -1050,6 +1051,12 @@ def _coord(r: dict[str, Any], k: str) -> Any:
     return _cell(v) if isinstance(v, float) else v
 
 
+def group_key(r: dict[str, Any]) -> tuple:
+    """A row's grid point (``GROUP_KEYS``, its settings included) as a key; a summary row
+    of ``summarize`` has its group's key."""
+    return tuple(_coord(r, k) for k in GROUP_KEYS)
+
+
 def _hard(r: dict[str, Any]) -> bool:
     """Whether a row's run passed a hard limit beyond its tolerance."""
     v = r["hard_violations"]
@@ -1067,7 +1074,7 @@ def summarize(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     past a hard limit beyond their twin's (``added_violations``)."""
     groups: dict[tuple, list[dict[str, Any]]] = {}
     for r in rows:
-        key = tuple(_coord(r, k) for k in GROUP_KEYS)
+        key = group_key(r)
         groups.setdefault(key, []).append(r)
     twins = {_twin_key(r): r for r in rows if r["fault"] == "none" and r["status"] != "error"}
     out = []

@@ -137,7 +137,7 @@ def test_unusable_bounds_are_a_rejection_not_an_osqp_error(reference, capfd, row
     capfd.readouterr()
     r = mpc.qp._soft_row_idx[0]
     lo, hi = mpc.qp._l.copy(), mpc.qp._u.copy()
-    q = np.zeros(mpc.qp._n)
+    q = np.zeros(mpc.qp.n)
     A_data = mpc.qp._coo_vals[mpc.qp._perm]
     P_data = mpc.qp._P_coo[mpc.qp._Pperm]
     value = {"lower +inf": math.inf, "lower huge": 1e31,

@@ -230,8 +230,7 @@ def _main(args: argparse.Namespace) -> int:
                "finished": len(res.rows), "ran": res.ran, "skipped": res.skipped,
                "errors": errors,
                "terminated": sum(r["status"] == "terminated" for r in res.rows),
-               "hard_violation_runs": sum(isinstance(r["hard_violations"], str)
-                                          and bool(r["hard_violations"]) for r in res.rows),
+               "hard_violation_runs": sum(map(cp._hard, res.rows)),
                "wall_s": res.wall_s,
                "runs_per_min": 60.0 * res.ran / res.wall_s if res.wall_s > 0 else None,
                "results": str(out / cp.RESULTS_FILE), "summary": str(out / cp.SUMMARY_FILE),
@@ -252,10 +251,11 @@ def _main(args: argparse.Namespace) -> int:
         run_mean = _run_mean_power(res.rows, res.spec.duration_s)
         for s in summ:
             p = s["power_mean_W"]
-            if math.isfinite(p) or not math.isfinite(run_mean.get(_group(s), math.nan)):
+            e_t = run_mean.get(cp.group_key(s), math.nan)
+            if math.isfinite(p) or not math.isfinite(e_t):
                 power = f"P={_g(p / 1e3)} kW (sd {_g(s['power_std_W'] / 1e3)})"
             else:  # no whole cycle in these runs: their energy over the run's time
-                power = f"P=- kW (no whole cycle; energy/time {_g(run_mean[_group(s)] / 1e3)} kW)"
+                power = f"P=- kW (no whole cycle; energy/time {_g(e_t / 1e3)} kW)"
             print(f"  {s['controller']:>15} + {s['estimator']:<5} "
                   + (f"[{s['settings']}] " if several else "") + f"{s['scenario']:<14} "
                   f"v={_g(s['wind_speed_m_s']):<3} ti={_g(s['turbulence_intensity']):<4} "
@@ -355,21 +355,16 @@ def _rerun(args: argparse.Namespace, spec: Any, out: Path) -> int:
     return 1 if r.terminated_early else 0
 
 
-def _group(row: dict[str, Any]) -> tuple[str, ...]:
-    """A row's grid point (``sim.campaign.GROUP_KEYS``) as text, NaN axes included."""
-    from sim.campaign import GROUP_KEYS
-
-    return tuple(repr(row[k]) for k in GROUP_KEYS)
-
-
 def _run_mean_power(rows: list[dict[str, Any]], duration_s: float) -> dict[tuple, float]:
     """Per grid point, the mean over its runs of the energy over the run's time, W (the
-    row's ``x_energy_J``; the runs that have one)."""
+    row's ``x_energy_J``; the runs that have one), by ``sim.campaign.group_key``."""
+    from sim.campaign import group_key
+
     got: dict[tuple, list[float]] = {}
     for r in rows:
         e = r.get("x_energy_J")
         if isinstance(e, (int, float)) and math.isfinite(e) and duration_s > 0:
-            got.setdefault(_group(r), []).append(float(e) / duration_s)
+            got.setdefault(group_key(r), []).append(float(e) / duration_s)
     return {k: sum(v) / len(v) for k, v in got.items()}
 
 

@@ -168,8 +168,7 @@ class TrackingQP:
         """Fixed sparsity pattern: every block entry stored, updated in place each solve."""
         N = self.N
         nx, nu, ns = 4 * N, 2 * N, len(_SOFT)
-        self._n = n = nx + nu + ns
-        self.n = n  #: QP variables
+        self.n = n = nx + nu + ns  #: QP variables
         ix = lambda k: 4 * (k - 1)  # noqa: E731  (x_k, k = 1..N)
         iu = lambda k: nx + 2 * k  # noqa: E731  (u_k, k = 0..N-1)
         isl = lambda j: nx + nu + j  # noqa: E731
@@ -395,7 +394,7 @@ class TrackingQP:
         self._q_x = -2 * self._qd[None, :] * wx[:, None]
         self._q_u = -2 * self._rdg[None, :] * dts[:, None]
         self._q_du = -2 * self._rdd / dts[0]
-        self._q = np.zeros(self._n)
+        self._q = np.zeros(self.n)
         self._q[6 * N:] = c.slack_linear
         te = np.array(self._P_term_entries, dtype=int).reshape(-1, 3)
         self._eP, self._iP, self._jP = te[:, 0], te[:, 1], te[:, 2]
@@ -417,7 +416,7 @@ class TrackingQP:
         c = self.config
         P0, A0, l0, u0 = self._setup_data
         self._solver = osqp.OSQP()
-        self._solver.setup(P0, np.zeros(self._n), A0, l0.copy(), u0.copy(), verbose=False,
+        self._solver.setup(P0, np.zeros(self.n), A0, l0.copy(), u0.copy(), verbose=False,
                            warm_starting=True, polishing=False, adaptive_rho=True,
                            max_iter=c.max_iter, eps_abs=c.eps_abs, eps_rel=c.eps_rel,
                            check_termination=5,
