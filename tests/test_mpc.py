@@ -272,6 +272,38 @@ def test_the_rope_length_stop_checks_only_within_reach_and_brakes_past_the_limit
     assert off.guard.rope_stop(x, v, 799.6, w, wind, 50_000.0) == (math.inf, False)
 
 
+def _rope_speed_after(model, x, u, wind, h):
+    """The ABM's rope speed (m/s) after ``h`` s under input ``u`` from state ``x``, from the
+    model's derivative at ``x`` (one Euler step of ``d v_r / dt``)."""
+    px, pz, vx, vz = (float(a) for a in x)
+    _, _, ax, az = model.xdot(x, u, wind)
+    l_r = math.hypot(px, pz)
+    v_r = (px * vx + pz * vz) / l_r
+    return v_r + h * ((vx * vx + vz * vz - v_r * v_r) / l_r + (px * ax + pz * az) / l_r)
+
+
+@pytest.mark.parametrize("l_target", [790.0, 700.0, 500.0])
+def test_the_rope_length_stop_brakes_to_a_standstill_not_beyond(reference, l_target):
+    """Within half a metre of the rope-length limit the stop brakes with everything, but
+    no harder than stops the model's ABM within the step: at the cap with the spin shed
+    at once, a plant whose spin follows its command at once (the bare model) was thrown
+    back at up to -18 m/s (turbulent-10, MPC + UKF, the UKF's velocity lagging the
+    reversal). With a strong pull (far out on the reel-out) it brakes at the cap and
+    sheds only the spin it must; with a weak one, below the cap at the full spin."""
+    mpc = MPCController(reference)
+    x, v, l_r, w, wind = _reel_out_state(reference, l_target)
+    x = np.array(x, float)
+    x[:2] *= 799.6 / l_r  # within the last half metre: the hard stop
+    F, w_cmd, acted = mpc.guard.step(x, np.array([40e3, w]), wind, 0.0, None, None)
+    assert acted and mpc.guard.stop_mode == 2.0
+    cap = mpc.limits.F_r_max
+    assert mpc.limits.F_rw_min <= F <= cap + 1.0 and 0.0 <= w_cmd <= w + 1e-9
+    v_next = _rope_speed_after(mpc.model, x, (F, w_cmd), wind, mpc.config.dt_guard)
+    assert abs(v_next) < 0.02 * v, (v, v_next, F, w_cmd)  # stopped, not reversed
+    # the old brake (the cap with no spin) reverses it within the step
+    assert _rope_speed_after(mpc.model, x, (cap, 0.0), wind, mpc.config.dt_guard) < -0.5 * v
+
+
 def test_the_rope_length_stop_asks_less_speed_of_a_weaker_winch(reference):
     """The same state near the limit: the less force the winch has to brake with, the
     lower the reel-out ceiling, and with no force left in a strong wind (the machine cannot

@@ -293,3 +293,20 @@ def test_the_reference_speed_margin_backs_the_tracking_reference_off_the_rope_sp
     assert p < p0
     with pytest.raises(ValueError, match="v_r"):
         build_stack("mpc", "truth", get_scenario("turbulent-10"), reference_speed_margin=3.0)
+
+
+def test_the_rope_length_stop_does_not_throw_back_an_abm_whose_spin_follows_at_once():
+    """MPC + UKF on turbulent-10's wind with the bare model as the plant (its spin is the
+    command, its mass the model's 150 kg): near 800 m the rope-length stop brakes hard a
+    few times. Braking at the cap with the spin shed at once threw the ABM back at up to
+    -18 m/s by 161.5 s (the UKF's velocity lags such a reversal, so the brake held for
+    four steps); braking no harder than stops the model's ABM within the step keeps the
+    rope speed within the closed-loop issue's turbulent-10 band (measured -6.21 m/s)."""
+    sc = get_scenario("turbulent-10")
+    sc = replace(sc, plant=TruthConfig.model_only(sc.plant.plant))
+    stack = build_stack("mpc", "ukf", sc)
+    r = run(stack.controller, scenario=sc.build(0), estimator=stack.estimator, x0=stack.x0,
+            duration_s=170.0)
+    assert (r.control["rope_stop"] == 2.0).any()  # the hard stop acted
+    assert r.outputs["v_r"].min() >= -6.5
+    assert r.metrics.max_rope_length_m <= 800.0

@@ -201,8 +201,18 @@ class WinchGuard:
                         else (math.inf, False))
         self.stop_mode = 2.0 if hard else 1.0 if v_stop < v_top else 0.0
         if hard:  # braking with everything now barely stops it in time
-            w_cmd, _ = self._delivered(w_act, max(min(w_eff, 0.0), floor), drive)
-            return max(cap, lim.F_rw_min), w_cmd, True
+            if drive:  # the spin sheds at the drive's limit: brake at the cap meanwhile
+                w_cmd, _ = self._delivered(w_act, max(min(w_eff, 0.0), floor), drive)
+                return max(cap, lim.F_rw_min), w_cmd, True
+            # a spin that follows at once takes the lift with it, and the cap then throws
+            # the ABM back: brake no harder than stops the model's ABM within this step
+            a_stop = -v_r / self.dt
+            F_stop = self.winch.force(x, w_eff, wind, a_stop)
+            if F_stop <= cap:
+                return max(F_stop, lim.F_rw_min), w_cmd, True
+            w_stop = (self.winch.spin_cut(x, w_eff, wind, a_stop, cap)[0] if w_eff > 0.0
+                      else w_eff)
+            return max(cap, lim.F_rw_min), max(w_stop, floor), True
         a_up = c.guard_gain * (min(v_top, v_stop) - v_hi)
         a_dn = c.guard_gain * (lim.v_r_min + margin - v_lo)
         F_lo, F_hi = F0 - m * a_up, F0 - m * a_dn
@@ -252,11 +262,12 @@ class WinchGuard:
         (``RopeForceSolver``) on the estimated state and wind. Once that distance passes
         half the room left to ``l_r_max - backoff_l_r``, the ceiling scales ``v_r`` down to
         stop within half of it; once it passes the room left to ``l_r_max - backoff_l_r /
-        4``, the winch must brake at ``F_brake`` with the spin shed at once. (The model's
-        mass leaves out the added mass and the drum: the spin cut that the ceiling asks
-        for decelerates the machine several times more slowly than the model says, hence
-        the hard stop.) Checked only within ``MPCConfig.stop_check_s`` of reel-out from
-        the limit.
+        4``, the winch must brake at ``F_brake`` with the spin shed at once (``step``;
+        without a modelled drive, no harder than stops the model's ABM within the step).
+        (The model's mass leaves out the added mass and the drum: the spin cut that the
+        ceiling asks for decelerates the machine several times more slowly than the model
+        says, hence the hard stop.) Checked only within ``MPCConfig.stop_check_s`` of
+        reel-out from the limit.
         """
         c = self.config
         room = self.limits.l_r_max - c.backoff_l_r - l_r

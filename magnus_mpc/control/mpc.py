@@ -372,7 +372,12 @@ class MPCConfig:
         stops within half the room left; where even that only just stops it before
         ``l_r_max - backoff_l_r / 4`` it brakes at the cap and sheds the spin at once
         (``Command.info["rope_stop"]``: 1 ceiling, 2 brake; the brake keeps the spin floor
-        and leaves the drum damper out). At most 60 s. The QP's rope-length bound
+        and leaves the drum damper out). Without a modelled spin drive (the spin follows
+        its command at once, as on the bare model) the brake stops the model's ABM within
+        one guard step and no harder: at the cap with only the spin that needs shed, or
+        below the cap at the full spin. Braking at the cap with the lift gone threw the
+        bare model's ABM back at up to -18 m/s (turbulent-10, MPC + UKF, seed 0; -6.45 m/s
+        at worst over 600 s, seeds 0 and 1, since). At most 60 s. The QP's rope-length bound
         assumes the full winch force; this holds the limit when the winch has less.
         Measured: the fault matrix's ``winch.force_cap`` row 0.0 m past 800 m (26.2 m
         before the stop, 27.8 m with it off; the knowing controller of
