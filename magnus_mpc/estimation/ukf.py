@@ -858,7 +858,7 @@ class UnscentedKalmanEstimator:
                     0.0, 1e3, lo_open=True)
         self.profile = profile if profile is not None else WindProfile(kind="uniform")
         #: ``(profile, speed at its reference height)``, m/s (filled by ``_shear``).
-        self._speed_ref: tuple[WindProfile, float] | None = None
+        self._speed_ref: tuple[WindProfile, float, bool] | None = None
         #: ``(profile, z, shear)`` of the last ``_shear`` call (it is asked 3-4 times a step,
         #: mostly at the same altitude).
         self._shear_last: tuple[WindProfile, float, float] | None = None
@@ -993,7 +993,8 @@ class UnscentedKalmanEstimator:
                 stuck += c["stuck"]
             self._totals = (rej, nonfinite, resets, stale, stuck)
         rej, nonfinite, resets, stale, stuck = self._totals
-        w_mean = self.w_mean
+        shear = self._shear(float(x[1]))  # w_mean's components, as floats
+        m0, m1 = self.w_mean_ref.tolist()
         extra = {
             "nis_dof": float(self.last_nis_dof),
             "nis_t": float(self.joint_nis[-1][0]) if self.joint_nis else math.nan,
@@ -1006,8 +1007,8 @@ class UnscentedKalmanEstimator:
             "divergences": float(self.divergences),
             "cov_repairs": float(self.ukf.points_fn.repairs),
             "load_cell_offset_steps": float(self.load_cell_offset_steps),
-            "w_mean_x": float(w_mean[0]),
-            "w_mean_z": float(w_mean[1]),
+            "w_mean_x": m0 * shear,
+            "w_mean_z": m1 * shear,
         }
         if self._velocity_fix_t is not None:
             extra["velocity_fix_age_s"] = self.t - self._velocity_fix_t
@@ -1036,9 +1037,14 @@ class UnscentedKalmanEstimator:
         last = self._shear_last
         if last is not None and last[0] is pr and last[1] == z:
             return last[2]
-        if self._speed_ref is None or self._speed_ref[0] is not pr:
-            self._speed_ref = (pr, float(pr.speed(pr.z_ref_m)))  # once per profile
-        shear = float(pr.speed(max(z, pr.z_floor_m))) / self._speed_ref[1]
+        ref = self._speed_ref
+        if ref is None or ref[0] is not pr:  # once per profile
+            ref = self._speed_ref = (pr, float(pr.speed(pr.z_ref_m)), pr.kind == "uniform")
+        zc = max(z, pr.z_floor_m)
+        if ref[2]:  # uniform: speed(zc) is speed_m_s + 0.0 * zc, the ratio 1 (NaN off finite)
+            shear = 1.0 if math.isfinite(zc) else math.nan
+        else:
+            shear = float(pr.speed(zc)) / ref[1]
         self._shear_last = (pr, z, shear)
         return shear
 
@@ -1051,8 +1057,10 @@ class UnscentedKalmanEstimator:
         """Catch a diverged filter: back to the last sane state with the initial
         covariance added (counted as a divergence)."""
         x = self.ukf.x
+        # a finite sum: every entry of P finite (one reduction; a sum that overflows
+        # leaves it to the exact test)
         sane = x.shape == (_DIM_X,) and _surely_sane(*x.tolist()) \
-            and np.isfinite(self.ukf.P).all()
+            and math.isfinite(np.add.reduce(self.ukf.P, axis=None))
         if not sane:  # not certain: the exact test
             sane = bool(np.isfinite(x).all() and np.isfinite(self.ukf.P).all()
                         and float(np.hypot(x[0], x[1])) < _MAX_RANGE_M
@@ -1150,9 +1158,13 @@ class UnscentedKalmanEstimator:
         # initial wind does not bias the Gauss--Markov prior for minutes)
         self._elapsed += dt
         a = dt / min(self._elapsed, c.mean_wind_tau_s)
-        shear = self._shear(float(self.ukf.x[1]))
-        self.w_mean_ref = self.w_mean_ref + min(a, 1.0) * (self.ukf.x[4:] / shear
-                                                           - self.w_mean_ref)
+        # m + k (w / shear - m) per component, in Python floats (the same operations as
+        # on the arrays)
+        _, z, _, _, w0, w1 = self.ukf.x.tolist()
+        shear = self._shear(z)
+        k = min(a, 1.0)
+        m0, m1 = self.w_mean_ref.tolist()
+        self.w_mean_ref = np.array([m0 + k * (w0 / shear - m0), m1 + k * (w1 / shear - m1)])
 
     def _predict_fused(self, dt: float, u: np.ndarray) -> bool:
         """``ukf.predict(dt, u)`` as one compiled call (``_predict_function``); False, with
@@ -1246,33 +1258,35 @@ class UnscentedKalmanEstimator:
                ) -> tuple[np.ndarray, float]:
         """Input over the interval and the extra acceleration PSD its noise adds."""
         c = self.config
-        prev = dict(self._last_input)
+        last_input = self._last_input
+        prev = (last_input.get(LOAD_CELL), last_input.get(TACHOMETER))  # before this step's
         for m in inputs:
-            old = self._last_input.get(m.sensor)
+            old = last_input.get(m.sensor)
             if old is None or m.t >= old[0]:
-                self._last_input[m.sensor] = (float(m.t), float(m.value[0]))
+                last_input[m.sensor] = (float(m.t), float(m.value[0]))
             self.counts[m.sensor]["accepted"] += 1
-        u = u_cmd.copy()
-        u[0] = max(u[0], 0.0)  # a rope cannot push: the plant clips a negative command
+        # the input as Python floats (the same values; one array at the end)
+        F_cmd, w = u_cmd.tolist()
+        u = [max(F_cmd, 0.0), w]  # a rope cannot push: the plant clips a negative command
         if c.input_source == "commanded":
-            return u, 0.0
+            return np.array(u), 0.0
         extra = 0.0
         dt = max(t - self.t, 1e-3)
         for i, ch in enumerate((LOAD_CELL, TACHOMETER)):
-            new = self._last_input.get(ch)
+            new = last_input.get(ch)
             if new is None or t - new[0] > c.input_max_age_s + _EPS_T:
                 continue
-            old = prev.get(ch)
+            old = prev[i]
             if old is not None and old[0] < new[0] and t - old[0] <= c.input_max_age_s + dt:
                 u[i] = 0.5 * (old[1] + new[1])  # trapezoid over the interval
             else:
                 u[i] = new[1]
             if i == 0:
                 if c.load_cell_offset_N > 0.0:
-                    u[0] = self._load_cell_offset(u[0], float(u_cmd[0]), dt)
+                    u[0] = self._load_cell_offset(u[0], F_cmd, dt)
                 u[0] = max(u[0], 0.0)
                 extra = c.load_cell_std_N**2 * dt / self._mass**2
-        return u, extra
+        return np.array(u), extra
 
     def _load_cell_offset(self, F_read: float, F_cmd: float, dt: float) -> float:
         """The load cell's reading ``F_read`` (N) with its offset taken off while it reads
