@@ -138,8 +138,8 @@ def test_unusable_bounds_are_a_rejection_not_an_osqp_error(reference, capfd, row
     r = mpc.qp._soft_row_idx[0]
     lo, hi = mpc.qp._l.copy(), mpc.qp._u.copy()
     q = np.zeros(mpc.qp.n)
-    A_data = mpc.qp._coo_vals[mpc.qp._perm]
-    P_data = mpc.qp._P_coo[mpc.qp._Pperm]
+    A_data = mpc.qp._A_csc.copy()
+    P_data = mpc.qp._P_csc.copy()
     value = {"lower +inf": math.inf, "lower huge": 1e31,
              "upper -inf": -math.inf, "upper huge": -1e31}[row_kind]
     if row_kind.startswith("lower"):

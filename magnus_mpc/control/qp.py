@@ -356,19 +356,32 @@ class TrackingQP:
         kA, kB = self._kA, self._kB
         sx_inv = 1.0 / _SX
         self._sx_inv = sx_inv
-        self._fA = si(1, kA[:, 0], kA[:, 1], kA[:, 2])
-        self._sxi_A, self._sx_A = sx_inv[kA[:, 1]], _SX[kA[:, 2]]
-        self._fB = si(2, kB[:, 0], kB[:, 1], kB[:, 2])
-        self._sxi_B, self._su_B = sx_inv[kB[:, 1]], _SU[kB[:, 2]]
+        fA = si(1, kA[:, 0], kA[:, 1], kA[:, 2])
+        fB = si(2, kB[:, 0], kB[:, 1], kB[:, 2])
         # soft rows: their stage, linearized output, row scale and sense
         st, ty = self._soft_stage, self._soft_type
         grow = _SOFT_G[ty]
         rs = self._soft_rs = _SOFT_SCALE[ty]
         kx, ku = self._kGx, self._kGu
-        self._fGx = si(4, st[kx[:, 0]], grow[kx[:, 0]], kx[:, 1])
-        self._sx_Gx, self._rs_Gx = _SX[kx[:, 1]], rs[kx[:, 0]]
-        self._fGu = si(5, st[ku[:, 0]], grow[ku[:, 0]], ku[:, 1])
-        self._su_Gu, self._rs_Gu = _SU[ku[:, 1]], rs[ku[:, 0]]
+        fGx = si(4, st[kx[:, 0]], grow[kx[:, 0]], kx[:, 1])
+        fGu = si(5, st[ku[:, 0]], grow[ku[:, 0]], ku[:, 1])
+        # the A and B entries in one gather, the Gx and Gu entries in another, written
+        # straight into the CSC-ordered values OSQP takes (the position of coo entry e is
+        # csc_of[e]): _A_csc[_e_dyn] = -(f[_f_dyn] * _s1_dyn * _s2_dyn) and
+        # _A_csc[_e_soft] = f[_f_soft] * _s_soft / _rs_soft, entry by entry the per-block
+        # formulas
+        csc_of = np.empty_like(self._perm)
+        csc_of[self._perm] = np.arange(self._perm.size)
+        self._e_dyn = csc_of[np.concatenate([self._eA, self._eB])]
+        self._f_dyn = np.concatenate([fA, fB])
+        self._s1_dyn = np.concatenate([sx_inv[kA[:, 1]], sx_inv[kB[:, 1]]])
+        self._s2_dyn = np.concatenate([_SX[kA[:, 2]], _SU[kB[:, 2]]])
+        self._e_soft = csc_of[np.concatenate([self._eGx, self._eGu])]
+        self._f_soft = np.concatenate([fGx, fGu])
+        self._s_soft = np.concatenate([_SX[kx[:, 1]], _SU[ku[:, 1]]])
+        self._rs_soft = np.concatenate([rs[kx[:, 0]], rs[ku[:, 0]]])
+        #: A's values in CSC order (the constant entries set once, the rest each solve).
+        self._A_csc = self._coo_vals[self._perm]
         self._f_g = si(3, st, grow, 0)
         self._f_GxS = si(4, st[:, None], grow[:, None], np.arange(4))
         uses_u = _SOFT_USES_U[ty]
@@ -399,6 +412,11 @@ class TrackingQP:
         te = np.array(self._P_term_entries, dtype=int).reshape(-1, 3)
         self._eP, self._iP, self._jP = te[:, 0], te[:, 1], te[:, 2]
         self._ijP = 4 * self._iP + self._jP  # the same entries of P_N flattened
+        #: P's values in CSC order, its terminal entries (``_eP``) at ``_eP_csc``.
+        P_csc_of = np.empty_like(self._Pperm)
+        P_csc_of[self._Pperm] = np.arange(self._Pperm.size)
+        self._eP_csc = P_csc_of[self._eP]
+        self._P_csc = self._P_coo[self._Pperm]
         # acceptance of an answer: its inputs within the bounds, with a tolerance
         tol = 1e-3 * np.abs(self._u_hi - self._u_lo) + 1.0
         self.u_ok_lo, self.u_ok_hi = self._u_lo - tol, self._u_hi + tol
@@ -483,11 +501,9 @@ class TrackingQP:
         cvec = f[self._ix_xn] - np.einsum("kij,kj->ki", A, xl[:N]) - np.einsum(
             "kij,kj->ki", f[self._ix_B].transpose(0, 2, 1), ul[:N])
         # the pattern's entries in scaled variables (soft rows: per row scale)
-        vals = self._coo_vals
-        vals[self._eA] = -(f[self._fA] * self._sxi_A * self._sx_A)
-        vals[self._eB] = -(f[self._fB] * self._sxi_B * self._su_B)
-        vals[self._eGx] = f[self._fGx] * self._sx_Gx / self._rs_Gx
-        vals[self._eGu] = f[self._fGu] * self._su_Gu / self._rs_Gu
+        A_csc = self._A_csc
+        A_csc[self._e_dyn] = -(f[self._f_dyn] * self._s1_dyn * self._s2_dyn)
+        A_csc[self._e_soft] = f[self._f_soft] * self._s_soft / self._rs_soft
         # bounds
         lo, hi = self._l, self._u
         Sx_inv = self._sx_inv
@@ -522,11 +538,11 @@ class TrackingQP:
         q = self._q  # the slacks' part never changes, the rest is set below
         dts = self.dts
         xrs = xr[1:] / _SX
-        q[:4 * N] = (self._q_x * xrs).ravel()
-        q[4 * N:4 * N + 2 * N] = (self._q_u * (ur[:N] / _SU)).ravel()
+        np.multiply(self._q_x, xrs, out=q[:4 * N].reshape(N, 4))  # (views of q)
+        np.multiply(self._q_u, ur[:N] / _SU, out=q[4 * N:4 * N + 2 * N].reshape(N, 2))
         q[4 * N:4 * N + 2] += self._q_du * up
-        Pv = self._P_coo
-        Pv[self._eP] = 2 * PN.take(self._ijP)
+        P_csc = self._P_csc
+        P_csc[self._eP_csc] = 2 * PN.take(self._ijP)
         q[4 * N - 4:4 * N] = -2 * PN @ xrs[-1]
         if w_econ > 0:
             # -w_econ * dt * (F v_r) / 1e5, linearized at the linearization point
@@ -542,7 +558,7 @@ class TrackingQP:
                 q[:4 * (N - 1)] += (wdt[1:N, None] * ul[1:N, 0, None] * f[self._f_Gx_vr] * _SX
                                     / 1e5).ravel()
             q[4 * N:4 * N + 2 * N:2] += wdt * f[self._f_vr] * _SU[0] / 1e5
-        if not self._update_qp(q, lo, hi, self._coo_vals[self._perm], Pv[self._Pperm]):
+        if not self._update_qp(q, lo, hi, A_csc, P_csc):
             return None
         if z_warm is not None:
             self._solver.warm_start(x=z_warm)
@@ -565,9 +581,14 @@ class TrackingQP:
         ``l <= u``, and OSQP would refuse the update with an error printed to the console.
         A NaN bound fails ``lo <= hi``.
         """
-        if not (np.isfinite(q).all() and np.isfinite(A_data).all()
-                and np.isfinite(P_data).all() and (lo <= hi).all()
-                and lo.max() < _BOUND_MAX and hi.min() > -_BOUND_MAX):
+        # finite sums: finite data (one reduction each; a sum that overflows leaves it to
+        # the entrywise test)
+        add = np.add.reduce
+        finite = (math.isfinite(add(q)) and math.isfinite(add(A_data))
+                  and math.isfinite(add(P_data))) or (
+            np.isfinite(q).all() and np.isfinite(A_data).all() and np.isfinite(P_data).all())
+        if not (finite and (lo <= hi).all() and lo.max() < _BOUND_MAX
+                and hi.min() > -_BOUND_MAX):
             return False
         core = self._solver._solver  # the binding returns OSQP's exit codes
         if core.update_data_vec(q=q, l=np.maximum(lo, -_OSQP_INF, out=self._lo_osqp),
