@@ -9,6 +9,7 @@ import osqp
 import pytest
 
 from magnus_mpc.control.mpc import OSQP_STATUS_ACTION, MPCConfig, MPCController
+from magnus_mpc.control.qp import _SOFT_G, _SOFT_SCALE, _SU, _SX
 from magnus_mpc.control.reference_cache import ReferenceBackoff, tracking_reference
 from magnus_mpc.estimation.base import Estimate
 from magnus_mpc.integrators import rk4_function
@@ -362,3 +363,48 @@ def test_a_reused_controller_flies_a_run_as_a_fresh_one_does(reference):
     for r in (again, fresh):
         assert np.array_equal(r.control["F_rw_cmd"], first.control["F_rw_cmd"])
         assert np.array_equal(r.x, first.x)
+
+
+def test_the_qp_values_osqp_gets_are_the_per_block_formulas_in_csc_order(reference):
+    """``TrackingQP.solve`` writes A's and P's values straight into CSC order through merged
+    index maps: the same numbers, bit for bit, as each block's formula placed in the
+    pattern's coo order and permuted to CSC."""
+    mpc = MPCController(reference)
+    qp = mpc.qp
+    seen: dict[str, object] = {}
+    stage_outputs, solve, update = qp.stage_outputs, qp.solve, qp._update_qp
+
+    def spy_stage(*a):
+        seen["f"] = stage_outputs(*a)
+        return seen["f"]
+
+    def spy_solve(*a):
+        seen["PN"] = a[10]
+        return solve(*a)
+
+    def spy_update(q, lo, hi, A_data, P_data):
+        seen["A"], seen["P"] = A_data.copy(), P_data.copy()
+        return update(q, lo, hi, A_data, P_data)
+
+    qp.stage_outputs, qp.solve, qp._update_qp = spy_stage, spy_solve, spy_update
+    mpc._terminal = (np.array([0.0, 1.0]), np.stack([np.eye(4) * 3.0 + 0.25] * 2))
+    x0 = reference.at(20.0)[0]
+    assert mpc.solve(20.0, x0, np.array([10.0, 0.0])).action == "accepted"
+    f, si = seen["f"], qp._stage_index
+    kA, kB, kx, ku = qp._kA, qp._kB, qp._kGx, qp._kGu
+    st, ty = qp._soft_stage, qp._soft_type
+    grow, rs = _SOFT_G[ty], _SOFT_SCALE[ty]
+    coo = qp._coo_vals.copy()
+    coo[qp._eA] = -(f[si(1, kA[:, 0], kA[:, 1], kA[:, 2])] * (1.0 / _SX)[kA[:, 1]]
+                    * _SX[kA[:, 2]])
+    coo[qp._eB] = -(f[si(2, kB[:, 0], kB[:, 1], kB[:, 2])] * (1.0 / _SX)[kB[:, 1]]
+                    * _SU[kB[:, 2]])
+    coo[qp._eGx] = (f[si(4, st[kx[:, 0]], grow[kx[:, 0]], kx[:, 1])] * _SX[kx[:, 1]]
+                    / rs[kx[:, 0]])
+    coo[qp._eGu] = (f[si(5, st[ku[:, 0]], grow[ku[:, 0]], ku[:, 1])] * _SU[ku[:, 1]]
+                    / rs[ku[:, 0]])
+    assert coo[qp._perm].tobytes() == seen["A"].tobytes()
+    P_coo = qp._P_coo.copy()
+    P_coo[qp._eP] = 2 * seen["PN"].take(qp._ijP)
+    assert P_coo[qp._Pperm].tobytes() == seen["P"].tobytes()
+    assert np.any(seen["P"] != qp._setup_data[0].data)  # the terminal entries were set

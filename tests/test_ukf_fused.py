@@ -1,5 +1,7 @@
 """The compiled whole-step prediction and update against filterpy's NumPy steps."""
 
+import math
+
 import numpy as np
 import pytest
 
@@ -100,3 +102,16 @@ def test_the_edge_cases_go_down_the_numpy_path(case):
         assert ok[0, 0] == 1.0 and ok[1, 0] == 0.0  # fused, not certified: clipped in NumPy
         assert np.linalg.eigvalsh(fused.ukf.P)[0] >= 0.05 * (1 - 1e-9)
     _close(fused, plain)
+
+
+def test_a_uniform_profile_shear_is_the_speed_ratio_it_stands_for():
+    """The estimator takes a uniform profile's shear as 1 without evaluating the profile:
+    ``speed(max(z, z_floor)) / speed(z_ref)`` exactly, NaN included."""
+
+    profile = WindProfile(12.5)
+    est = UnscentedKalmanEstimator(profile=profile)
+    for z in (-5.0, 0.0, 2.0, 37.5, 1e6, math.inf, -math.inf, math.nan):
+        want = (float(profile.speed(max(z, profile.z_floor_m)))
+                / float(profile.speed(profile.z_ref_m)))
+        got = est._shear(z)
+        assert got == want or (math.isnan(got) and math.isnan(want)), z
