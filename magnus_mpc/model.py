@@ -36,6 +36,7 @@ __all__ = [
     "V_REL_FLOOR",
     "WIND_NAMES",
     "Model",
+    "added_mass",
     "model_terms",
 ]
 
@@ -53,6 +54,13 @@ OUTPUT_NAMES: tuple[str, ...] = (
     "F_net_x", "F_net_z",
 )
 V_REL_FLOOR: float = 1e-6
+
+
+def added_mass(p: Any) -> Any:
+    """The cylinder's added (apparent) mass ``rho pi r^2 l``, kg, from the parameter vector
+    ``p`` (a CasADi symbol or numbers): the study leaves it out (spec section 8); 238 kg
+    for the study's cylinder, more than the ABM's own 150 kg."""
+    return p[4] * np.pi * p[3] ** 2 * p[2]
 
 
 def model_terms(
@@ -173,6 +181,12 @@ class Model:
             self._fun[("f", smooth)] = ca.Function(
                 f"f_{tag}", [x, u, w, p], [t["xdot"]], ["x", "u", "wind", "p"], ["xdot"]
             )
+            # the same forces on the ABM's mass plus the cylinder's added mass
+            M = p[0] + added_mass(p)
+            xdot_am = ca.vertcat(x[2], x[3], t["F_net_x"] / M, t["F_net_z"] / M)
+            self._fun[("f_am", smooth)] = ca.Function(
+                f"f_am_{tag}", [x, u, w, p], [xdot_am], ["x", "u", "wind", "p"], ["xdot"]
+            )
             self._fun[("y", smooth)] = ca.Function(
                 f"y_{tag}", [x, u, w, p], [y], ["x", "u", "wind", "p"], ["y"]
             )
@@ -186,9 +200,14 @@ class Model:
             )
 
     # ----- symbolic access ---------------------------------------------------------------
-    def dynamics(self, smooth: bool = True) -> ca.Function:
-        """CasADi Function ``f(x, u, wind, p) -> xdot`` (SI units)."""
-        return self._fun[("f", smooth)]
+    def dynamics(self, smooth: bool = True, *, with_added_mass: bool = False) -> ca.Function:
+        """CasADi Function ``f(x, u, wind, p) -> xdot`` (SI units).
+
+        ``with_added_mass``: the same forces accelerate the ABM's mass plus the cylinder's
+        added mass (``added_mass``), as in the truth plant's ``added_mass`` effect; the
+        study's model (and the optimizer and the MPC) leave it out.
+        """
+        return self._fun[("f_am" if with_added_mass else "f", smooth)]
 
     def output_function(self, smooth: bool = True) -> ca.Function:
         """CasADi Function ``(x, u, wind, p) -> y``, y ordered as ``OUTPUT_NAMES``."""

@@ -52,7 +52,7 @@ from dataclasses import dataclass, field, fields
 import casadi as ca
 import numpy as np
 
-from magnus_mpc.model import Model, model_terms
+from magnus_mpc.model import Model, added_mass, model_terms
 from magnus_mpc.packed import PackedFunction
 from magnus_mpc.params import Limits, check_range, check_types
 from sim.plant import Event, PlantConfig
@@ -272,8 +272,8 @@ def _build_step(model: Model, cfg: TruthConfig) -> ca.Function:
     q = ca.SX.sym("q", 3)  # [force cap N, spin factor, snag force N]
     dt = ca.SX.sym("dt")
     wp, sp, rp = cfg.winch, cfg.spin, cfg.rope
-    m_abm, rho, r_cyl, l_cyl = p[0], p[4], p[3], p[2]
-    m_added = rho * np.pi * r_cyl**2 * l_cyl
+    m_abm, rho = p[0], p[4]
+    m_added = added_mass(p)
 
     def rhs(Xs: ca.SX) -> tuple[ca.SX, dict]:
         x4 = Xs[0:4]

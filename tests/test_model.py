@@ -159,3 +159,30 @@ def test_jacobians_match_finite_differences():
 def test_bad_numeric_input_is_a_clear_error(x, u, w, needle):
     with pytest.raises(ValueError, match=needle):
         Model().xdot(x, u, w)
+
+
+def test_the_added_mass_dynamics_put_the_same_forces_on_the_larger_mass():
+    """``dynamics(with_added_mass=True)``: the model's net force (its outputs ``F_net_*``)
+    over the ABM's mass plus ``rho pi r^2 l`` (238 kg for the study's cylinder)."""
+    from magnus_mpc.model import added_mass
+
+    m = Model()
+    p = m.params
+    m_a = p.rho_air * math.pi * p.r_cyl**2 * p.l_cyl
+    assert float(added_mass(p.vector())) == pytest.approx(m_a, rel=1e-15)
+    assert 230.0 < m_a < 245.0
+    rng = np.random.default_rng(5)
+    x = np.column_stack([rng.uniform(100, 600, 8), rng.uniform(50, 500, 8),
+                         rng.uniform(-5, 5, 8), rng.uniform(-5, 5, 8)])
+    u = np.column_stack([rng.uniform(0, 5e4, 8), rng.uniform(-30, 30, 8)])
+    w = np.column_stack([rng.uniform(5, 15, 8), rng.uniform(-1, 1, 8)])
+    f = m.dynamics(True, with_added_mass=True)
+    y = m.outputs(x, u, w, smooth=True)
+    for k in range(8):
+        xd = np.asarray(f(x[k], u[k], w[k], p.vector())).ravel()
+        np.testing.assert_allclose(xd[:2], x[k, 2:], rtol=0, atol=0)
+        np.testing.assert_allclose(xd[2:], [y["F_net_x"][k] / (p.m_abm + m_a),
+                                            y["F_net_z"][k] / (p.m_abm + m_a)], rtol=1e-12)
+    # the study's model: the ABM's mass alone
+    np.testing.assert_allclose(m.xdot(x, u, w, smooth=True)[:, 2],
+                               y["F_net_x"] / p.m_abm, rtol=1e-12)

@@ -181,3 +181,34 @@ def test_a_load_cell_reading_high_is_caught_and_its_offset_taken_off():
     rmse = {k: float(np.sqrt(((tr.w_est[last] - tr.w_true[last]) ** 2).mean()))
             for k, tr in (("clean", clean), ("high", high))}
     assert rmse["high"] < 1.2 * rmse["clean"], rmse
+
+
+@pytest.mark.parametrize("plant_added_mass", [False, True])
+def test_the_ukf_estimates_best_with_the_plant_s_inertia(plant_added_mass):
+    """``UKFConfig.added_mass``: on the bare model as the plant, with or without the
+    cylinder's added mass, in turbulent-10's wind (baseline controller, 120 s), the UKF
+    whose process model has the plant's inertia estimates the velocity and the wind better
+    than the one that does not (measured: velocity RMSE 0.27 against 0.80 m/s on the bare
+    model, 0.22 against 0.26 m/s with the added mass; wind 0.25 / 0.65 and 0.26 / 0.31 m/s)."""
+    import dataclasses
+
+    from magnus_mpc.cli.stack import build_stack
+    from sim.closed_loop import run
+    from sim.scenarios import get_scenario
+    from sim.truth import TruthConfig
+
+    sc = get_scenario("turbulent-10")
+    sc = dataclasses.replace(sc, plant=dataclasses.replace(
+        TruthConfig.model_only(sc.plant.plant), added_mass=plant_added_mass))
+    rmse = {}
+    for am in (False, True):
+        st = build_stack("baseline", "ukf", sc, ukf_config=UKFConfig(added_mass=am))
+        r = run(st.controller, scenario=sc.build(0), estimator=st.estimator, x0=st.x0,
+                duration_s=120.0)
+        k = np.searchsorted(r.t, r.control["t"]).clip(0, len(r.t) - 1)
+        ev = r.control["x_est"][:, 2:] - r.x[k, 2:]
+        ew = r.control["wind_est"] - r.wind[k]
+        rmse[am] = (np.sqrt(np.mean(np.sum(ev**2, axis=1))),
+                    np.sqrt(np.mean(np.sum(ew**2, axis=1))))
+    good, bad = rmse[plant_added_mass], rmse[not plant_added_mass]
+    assert good[0] < 0.9 * bad[0] and good[1] < 0.9 * bad[1], rmse

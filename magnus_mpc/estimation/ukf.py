@@ -90,7 +90,7 @@ from magnus_mpc.measurements import (
     WINCH_LENGTH,
     WINCH_SPEED,
 )
-from magnus_mpc.model import Model
+from magnus_mpc.model import Model, added_mass
 from magnus_mpc.packed import PackedFunction
 from magnus_mpc.params import _TomlMixin, check_range, check_types
 from magnus_mpc.site import WindProfile
@@ -234,6 +234,17 @@ class UKFConfig(_TomlMixin):
     history_length : int
         Records kept of sample fates, joint NIS values and step times (a bounded
         memory for long runs), count.
+    added_mass : bool
+        The process model accelerates the ABM's mass plus the cylinder's added mass
+        (``magnus_mpc.model.added_mass``, 238 kg for the study's cylinder) with the model's
+        forces, as the truth plant's ``added_mass`` effect does; off, the study's model
+        (150 kg). The MPC and the optimizer keep the study's model either way. Measured on
+        turbulent-10 (MPC + UKF, full plant, 600 s): seeds 0-4 0.9090 of the reference's
+        power against 0.8954, every seed better, drum speed at most 4.52 m/s (seed 0) and
+        rope force at most 50.74 kN (off: seed 2 at 4.73 m/s and 51.67 kN); seeds 0-19
+        0.9028 against 0.8963 (16 of 20 better, +0.65 +- 0.44 points), but 6 of the 20
+        runs past 4.5 m/s or 51 kN against 4 (up to 4.68 m/s and 51.88 kN). It trades some
+        of the limits' margin for power, so it is off by default.
     """
 
     accel_psd_m2_s3: float = 0.1
@@ -276,6 +287,7 @@ class UKFConfig(_TomlMixin):
     init_wind_std_m_s: float = 2.0
     stuck_after: int = 3
     history_length: int = 200_000
+    added_mass: bool = False
 
     def __post_init__(self) -> None:
         o = "UKFConfig"
@@ -631,9 +643,11 @@ def _surely_sane(x: float, z: float, vx: float, vz: float, wx: float, wz: float)
             and wx * wx + wz * wz < _SANE_V2)
 
 
-def _transition_function(model: Model, n: int) -> ca.Function:
-    """``(X (6 x n), u, w_mean, p, dt, tau_w) -> X_next (6 x n)``: RK4 plus Gauss--Markov wind."""
-    rk4 = rk4_function(model.dynamics(smooth=True), "ukf_rk4")
+def _transition_function(model: Model, n: int, added: bool = False) -> ca.Function:
+    """``(X (6 x n), u, w_mean, p, dt, tau_w) -> X_next (6 x n)``: RK4 plus Gauss--Markov wind
+    (``added``: with the cylinder's added mass, ``UKFConfig.added_mass``)."""
+    rk4 = rk4_function(model.dynamics(smooth=True, with_added_mass=added),
+                       "ukf_rk4_am" if added else "ukf_rk4")
     X = ca.SX.sym("X", _DIM_X, n)
     u = ca.SX.sym("u", 2)
     wm = ca.SX.sym("w_mean", 2)
@@ -646,11 +660,12 @@ def _transition_function(model: Model, n: int) -> ca.Function:
         xj = X[0:4, j]
         wj = X[4:6, j]
         cols.append(ca.vertcat(rk4(xj, u, wj, p, dt), wm + a * (wj - wm)))
-    return ca.Function(f"ukf_f{n}", [X, u, wm, p, dt, tau], [ca.horzcat(*cols)])
+    return ca.Function(f"ukf_f{n}_am" if added else f"ukf_f{n}", [X, u, wm, p, dt, tau],
+                       [ca.horzcat(*cols)])
 
 
 def _predict_function(model: Model, points: MerweScaledSigmaPoints, floor: float,
-                      ceiling: float) -> ca.Function:
+                      ceiling: float, added: bool = False) -> ca.Function:
     """One whole unscented prediction: ``(x, P, u, w_mean, p, dt, tau_w, Q) -> (x_prior,
     P_sym, X_next (6 x N), ok (2))``.
 
@@ -684,7 +699,7 @@ def _predict_function(model: Model, points: MerweScaledSigmaPoints, floor: float
         return ca.horzcat(*cols), ca.diag(U)
 
     X, piv = draw(x, P)
-    Xf = _transition_function(model, N)(X, u, wm, p, dt, tau)
+    Xf = _transition_function(model, N, added)(X, u, wm, p, dt, tau)
     Wm = ca.DM(np.asarray(points.Wm, float))
     Wc = ca.DM(np.asarray(points.Wc, float))
     xm = ca.mtimes(Xf, Wm)
@@ -700,7 +715,8 @@ def _predict_function(model: Model, points: MerweScaledSigmaPoints, floor: float
     ok = _every(ca.vertcat(piv > 0.0, ca.vec(ca.fabs(Xf) <= big),
                           ca.vec(ca.fabs(Xf[2:4, :]) <= 70.0), ca.vec(ca.fabs(Ps) <= big)))
     certain = _every(ca.vertcat(cert > 0.0, tr + m <= ceiling))
-    return ca.Function(f"ukf_predict{N}", [x, P, u, wm, p, dt, tau, Q],
+    name = f"ukf_predict{N}_am" if added else f"ukf_predict{N}"
+    return ca.Function(name, [x, P, u, wm, p, dt, tau, Q],
                        [xm, Ps, Xn, ca.vertcat(ok, certain)])
 
 
@@ -811,15 +827,17 @@ def _update_function(est: UnscentedKalmanEstimator, chans: tuple[str, ...]) -> c
                        [xp, Ps, nis_v, y, S, SI, K, Z, nis_joint, ca.vertcat(ok, certain)])
 
 
-def _backprop_function(model: Model, n: int) -> ca.Function:
+def _backprop_function(model: Model, n: int, added: bool = False) -> ca.Function:
     """``(X (6 x n), u, p, tau) -> x(t - tau) (4 x n)``: one RK4 step backwards, wind held."""
-    rk4 = rk4_function(model.dynamics(smooth=True), "ukf_rk4b")
+    rk4 = rk4_function(model.dynamics(smooth=True, with_added_mass=added),
+                       "ukf_rk4b_am" if added else "ukf_rk4b")
     X = ca.SX.sym("X", _DIM_X, n)
     u = ca.SX.sym("u", 2)
     p = ca.SX.sym("p", 6)
     tau = ca.SX.sym("tau")
     cols = [rk4(X[0:4, j], u, X[4:6, j], p, -tau) for j in range(n)]
-    return ca.Function(f"ukf_b{n}", [X, u, p, tau], [ca.horzcat(*cols)])
+    return ca.Function(f"ukf_b{n}_am" if added else f"ukf_b{n}", [X, u, p, tau],
+                       [ca.horzcat(*cols)])
 
 
 class UnscentedKalmanEstimator:
@@ -867,17 +885,20 @@ class UnscentedKalmanEstimator:
         self.anemometer_height_m = float(anemometer_height_m)
         c = self.config
         self._p = self.model.params.vector()
-        self._mass = float(self.model.params.m_abm)
+        #: the ABM's inertia in the process model, kg (the load cell's noise as acceleration)
+        self._mass = float(self.model.params.m_abm) + (
+            float(added_mass(self._p)) if c.added_mass else 0.0)
         self.points = MerweScaledSigmaPoints(_DIM_X, alpha=c.sigma_alpha, beta=c.sigma_beta,
                                              kappa=c.sigma_kappa, sqrt_method=_chol_upper)
         self.n_sigma = int(self.points.num_sigmas())
-        self._f = PackedFunction(_transition_function(self.model, self.n_sigma), compiled)
-        self._b = PackedFunction(_backprop_function(self.model, self.n_sigma), compiled)
+        am = c.added_mass
+        self._f = PackedFunction(_transition_function(self.model, self.n_sigma, am), compiled)
+        self._b = PackedFunction(_backprop_function(self.model, self.n_sigma, am), compiled)
         #: The whole prediction as one compiled call (None: filterpy's steps in NumPy).
         self._fp: PackedFunction | None = None
         if fused_predict and compiled:
             fp = PackedFunction(_predict_function(self.model, self.points, c.cov_floor,
-                                                  c.cov_ceiling), compiled)
+                                                  c.cov_ceiling, am), compiled)
             self._fp = fp if fp.compiled else None
         self.ukf = SigmaPointFilter(_DIM_X, self._fx_batch, self.points, c.cov_floor,
                                     c.cov_ceiling)
