@@ -243,8 +243,11 @@ class UKFConfig(_TomlMixin):
         power against 0.8954, every seed better, drum speed at most 4.52 m/s (seed 0) and
         rope force at most 50.74 kN (off: seed 2 at 4.73 m/s and 51.67 kN); seeds 0-19
         0.9028 against 0.8963 (16 of 20 better, +0.65 +- 0.44 points), but 6 of the 20
-        runs past 4.5 m/s or 51 kN against 4 (up to 4.68 m/s and 51.88 kN). It trades some
-        of the limits' margin for power, so it is off by default.
+        runs past 4.5 m/s or 51 kN against 4 (up to 4.68 m/s and 51.88 kN). On the fault
+        matrix's MPC rows (90 s) it is worse under faults: the drum passes 4 m/s by 0.96 /
+        3.07 / 0.63 / 0.69 m/s in the GNSS dropout, spin-drive failure, 50-year gust and
+        overspeed rows (0.46 m/s in each without it), the rope force 50 kN by 3.98 / 7.21 /
+        1.38 kN in the first three (0.84 kN). Off by default.
     """
 
     accel_psd_m2_s3: float = 0.1
