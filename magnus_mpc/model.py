@@ -26,7 +26,7 @@ import casadi as ca
 import numpy as np
 
 from magnus_mpc.aero import DEFAULT_SPIN_SIGN_EPS, cd, cl
-from magnus_mpc.params import SystemParams
+from magnus_mpc.params import SystemParams, displaced_air_mass
 
 __all__ = [
     "INPUT_NAMES",
@@ -36,7 +36,6 @@ __all__ = [
     "V_REL_FLOOR",
     "WIND_NAMES",
     "Model",
-    "added_mass",
     "model_terms",
 ]
 
@@ -54,13 +53,6 @@ OUTPUT_NAMES: tuple[str, ...] = (
     "F_net_x", "F_net_z",
 )
 V_REL_FLOOR: float = 1e-6
-
-
-def added_mass(p: Any) -> Any:
-    """The cylinder's added (apparent) mass ``rho pi r^2 l``, kg, from the parameter vector
-    ``p`` (a CasADi symbol or numbers): the study leaves it out (spec section 8); 238 kg
-    for the study's cylinder, more than the ABM's own 150 kg."""
-    return p[4] * np.pi * p[3] ** 2 * p[2]
 
 
 def model_terms(
@@ -111,7 +103,7 @@ def model_terms(
     F_rz = F_rw * pz / l_r + W_r
     v_r = (px * vx + pz * vz) / l_r
 
-    F_b = rho * np.pi * r_cyl**2 * l_cyl * g
+    F_b = displaced_air_mass(p) * g
     F_g = m * g
     F_net_x = F_dx + F_lx - F_rx
     F_net_z = F_dz + F_lz - F_rz + F_b - F_g
@@ -182,7 +174,7 @@ class Model:
                 f"f_{tag}", [x, u, w, p], [t["xdot"]], ["x", "u", "wind", "p"], ["xdot"]
             )
             # the same forces on the ABM's mass plus the cylinder's added mass
-            M = p[0] + added_mass(p)
+            M = p[0] + displaced_air_mass(p)
             xdot_am = ca.vertcat(x[2], x[3], t["F_net_x"] / M, t["F_net_z"] / M)
             self._fun[("f_am", smooth)] = ca.Function(
                 f"f_am_{tag}", [x, u, w, p], [xdot_am], ["x", "u", "wind", "p"], ["xdot"]
@@ -204,8 +196,9 @@ class Model:
         """CasADi Function ``f(x, u, wind, p) -> xdot`` (SI units).
 
         ``with_added_mass``: the same forces accelerate the ABM's mass plus the cylinder's
-        added mass (``added_mass``), as in the truth plant's ``added_mass`` effect; the
-        study's model (and the optimizer and the MPC) leave it out.
+        added mass (``magnus_mpc.params.displaced_air_mass``), as in the truth plant's
+        ``added_mass`` effect; the study's model (and the optimizer and the MPC) leave it
+        out.
         """
         return self._fun[("f_am" if with_added_mass else "f", smooth)]
 

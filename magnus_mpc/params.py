@@ -21,8 +21,8 @@ from typing import Any, Literal, Self, TypeVar
 import numpy as np
 import tomli_w
 
-__all__ = ["Limits", "SystemParams", "check_range", "check_types", "from_mapping",
-           "load_toml_section", "toml_source_path"]
+__all__ = ["Limits", "SystemParams", "check_range", "check_types", "displaced_air_mass",
+           "from_mapping", "load_toml_section", "toml_source_path"]
 
 T = TypeVar("T")
 
@@ -205,6 +205,14 @@ def load_toml_section(source: str | Path, section: str | None = None) -> dict[st
     return doc[section]
 
 
+def displaced_air_mass(p: Any) -> Any:
+    """Mass of the air the cylinder displaces, ``rho pi r^2 l`` (kg), from a parameter
+    vector in ``SystemParams.vector()``'s order (numbers or CasADi symbols): its buoyancy
+    is this times ``g``, and it is the cylinder's added mass (238 kg for the study's
+    cylinder, more than the ABM's own 150 kg; the study leaves it out, spec section 8)."""
+    return p[4] * math.pi * p[3] ** 2 * p[2]
+
+
 @dataclass(frozen=True)
 class SystemParams(_TomlMixin):
     """Physical parameters of the airborne module and rope (the study's Appendix A).
@@ -255,7 +263,7 @@ class SystemParams(_TomlMixin):
     @property
     def displaced_air_mass_kg(self) -> float:
         """Mass of the displaced air ``rho pi r^2 l``, kg (the cylinder's added mass)."""
-        return self.rho_air * math.pi * self.r_cyl**2 * self.l_cyl
+        return float(displaced_air_mass(self.vector()))
 
     def vector(self) -> np.ndarray:
         """Parameter vector in the order of ``magnus_mpc.model.PARAM_NAMES``."""

@@ -52,9 +52,9 @@ from dataclasses import dataclass, field, fields
 import casadi as ca
 import numpy as np
 
-from magnus_mpc.model import Model, added_mass, model_terms
+from magnus_mpc.model import Model, model_terms
 from magnus_mpc.packed import PackedFunction
-from magnus_mpc.params import Limits, check_range, check_types
+from magnus_mpc.params import Limits, check_range, check_types, displaced_air_mass
 from sim.plant import Event, PlantConfig
 
 __all__ = [
@@ -273,7 +273,7 @@ def _build_step(model: Model, cfg: TruthConfig) -> ca.Function:
     dt = ca.SX.sym("dt")
     wp, sp, rp = cfg.winch, cfg.spin, cfg.rope
     m_abm, rho = p[0], p[4]
-    m_added = added_mass(p)
+    m_added = displaced_air_mass(p)
 
     def rhs(Xs: ca.SX) -> tuple[ca.SX, dict]:
         x4 = Xs[0:4]

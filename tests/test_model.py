@@ -164,12 +164,10 @@ def test_bad_numeric_input_is_a_clear_error(x, u, w, needle):
 def test_the_added_mass_dynamics_put_the_same_forces_on_the_larger_mass():
     """``dynamics(with_added_mass=True)``: the model's net force (its outputs ``F_net_*``)
     over the ABM's mass plus ``rho pi r^2 l`` (238 kg for the study's cylinder)."""
-    from magnus_mpc.model import added_mass
-
     m = Model()
     p = m.params
     m_a = p.rho_air * math.pi * p.r_cyl**2 * p.l_cyl
-    assert float(added_mass(p.vector())) == pytest.approx(m_a, rel=1e-15)
+    assert p.displaced_air_mass_kg == pytest.approx(m_a, rel=1e-15)
     assert 230.0 < m_a < 245.0
     rng = np.random.default_rng(5)
     x = np.column_stack([rng.uniform(100, 600, 8), rng.uniform(50, 500, 8),

@@ -201,7 +201,7 @@ class WinchGuard:
                         else (math.inf, False))
         self.stop_mode = 2.0 if hard else 1.0 if v_stop < v_top else 0.0
         if hard:  # braking with everything now barely stops it in time
-            if drive:  # the spin sheds at the drive's limit: brake at the cap meanwhile
+            if self.has_drive:  # the spin sheds at the drive's limit: brake at the cap
                 w_cmd, _ = self._delivered(w_act, max(min(w_eff, 0.0), floor), drive)
                 return max(cap, lim.F_rw_min), w_cmd, True
             # a spin that follows at once takes the lift with it, and the cap then throws

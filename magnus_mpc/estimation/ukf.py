@@ -90,7 +90,7 @@ from magnus_mpc.measurements import (
     WINCH_LENGTH,
     WINCH_SPEED,
 )
-from magnus_mpc.model import Model, added_mass
+from magnus_mpc.model import Model
 from magnus_mpc.packed import PackedFunction
 from magnus_mpc.params import _TomlMixin, check_range, check_types
 from magnus_mpc.site import WindProfile
@@ -236,7 +236,7 @@ class UKFConfig(_TomlMixin):
         memory for long runs), count.
     added_mass : bool
         The process model accelerates the ABM's mass plus the cylinder's added mass
-        (``magnus_mpc.model.added_mass``, 238 kg for the study's cylinder) with the model's
+        (``magnus_mpc.params.displaced_air_mass``, 238 kg for the study's cylinder) with the model's
         forces, as the truth plant's ``added_mass`` effect does; off, the study's model
         (150 kg). The MPC and the optimizer keep the study's model either way. Measured on
         turbulent-10 (MPC + UKF, full plant, 600 s): seeds 0-4 0.9090 of the reference's
@@ -649,8 +649,8 @@ def _surely_sane(x: float, z: float, vx: float, vz: float, wx: float, wz: float)
 def _transition_function(model: Model, n: int, added: bool = False) -> ca.Function:
     """``(X (6 x n), u, w_mean, p, dt, tau_w) -> X_next (6 x n)``: RK4 plus Gauss--Markov wind
     (``added``: with the cylinder's added mass, ``UKFConfig.added_mass``)."""
-    rk4 = rk4_function(model.dynamics(smooth=True, with_added_mass=added),
-                       "ukf_rk4_am" if added else "ukf_rk4")
+    sfx = "_am" if added else ""  # the two variants' compiled functions apart
+    rk4 = rk4_function(model.dynamics(smooth=True, with_added_mass=added), f"ukf_rk4{sfx}")
     X = ca.SX.sym("X", _DIM_X, n)
     u = ca.SX.sym("u", 2)
     wm = ca.SX.sym("w_mean", 2)
@@ -663,8 +663,7 @@ def _transition_function(model: Model, n: int, added: bool = False) -> ca.Functi
         xj = X[0:4, j]
         wj = X[4:6, j]
         cols.append(ca.vertcat(rk4(xj, u, wj, p, dt), wm + a * (wj - wm)))
-    return ca.Function(f"ukf_f{n}_am" if added else f"ukf_f{n}", [X, u, wm, p, dt, tau],
-                       [ca.horzcat(*cols)])
+    return ca.Function(f"ukf_f{n}{sfx}", [X, u, wm, p, dt, tau], [ca.horzcat(*cols)])
 
 
 def _predict_function(model: Model, points: MerweScaledSigmaPoints, floor: float,
@@ -718,8 +717,7 @@ def _predict_function(model: Model, points: MerweScaledSigmaPoints, floor: float
     ok = _every(ca.vertcat(piv > 0.0, ca.vec(ca.fabs(Xf) <= big),
                           ca.vec(ca.fabs(Xf[2:4, :]) <= 70.0), ca.vec(ca.fabs(Ps) <= big)))
     certain = _every(ca.vertcat(cert > 0.0, tr + m <= ceiling))
-    name = f"ukf_predict{N}_am" if added else f"ukf_predict{N}"
-    return ca.Function(name, [x, P, u, wm, p, dt, tau, Q],
+    return ca.Function(f"ukf_predict{N}{'_am' if added else ''}", [x, P, u, wm, p, dt, tau, Q],
                        [xm, Ps, Xn, ca.vertcat(ok, certain)])
 
 
@@ -832,15 +830,14 @@ def _update_function(est: UnscentedKalmanEstimator, chans: tuple[str, ...]) -> c
 
 def _backprop_function(model: Model, n: int, added: bool = False) -> ca.Function:
     """``(X (6 x n), u, p, tau) -> x(t - tau) (4 x n)``: one RK4 step backwards, wind held."""
-    rk4 = rk4_function(model.dynamics(smooth=True, with_added_mass=added),
-                       "ukf_rk4b_am" if added else "ukf_rk4b")
+    sfx = "_am" if added else ""
+    rk4 = rk4_function(model.dynamics(smooth=True, with_added_mass=added), f"ukf_rk4b{sfx}")
     X = ca.SX.sym("X", _DIM_X, n)
     u = ca.SX.sym("u", 2)
     p = ca.SX.sym("p", 6)
     tau = ca.SX.sym("tau")
     cols = [rk4(X[0:4, j], u, X[4:6, j], p, -tau) for j in range(n)]
-    return ca.Function(f"ukf_b{n}_am" if added else f"ukf_b{n}", [X, u, p, tau],
-                       [ca.horzcat(*cols)])
+    return ca.Function(f"ukf_b{n}{sfx}", [X, u, p, tau], [ca.horzcat(*cols)])
 
 
 class UnscentedKalmanEstimator:
@@ -890,7 +887,7 @@ class UnscentedKalmanEstimator:
         self._p = self.model.params.vector()
         #: the ABM's inertia in the process model, kg (the load cell's noise as acceleration)
         self._mass = float(self.model.params.m_abm) + (
-            float(added_mass(self._p)) if c.added_mass else 0.0)
+            self.model.params.displaced_air_mass_kg if c.added_mass else 0.0)
         self.points = MerweScaledSigmaPoints(_DIM_X, alpha=c.sigma_alpha, beta=c.sigma_beta,
                                              kappa=c.sigma_kappa, sqrt_method=_chol_upper)
         self.n_sigma = int(self.points.num_sigmas())
