@@ -338,3 +338,23 @@ def test_the_rope_snag_s_step_is_forced_but_not_its_length() -> None:
     assert float(F[during].max()) - F_max > HARD_LIMIT_TOLERANCES["rope_force_abm_max"] + 2000.0
     past = r.t[during][F[during] > F_max]
     assert past.size and past.max() - t0 < 0.3
+
+
+def test_the_added_mass_ukf_s_spin_drive_failure_row_holds_the_band() -> None:
+    """With ``UKFConfig.added_mass`` the MPC comes out of the dead drive's 10 s diving on a
+    negative spin (the reference's is +28 rad/s), reeling out at 5-7 m/s in the dive; the
+    guard sheds that spin like a positive one, which holds the row inside the band (it
+    shed only a positive spin before: 3.07 m/s past 4 m/s and 7.21 kN past the strength)."""
+    import functools
+
+    from magnus_mpc.estimation.ukf import UKFConfig
+    from sim.campaign import execute_run
+
+    rs = next(r for r in SPEC.runs() if r.controller == "mpc" and r.fault == "spin_drive.failure")
+    row, run = execute_run(rs, functools.partial(build_stack,
+                                                 ukf_config=UKFConfig(added_mass=True)),
+                           return_run=True)
+    after = run.t > 46.0  # the drive is back
+    assert run.outputs["w_cyl"][after].min() < -10.0  # the premise: a negative spin
+    assert row["rope_speed_max_excess"] <= TURBULENT_BAND["rope_speed_max"]
+    assert row["rope_force_abm_max_excess"] <= TURBULENT_BAND["rope_force_abm_max"]

@@ -207,7 +207,8 @@ def test_no_negative_spin_near_the_ground_on_a_cycle_that_never_reverses_it(refe
     """``MPCConfig.spin_floor_*``: on the 10 m/s cycle (its spin stays positive) the winch
     loop and the QP allow down to ``-spin_bound * clip((z_e - z_min - 50) / 100, 0, 1)``,
     ``z_e = z + 3 s * min(v_z, 0)``; with ``spin_floor_ramp_m = inf`` (no floor) the same
-    demand goes through. A reversing cycle (the free 6 m/s optimum) has no floor."""
+    demand goes through (but where its pull passes the rope strength: the guard sheds spin
+    of either sign). A reversing cycle (the free 6 m/s optimum) has no floor."""
     from magnus_mpc.control.tracking import reverses_spin
     from magnus_mpc.site import WindProfile
 
@@ -226,7 +227,14 @@ def test_no_negative_spin_near_the_ground_on_a_cycle_that_never_reverses_it(refe
         f = min(max((z + 3.0 * min(vz, 0.0) - z_min - 50.0) / 100.0, 0.0), 1.0)
         w = mpc._inner_loop(10.0, x, demand, wind, track=False)[1]
         assert w == pytest.approx(max(-20.0, -w_max * f), abs=1e-9), (z, vz)
-        assert free._inner_loop(10.0, x, demand, wind, track=False)[1] == -20.0
+        F_free, w_free, _ = free._inner_loop(10.0, x, demand, wind, track=False)
+        if (z, vz) != (150.0, -20.0):
+            assert w_free == -20.0
+        else:  # diving at 20 m/s, -20 rad/s pulls 62 kN: past the strength, the guard sheds
+            cap = free.guard.winch.force_cap(x.tolist(), free.limits.F_r_max,
+                                             free.limits.F_rw_max, free.guard.dt)
+            assert free.guard.winch.force(x, -20.0, wind, 0.0) > cap + 10_000.0
+            assert F_free == pytest.approx(cap) and -20.0 < w_free < -19.0
     # the QP at a reel-in state moved down to 60 m / 120 m (fresh controllers)
     from magnus_mpc.control.qp import _SU
 
@@ -310,3 +318,26 @@ def test_the_rope_length_stop_does_not_throw_back_an_abm_whose_spin_follows_at_o
     assert (r.control["rope_stop"] == 2.0).any()  # the hard stop acted
     assert r.outputs["v_r"].min() >= -6.5
     assert r.metrics.max_rope_length_m <= 800.0
+
+
+def test_the_guard_sheds_a_negative_spin_that_pulls_the_abm_past_the_rope_strength(driven):
+    """In a dive the relative wind comes from below and a negative spin pulls along the
+    rope (here 51.8 kN at -20 rad/s, -20 kN at +10): the guard sheds it toward zero at the
+    drive's limit, as it does a positive one. The state, wind and spin are the estimate's in
+    the spin-drive-failure row of the fault matrix with the added-mass UKF, 61 s, where the
+    guard shed only positive spin and the drum ran to 7.1 m/s at 57 kN."""
+    g = driven.guard
+    g.reset()
+    x, wind, w_act = np.array([709.57, 218.75, 10.2, -15.24]), np.array([9.57, -0.21]), -20.28
+    lim = g.limits
+    v_r = float(x[:2] @ x[2:] / np.hypot(*x[:2]))
+    cap = g.winch.force_cap(x.tolist(), lim.F_r_max, lim.F_rw_max, g.dt)
+    # the premise: reeling out past the limit, the pull at this spin past the rope strength
+    # and none at zero spin
+    assert v_r > lim.v_r_max + 1.0
+    assert g.winch.force(x, w_act, wind, 0.0) > cap > g.winch.force(x, 0.0, wind, 0.0)
+    F, w_cmd, acted = g.step(x, np.array([44_000.0, -28.0]), wind, 0.0, w_act, None)
+    assert acted and F == pytest.approx(cap)
+    assert w_cmd > w_act + 15.0  # asks for about zero, not the plan's -28 rad/s
+    w_next = g.drive.response(w_act, w_cmd, g.dt)[0]
+    assert w_next == pytest.approx(w_act + ACC * g.dt, abs=1e-9)  # shed at the drive's limit

@@ -210,7 +210,7 @@ class WinchGuard:
             F_stop = self.winch.force(x, w_eff, wind, a_stop)
             if F_stop <= cap:
                 return max(F_stop, lim.F_rw_min), w_cmd, True
-            w_stop = (self.winch.spin_cut(x, w_eff, wind, a_stop, cap)[0] if w_eff > 0.0
+            w_stop = (self.winch.spin_cut(x, w_eff, wind, a_stop, cap)[0] if w_eff != 0.0
                       else w_eff)
             return max(cap, lim.F_rw_min), max(w_stop, floor), True
         a_up = c.guard_gain * (min(v_top, v_stop) - v_hi)
@@ -225,10 +225,13 @@ class WinchGuard:
         damp = c.effective_drum_damping * (v_d - v_ref) if v_d is not None else 0.0
         if F_g > cap:
             acted = True
-            if F_lo > cap and w_eff > 0:  # holding the speed needs more than the rope may take
+            # shed spin toward zero, from either sign: in a dive a negative spin pulls too
+            # (a drive revived after a failure, MPC + added-mass UKF: 7.1 m/s and 57 kN
+            # while only a positive spin was shed)
+            if F_lo > cap and w_eff != 0.0:  # holding the speed needs more than the rope may take
                 w_cut, _ = self.winch.spin_cut(x, w_eff, wind, a_up, cap)
                 w_cmd, _ = self._delivered(w_act, w_cut, drive)
-            elif self.F_avail is not None and w_eff > 0:
+            elif self.F_avail is not None and w_eff != 0.0:
                 # the winch cannot deliver the plan's force: shed spin so that the plan's
                 # rope acceleration fits under what it delivers (else the ABM runs out
                 # past the rope length)

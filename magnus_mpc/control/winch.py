@@ -129,7 +129,8 @@ class RopeForceSolver:
 
     def spin_cut(self, x: np.ndarray, w_target: float, wind: np.ndarray, a: float,
                  F_cap: float) -> tuple[float, float]:
-        """Largest spin in ``[0, w_target]`` (rad/s) whose force for ``a`` fits under ``F_cap``.
+        """The spin nearest ``w_target`` between it and 0 (rad/s, either sign) whose force
+        for ``a`` fits under ``F_cap``.
 
         Returns ``(spin, force)``; with no spin fitting, ``(0, force at zero spin)``. The
         first fitting spin of a grid of ``batch`` is refined toward the grid point above it
