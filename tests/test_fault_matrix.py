@@ -163,7 +163,14 @@ def test_fault_adds_no_violation(matrix: dict, controller: str, fault: str) -> N
 #: load cell put the wind estimate up to 2.4 m/s high, the MPC shed its spin and reeled
 #: out at 1.0-1.6 m/s (twin 3.0-4.2), and 14 s after the bias had ended it still reeled
 #: in at -1.2 to -3.5 m/s (twin -5.3 to -5.6)
-UNRECOVERED: dict[tuple[str, str], str] = {}
+UNRECOVERED: dict[tuple[str, str], str] = {
+    ("mpc", "spin_drive.failure"): "resumes its cycle about 19 s behind the twin (the dead "
+                                   "drive's 10 s and the spin-up: at 88 s 66 s into the "
+                                   "cycle against the twin's 86 s), within the band; the "
+                                   "twin's path at up to 10 s is not met before the run "
+                                   "ends (before MPCConfig.linearize_spin_gap it dived to "
+                                   "126 m on a negative spin and met it)",
+}
 # the overspeed row is left out: its wind stays past the cut-out, so the run stays in the
 # envelope's safe reel-in and there is no end of the disturbance to recover from
 
@@ -175,7 +182,7 @@ def test_the_mpc_comes_back_onto_its_twin_s_path(matrix: dict, controller: str,
                                                  fault: str) -> None:
     """After the disturbance the run flies its no-fault twin's cycle again, within 2 m and
     0.5 m/s of the twin's path and at most 10 s ahead of or behind it, before the last
-    judged sample (measured: 0-33 s after the disturbance's end)."""
+    judged sample (measured: 0-16 s after the disturbance's end)."""
     r = matrix[(controller, fault)]
     assert math.isfinite(r["recover_s"]), r["recover_s"]
 
@@ -340,21 +347,48 @@ def test_the_rope_snag_s_step_is_forced_but_not_its_length() -> None:
     assert past.size and past.max() - t0 < 0.3
 
 
-def test_the_added_mass_ukf_s_spin_drive_failure_row_holds_the_band() -> None:
-    """With ``UKFConfig.added_mass`` the MPC comes out of the dead drive's 10 s diving on a
-    negative spin (the reference's is +28 rad/s), reeling out at 5-7 m/s in the dive; the
-    guard sheds that spin like a positive one, which holds the row inside the band (it
-    shed only a positive spin before: 3.07 m/s past 4 m/s and 7.21 kN past the strength)."""
+def _spin_drive_row(**mpc: float):
+    """The MPC's spin-drive-failure row (UKF, or the added-mass UKF with ``added_mass``)
+    with ``MPCConfig`` overrides, and its run."""
     import functools
 
+    from magnus_mpc.control.mpc import MPCConfig
     from magnus_mpc.estimation.ukf import UKFConfig
     from sim.campaign import execute_run
 
+    am = bool(mpc.pop("added_mass", False))
     rs = next(r for r in SPEC.runs() if r.controller == "mpc" and r.fault == "spin_drive.failure")
-    row, run = execute_run(rs, functools.partial(build_stack,
-                                                 ukf_config=UKFConfig(added_mass=True)),
-                           return_run=True)
-    after = run.t > 46.0  # the drive is back
+    return execute_run(rs, functools.partial(build_stack, mpc_config=MPCConfig(**mpc),
+                                             ukf_config=UKFConfig(added_mass=am)),
+                       return_run=True)
+
+
+def test_after_the_dead_spin_drive_the_mpc_spins_back_up_instead_of_diving() -> None:
+    """The drive is dead over 36-46 s and the spin runs down to zero, 28 rad/s below the
+    reference's. Linearized at the reference's spin, the QP asked for a negative spin once
+    the drive was back and the ABM dived on it; linearized along its plan while the gap
+    lasts (``MPCConfig.linearize_spin_gap``) it spins back up and holds its altitude.
+    Measured after 46 s: spin >= -1.21 rad/s and altitude >= 445 m along the plan, against
+    -16.1 rad/s and 126 m without the switch."""
+    (_, run), (_, off) = _spin_drive_row(), _spin_drive_row(linearize_spin_gap=math.inf)
+    on_a, off_a = run.t > 46.0, off.t > 46.0  # the drive is back
+    assert run.outputs["w_cyl"][on_a].min() > -3.0 and run.x[on_a, 1].min() > 400.0
+    assert off.outputs["w_cyl"][off_a].min() < -10.0 and off.x[off_a, 1].min() < 200.0
+    # the switch opens in the fault and closes once the spin is back near the reference's
+    # (measured: 37.4-51.3 s)
+    t, along = run.control["t"], run.control["along_plan"] > 0
+    assert along.any() and not (off.control["along_plan"] > 0).any()
+    assert 36.0 < t[along].min() < 46.0 and t[along].max() < 60.0
+
+
+def test_the_guard_sheds_the_negative_spin_of_the_dive() -> None:
+    """Without the switch (and with the added-mass UKF, where the dive ran fastest) the MPC
+    still dives on a negative spin after the dead drive, reeling out at 5-7 m/s; the guard
+    sheds that spin like a positive one and holds the row inside the band (it shed only
+    a positive spin before: 3.07 m/s past 4 m/s and 7.21 kN past the strength; measured
+    0.43 m/s and 0.71 kN, the spin down to -18.8 rad/s and the ABM to 87 m)."""
+    row, run = _spin_drive_row(linearize_spin_gap=math.inf, added_mass=True)
+    after = run.t > 46.0
     assert run.outputs["w_cyl"][after].min() < -10.0  # the premise: a negative spin
     assert row["rope_speed_max_excess"] <= TURBULENT_BAND["rope_speed_max"]
     assert row["rope_force_abm_max_excess"] <= TURBULENT_BAND["rope_force_abm_max"]

@@ -188,6 +188,10 @@ def test_stage_jacobians_match_finite_differences_of_rk4(reference):
                                             ({"r_force": 0.0}, "r_force"),
                                             ({"dt_guard": 0.03}, "dt_guard"),
                                             ({"linearize_along": "both"}, "linearize_along"),
+                                            ({"linearize_spin_gap": 3.0},  # below the exit
+                                             "linearize_spin_gap = 3.0"),
+                                            ({"linearize_spin_gap_exit": -1.0},
+                                             "linearize_spin_gap_exit"),
                                             ({"n_fine": 200}, "n_fine")])
 def test_bad_config(kw, needle):
     with pytest.raises(ValueError, match=needle):

@@ -115,7 +115,7 @@ def test_storm_reel_in_park_and_hand_back(storm: dict) -> None:
     to the reference's shortest rope -> MPC. Measured: trip at 31.8 s (the drum at
     +2.5 m/s, reeling out: reversing it took the rope force to 43.1 kN for a moment),
     steady reel-in -3.12 to -2.91 m/s at <= 30.4 kN, park at 399.0-400.0 m, hand-back
-    at 322.0 s, then 80.7 kW mean from 60 s after the hand-back to the end (the
+    at 322.0 s, then 80.1 kW mean from 60 s after the hand-back to the end (the
     reference: 89.6 kW)."""
     r, st, modes, tc, kp = (storm[k] for k in ("r", "st", "modes", "tc", "kp"))
     sup = st.controller
@@ -141,8 +141,8 @@ def test_storm_reel_in_park_and_hand_back(storm: dict) -> None:
     assert np.min(r.x[kp[safe], 1]) > Limits().z_min + 100.0
     # 60 s below 20 m/s (from ~168 s) then the return's ~95 s at 2 m/s
     assert 250.0 < t_back < 360.0
-    # from the trip to the end every limit within the fault matrix's tolerances, but the
-    # reel-in speed after the hand-back (the xfail below)
+    # from the trip to the end every limit within the fault matrix's tolerances (the
+    # reel-in speed after the hand-back: the test below)
     after = r.t >= t_trip
     vd, F = o["v_d"][: len(r.t)][after], o["F_r_abm"][: len(r.t)][after]
     assert vd.max() <= 4.1 and F.max() <= 50.5e3
@@ -154,12 +154,12 @@ def test_storm_reel_in_park_and_hand_back(storm: dict) -> None:
     assert p_after > 0.8 * st.reference.average_power_W
 
 
-@pytest.mark.xfail(strict=True, reason="after the hand-back the MPC's reel-in overruns "
-                   "-6 m/s by 0.110 m/s for 0.06 s at 379.5 s (tolerance 0.1; 0.106 m/s for "
-                   "0.17 s before the refined spin cut): the ABM runs in at up to -6.81 m/s "
-                   "with the rope force already down to 3.9 kN, and the drum follows it",
-                   raises=AssertionError)
 def test_after_the_hand_back_the_mpc_holds_the_reel_in_speed(storm: dict) -> None:
+    """Measured: the drum down to -5.97 m/s after the hand-back. The spin the safe law left
+    is far from the reference's, so the MPC's first solves are linearized along its plan
+    (``MPCConfig.linearize_spin_gap``); linearized at the reference's spin the reel-in
+    overran -6 m/s by 0.110 m/s for 0.06 s at 379.5 s, the ABM running in at up to
+    -6.81 m/s with the rope force down to 3.9 kN."""
     r, t_back = storm["r"], storm["t_back"]
     vd = r.outputs["v_d"][: len(r.t)][r.t > t_back]
     assert vd.min() >= -6.1

@@ -11,7 +11,9 @@ where the input is applied, coarse further out), a QP in scaled variables:
   held, and its Jacobians by CasADi's AD -- no second copy of the equations.
   The linearization point is either the reference (``linearize_along =
   "reference"``) or the previous plan shifted by one solve (``"prediction"``);
-  the current estimate is always the first point.
+  the current estimate is always the first point. Along the reference, the
+  solves switch to the plan while the actual spin is far from the reference's
+  (``MPCConfig.linearize_spin_gap``: after a spin-drive failure, say).
 - cost: tracking of the reference (state and input, weighted per second of
   stage), input-rate penalty, an economic term ``-w_econ * P`` with ``P =
   F_rw v_r`` linearized on the reel-out stages and scheduled by the estimated
@@ -254,6 +256,17 @@ class MPCConfig:
         Gain of that rope-speed tracking, 1/s.
     linearize_along : str
         ``"reference"`` or ``"prediction"`` (see module doc).
+    linearize_spin_gap, linearize_spin_gap_exit : float
+        With ``linearize_along = "reference"``: once the actual spin is more than
+        ``linearize_spin_gap`` from the reference's (rad/s), and the winch is not watched
+        as delivering less than asked (``MPCConfig.winch_shortfall_N``), the solves are
+        linearized along the previous plan until the gap is back within
+        ``linearize_spin_gap_exit`` (rad/s). Far from the reference's spin its Jacobians
+        are the wrong model: after a dead spin drive (fault matrix, 10 s) the QP, linearized
+        at the reference's +28 rad/s, asked for -15 to -33 rad/s, and the ABM dived on it
+        from 500 m to 42-159 m (8 seeds); along the plan it spins back up and holds its
+        altitude. Turbulence without faults never opens the gap (at most 11.5 rad/s over
+        600 s), so those runs are unchanged. ``inf`` disables the switch.
     max_iter : int
         OSQP iteration cap: bounds the solve time; a capped solve is used only if its
         primal residual is below ``degraded_residual_max``, else the shifted plan takes over.
@@ -444,6 +457,8 @@ class MPCConfig:
     speed_tracking: bool = True
     speed_gain: float = 10.0
     linearize_along: str = "reference"
+    linearize_spin_gap: float = 15.0
+    linearize_spin_gap_exit: float = 5.0
     max_iter: int = 1000
     degraded_residual_max: float = 1e-2
     eps_abs: float = 1e-3
@@ -530,6 +545,10 @@ class MPCConfig:
         check_range(o, "spin_drive_margin", self.spin_drive_margin, 0.0, 1.0, lo_open=True)
         check_range(o, "spin_reading_gain", self.spin_reading_gain, 0.0, 1.0, lo_open=True)
         check_range(o, "spin_innovation_std", self.spin_innovation_std, 0.0, 100.0)
+        check_range(o, "linearize_spin_gap_exit", self.linearize_spin_gap_exit, 0.0,
+                    math.inf, allow_inf=True)
+        check_range(o, "linearize_spin_gap", self.linearize_spin_gap,
+                    self.linearize_spin_gap_exit, math.inf, allow_inf=True)
         if self.linearize_along not in ("reference", "prediction"):
             raise ValueError(f"MPCConfig.linearize_along = {self.linearize_along!r} must be "
                              "'reference' or 'prediction'")
@@ -776,6 +795,7 @@ class MPCController:
         self._t_last: float | None = None
         self._plan_u: np.ndarray | None = None
         self._plan_x: np.ndarray | None = None
+        self._along_plan = False  # linearized along the plan: the spin far from the reference's
         self._plan_ref: np.ndarray | None = None
         self._plan_t = 0.0
         self._z_prev: np.ndarray | None = None
@@ -858,7 +878,16 @@ class MPCController:
         taus = tau + self._edges
         xr, ur = self.table.at(taus)
         # linearization point
-        if c.linearize_along == "prediction" and self._plan_x is not None:
+        w_now = self._w_act if self._w_act is not None else (
+            None if self._u_prev is None else float(self._u_prev[1]))
+        if w_now is not None:
+            gap = abs(w_now - float(ur[0, 1]))
+            if self._along_plan:
+                self._along_plan = gap > c.linearize_spin_gap_exit
+            elif gap > c.linearize_spin_gap and self.guard.F_avail is None:
+                self._along_plan = True
+        if ((c.linearize_along == "prediction" or self._along_plan)
+                and self._plan_x is not None):
             xl, ul = self._shifted_plan(t)
         else:
             xl, ul = xr.copy(), ur.copy()
@@ -1055,7 +1084,8 @@ class MPCController:
                          "slack_max": sol.slack_max, "tau_s": sol.tau,
                          "qp_accepted": float(sol.action != REJECTED),
                          "econ_weight": self.econ_weight,
-                         "reference_scale": self.reference_scale})
+                         "reference_scale": self.reference_scale,
+                         "along_plan": float(self._along_plan)})
             if sol.action == REJECTED:
                 self._shifted_in_row += 1
         elif not usable:
