@@ -341,3 +341,17 @@ def test_the_guard_sheds_a_negative_spin_that_pulls_the_abm_past_the_rope_streng
     assert w_cmd > w_act + 15.0  # asks for about zero, not the plan's -28 rad/s
     w_next = g.drive.response(w_act, w_cmd, g.dt)[0]
     assert w_next == pytest.approx(w_act + ACC * g.dt, abs=1e-9)  # shed at the drive's limit
+
+
+def test_linearized_along_the_prediction_the_mpc_keeps_its_cycle_after_a_rejected_solve():
+    """``linearize_along = "prediction"`` linearizes along the last plan only while that
+    plan is fresh (the last solve accepted); after a rejected solve, along the reference.
+    Along the stale plan, shifted again at every solve, one rejection led to the next:
+    turbulent-10 (UKF, full plant, seed 0, 120 s) had 745 of 1200 solves rejected and
+    611 handed to the baseline law; measured now 26 rejected, none to the baseline."""
+    sc = get_scenario("turbulent-10")
+    st = build_stack("mpc", "ukf", sc, mpc_config=MPCConfig(linearize_along="prediction"))
+    run(st.controller, scenario=sc.build(0), estimator=st.estimator, x0=st.x0,
+        duration_s=120.0)
+    n = st.controller.counts
+    assert n["solves"] == 1200 and n["rejected"] < 60 and n["baseline"] == 0

@@ -255,7 +255,13 @@ class MPCConfig:
     speed_gain : float
         Gain of that rope-speed tracking, 1/s.
     linearize_along : str
-        ``"reference"`` or ``"prediction"`` (see module doc).
+        ``"reference"`` or ``"prediction"`` (see module doc). Along the prediction the plan
+        is used only while it is fresh (the last solve accepted), else the reference: a
+        stale plan, shifted again after each rejection, fed one rejected solve the next
+        (turbulent-10, seed 0: 745 of 1200 solves rejected). Measured (full plant, UKF,
+        turbulent-10, 600 s, seeds 0-9): 0.913 of the reference's power against 0.895,
+        every seed better, but 3 of 10 runs past 4.5 m/s or 51 kN (by <= 0.08 m/s,
+        0.12 kN) against 1 (by 0.23 m/s, 0.67 kN), hence the reference by default.
     linearize_spin_gap, linearize_spin_gap_exit : float
         With ``linearize_along = "reference"``: once the actual spin is more than
         ``linearize_spin_gap`` from the reference's (rad/s), and the winch is not watched
@@ -266,7 +272,11 @@ class MPCConfig:
         at the reference's +28 rad/s, asked for -15 to -33 rad/s, and the ABM dived on it
         from 500 m to 42-159 m (8 seeds); along the plan it spins back up and holds its
         altitude. Turbulence without faults never opens the gap (at most 11.5 rad/s over
-        600 s), so those runs are unchanged. ``inf`` disables the switch.
+        600 s), so those runs are unchanged. ``inf`` disables the switch. Unlike
+        ``linearize_along = "prediction"`` the switch keeps the plan after rejected solves
+        too: the dead drive's solves are rejected one in two, and bounding the stale plan
+        to ``max_shifted_solves`` cost 1.0 kW on two of four ``actuator-faults`` seeds
+        (600 s) and took one to -6.52 m/s.
     max_iter : int
         OSQP iteration cap: bounds the solve time; a capped solve is used only if its
         primal residual is below ``degraded_residual_max``, else the shifted plan takes over.
@@ -886,8 +896,9 @@ class MPCController:
                 self._along_plan = gap > c.linearize_spin_gap_exit
             elif gap > c.linearize_spin_gap and self.guard.F_avail is None:
                 self._along_plan = True
-        if ((c.linearize_along == "prediction" or self._along_plan)
-                and self._plan_x is not None):
+        if self._plan_x is not None and (
+                (c.linearize_along == "prediction" and self._shifted_in_row == 0)
+                or self._along_plan):
             xl, ul = self._shifted_plan(t)
         else:
             xl, ul = xr.copy(), ur.copy()
