@@ -11,9 +11,9 @@ where the input is applied, coarse further out), a QP in scaled variables:
   held, and its Jacobians by CasADi's AD -- no second copy of the equations.
   The linearization point is either the reference (``linearize_along =
   "reference"``) or the previous plan shifted by one solve (``"prediction"``);
-  the current estimate is always the first point. Along the reference, the
-  solves switch to the plan while the actual spin is far from the reference's
-  (``MPCConfig.linearize_spin_gap``: after a spin-drive failure, say).
+  the current estimate is always the first point. The solves switch to the plan
+  while the actual spin is far from the reference's (``MPCConfig.linearize_spin_gap``:
+  after a spin-drive failure, say).
 - cost: tracking of the reference (state and input, weighted per second of
   stage), input-rate penalty, an economic term ``-w_econ * P`` with ``P =
   F_rw v_r`` linearized on the reel-out stages and scheduled by the estimated
@@ -263,10 +263,10 @@ class MPCConfig:
         every seed better, but 3 of 10 runs past 4.5 m/s or 51 kN (by <= 0.08 m/s,
         0.12 kN) against 1 (by 0.23 m/s, 0.67 kN), hence the reference by default.
     linearize_spin_gap, linearize_spin_gap_exit : float
-        With ``linearize_along = "reference"``: once the actual spin is more than
-        ``linearize_spin_gap`` from the reference's (rad/s), and the winch is not watched
-        as delivering less than asked (``MPCConfig.winch_shortfall_N``), the solves are
-        linearized along the previous plan until the gap is back within
+        Once the actual spin is more than ``linearize_spin_gap`` from the reference's
+        (rad/s), and the winch is not watched as delivering less than asked
+        (``MPCConfig.winch_shortfall_N``), the solves are linearized along the previous
+        plan, in either ``linearize_along`` mode, until the gap is back within
         ``linearize_spin_gap_exit`` (rad/s). Far from the reference's spin its Jacobians
         are the wrong model: after a dead spin drive (fault matrix, 10 s) the QP, linearized
         at the reference's +28 rad/s, asked for -15 to -33 rad/s, and the ABM dived on it
