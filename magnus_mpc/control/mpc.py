@@ -261,7 +261,8 @@ class MPCConfig:
         (turbulent-10, seed 0: 745 of 1200 solves rejected). Measured (full plant, UKF,
         turbulent-10, 600 s, seeds 0-9): 0.913 of the reference's power against 0.895,
         every seed better, but 3 of 10 runs past 4.5 m/s or 51 kN (by <= 0.08 m/s,
-        0.12 kN) against 1 (by 0.23 m/s, 0.67 kN), hence the reference by default.
+        0.12 kN) against 1 (by 0.23 m/s, 0.67 kN); seeds 0-19: 0.917 against 0.896, 7 of
+        20 past (by <= 0.11 m/s, 0.12 kN) against 4; hence the reference by default.
     linearize_spin_gap, linearize_spin_gap_exit : float
         Once the actual spin is more than ``linearize_spin_gap`` from the reference's
         (rad/s), and the winch is not watched as delivering less than asked
