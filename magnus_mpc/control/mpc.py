@@ -888,15 +888,16 @@ class MPCController:
             tau = self.table.sync(x0, None)
         taus = tau + self._edges
         xr, ur = self.table.at(taus)
-        # linearization point
-        w_now = self._w_act if self._w_act is not None else (
-            None if self._u_prev is None else float(self._u_prev[1]))
-        if w_now is not None:
-            gap = abs(w_now - float(ur[0, 1]))
-            if self._along_plan:
-                self._along_plan = gap > c.linearize_spin_gap_exit
-            elif gap > c.linearize_spin_gap and self.guard.F_avail is None:
-                self._along_plan = True
+        u_prev = self._u_prev.copy() if self._u_prev is not None else ur[0].copy()
+        if self._w_act is not None:  # the plan's spin starts from the drive's actual spin
+            u_prev[1] = self._w_act
+        # linearization point (the spin gap: u_prev's spin against the reference's; none
+        # before the first input, where u_prev is the reference's)
+        gap = abs(float(u_prev[1]) - float(ur[0, 1]))
+        if self._along_plan:
+            self._along_plan = gap > c.linearize_spin_gap_exit
+        elif gap > c.linearize_spin_gap and self.guard.F_avail is None:
+            self._along_plan = True
         if self._plan_x is not None and (
                 (c.linearize_along == "prediction" and self._shifted_in_row == 0)
                 or self._along_plan):
@@ -907,9 +908,6 @@ class MPCController:
         # fast aerodynamic mode (~0.3 s period) makes the first-stage prediction sensitive
         # to the input's linearization point
         xl[0] = x0
-        u_prev = self._u_prev.copy() if self._u_prev is not None else ur[0].copy()
-        if self._w_act is not None:  # the plan's spin starts from the drive's actual spin
-            u_prev[1] = self._w_act
         ul[0] = u_prev
         ul[N] = ul[N - 1]  # the last point, there for its constraints, holds the last input
         ws = self._wind_along(np.asarray(wind, float), float(x0[1]), xl[:, 1])

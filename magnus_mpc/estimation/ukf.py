@@ -245,9 +245,11 @@ class UKFConfig(_TomlMixin):
         0.9028 against 0.8963 (16 of 20 better, +0.65 +- 0.44 points), but 6 of the 20
         runs past 4.5 m/s or 51 kN against 4 (up to 4.68 m/s and 51.88 kN). On the fault
         matrix's MPC rows (90 s) it is worse under faults: the drum passes 4 m/s by 0.96 /
-        3.07 / 0.63 / 0.69 m/s in the GNSS dropout, spin-drive failure, 50-year gust and
-        overspeed rows (0.46 m/s in each without it), the rope force 50 kN by 3.98 / 7.21 /
-        1.38 kN in the first three (0.84 kN). Off by default.
+        0.63 / 0.69 m/s in the GNSS dropout, 50-year gust and overspeed rows (0.46 m/s in
+        each without it), the rope force 50 kN by 3.98 / 1.38 kN in the first two
+        (0.84 kN); the spin-drive-failure row, 3.07 m/s and 7.21 kN past before the guard
+        shed a negative spin and the dead drive's solves were linearized along the plan, is
+        0.50 m/s and 0.93 kN past. Off by default.
     """
 
     accel_psd_m2_s3: float = 0.1
@@ -646,10 +648,15 @@ def _surely_sane(x: float, z: float, vx: float, vz: float, wx: float, wz: float)
             and wx * wx + wz * wz < _SANE_V2)
 
 
+def _variant(added: bool) -> str:
+    """Name suffix that keeps the added-mass variants' compiled functions apart."""
+    return "_am" if added else ""
+
+
 def _transition_function(model: Model, n: int, added: bool = False) -> ca.Function:
     """``(X (6 x n), u, w_mean, p, dt, tau_w) -> X_next (6 x n)``: RK4 plus Gauss--Markov wind
     (``added``: with the cylinder's added mass, ``UKFConfig.added_mass``)."""
-    sfx = "_am" if added else ""  # the two variants' compiled functions apart
+    sfx = _variant(added)
     rk4 = rk4_function(model.dynamics(smooth=True, with_added_mass=added), f"ukf_rk4{sfx}")
     X = ca.SX.sym("X", _DIM_X, n)
     u = ca.SX.sym("u", 2)
@@ -717,7 +724,7 @@ def _predict_function(model: Model, points: MerweScaledSigmaPoints, floor: float
     ok = _every(ca.vertcat(piv > 0.0, ca.vec(ca.fabs(Xf) <= big),
                           ca.vec(ca.fabs(Xf[2:4, :]) <= 70.0), ca.vec(ca.fabs(Ps) <= big)))
     certain = _every(ca.vertcat(cert > 0.0, tr + m <= ceiling))
-    return ca.Function(f"ukf_predict{N}{'_am' if added else ''}", [x, P, u, wm, p, dt, tau, Q],
+    return ca.Function(f"ukf_predict{N}{_variant(added)}", [x, P, u, wm, p, dt, tau, Q],
                        [xm, Ps, Xn, ca.vertcat(ok, certain)])
 
 
@@ -830,7 +837,7 @@ def _update_function(est: UnscentedKalmanEstimator, chans: tuple[str, ...]) -> c
 
 def _backprop_function(model: Model, n: int, added: bool = False) -> ca.Function:
     """``(X (6 x n), u, p, tau) -> x(t - tau) (4 x n)``: one RK4 step backwards, wind held."""
-    sfx = "_am" if added else ""
+    sfx = _variant(added)
     rk4 = rk4_function(model.dynamics(smooth=True, with_added_mass=added), f"ukf_rk4b{sfx}")
     X = ca.SX.sym("X", _DIM_X, n)
     u = ca.SX.sym("u", 2)
