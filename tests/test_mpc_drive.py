@@ -343,6 +343,42 @@ def test_the_guard_sheds_a_negative_spin_that_pulls_the_abm_past_the_rope_streng
     assert w_next == pytest.approx(w_act + ACC * g.dt, abs=1e-9)  # shed at the drive's limit
 
 
+def test_the_rope_length_stop_sheds_the_spin_that_pulls_and_keeps_the_one_that_holds_back(
+        driven):
+    """The rope-length stop reckons with the spin that pulls. The dive of the test above,
+    moved out toward the rope-length limit: there -20 rad/s pulls 51.8 kN and +10 rad/s
+    holds the ABM back (-19.9 kN), where the stop used to count a negative spin as none
+    and shed a positive one. Now the negative spin brings the stop in from 770 m (the
+    stopping distance integrated with it shed at the drive's limit) and is shed by the hard
+    stop; the positive one is kept."""
+    g = driven.guard
+    g.reset()
+    x0, wind = np.array([709.57, 218.75, 10.2, -15.24]), np.array([9.57, -0.21])
+    l0 = float(np.hypot(*x0[:2]))
+    v_r = float(x0[:2] @ x0[2:] / l0)
+    pull = {w: g.winch.force(x0, w, wind, 0.0) for w in (-20.28, 0.0, 10.0)}
+    assert pull[-20.28] > 50e3 > pull[0.0] > 0.0 > pull[10.0]  # the premise
+
+    def at(length: float) -> np.ndarray:
+        x = x0.copy()
+        x[:2] *= length / l0
+        return x
+
+    for length in (770.0, 780.0):  # the negative spin's stopping distance sets a ceiling
+        ceiling, hard = g.rope_stop(at(length), v_r, length, -20.28, wind, 45e3)
+        assert ceiling < v_r and not hard
+        assert g.rope_stop(at(length), v_r, length, 0.0, wind, 45e3) == (math.inf, False)
+        assert g.rope_stop(at(length), v_r, length, 10.0, wind, 45e3) == (math.inf, False)
+    assert g.rope_stop(at(790.0), v_r, 790.0, -20.28, wind, 45e3)[1]
+    assert not g.rope_stop(at(790.0), v_r, 790.0, 0.0, wind, 45e3)[1]
+    for w_act, w_next in ((-20.28, -20.28 + ACC * g.dt), (10.0, 10.0)):
+        g.reset()
+        F, w_cmd, acted = g.step(at(799.6), np.array([44e3, w_act]), wind, 0.0, w_act, None)
+        cap = g.winch.force_cap(at(799.6).tolist(), g.limits.F_r_max, g.limits.F_rw_max, g.dt)
+        assert acted and g.stop_mode == 2.0 and F == pytest.approx(cap)  # brakes at the cap
+        assert g.drive.response(w_act, w_cmd, g.dt)[0] == pytest.approx(w_next, abs=1e-9)
+
+
 def test_linearized_along_the_prediction_the_mpc_keeps_its_cycle_after_a_rejected_solve():
     """``linearize_along = "prediction"`` linearizes along the last plan only while that
     plan is fresh (the last solve accepted); after a rejected solve, along the reference.

@@ -202,7 +202,8 @@ class WinchGuard:
         self.stop_mode = 2.0 if hard else 1.0 if v_stop < v_top else 0.0
         if hard:  # braking with everything now barely stops it in time
             if self.has_drive:  # the spin sheds at the drive's limit: brake at the cap
-                w_cmd, _ = self._delivered(w_act, max(min(w_eff, 0.0), floor), drive)
+                w_cmd, _ = self._delivered(w_act, max(self.stop_spin(x, w_eff, wind), floor),
+                                           drive)
                 return max(cap, lim.F_rw_min), w_cmd, True
             # a spin that follows at once takes the lift with it, and the cap then throws
             # the ABM back: brake no harder than stops the model's ABM within this step
@@ -260,7 +261,8 @@ class WinchGuard:
 
         The stopping distance from ``v_r`` (m/s) is integrated with the winch braking at
         ``F_brake`` (N) and the spin shed from ``w_eff`` (rad/s) to zero at the drive's
-        acceleration limit (at once without a modelled drive), after the command's delay
+        acceleration limit (at once without a modelled drive; a spin ``stop_spin`` keeps,
+        which pulls less than none, counted as none), after the command's delay
         (one guard step plus the drive's lag); the pull at each spin comes from the model
         (``RopeForceSolver``) on the estimated state and wind. Once that distance passes
         half the room left to ``l_r_max - backoff_l_r``, the ceiling scales ``v_r`` down to
@@ -277,14 +279,15 @@ class WinchGuard:
         if c.stop_check_s <= 0.0 or room > v_r * c.stop_check_s:
             return math.inf, False
         d = v_r * (self.dt + (c.spin_drive_tau_s if c.has_spin_drive else 0.0))
-        w0 = max(w_eff, 0.0)
         solver = self.winch
+        w0 = w_eff if self.stop_spin(x, w_eff, wind) == 0.0 else 0.0  # a kept spin: as none
         pull = solver.forces(x, solver.spin_grid(w0), wind, 0.0)  # N
         rate = c.spin_drive_accel_max if c.has_spin_drive else math.inf
         h, t, v, m = 0.05, 0.0, v_r, solver.m
-        last, t_zero = solver.batch - 1, w0 / rate  # s: when the spin reaches zero
+        last, t_zero = solver.batch - 1, abs(w0) / rate  # s: when the spin reaches zero
         while v > 0.0 and t < _STOP_HORIZON_S:
-            # grid index of the spin max(w0 - rate t, 0): 0 at w0, the last one at zero
+            # grid index of the spin w0 - rate t sign(w0) (until zero): 0 at w0, the last
+            # one at zero
             k = last if t >= t_zero else min(round(t / t_zero * last), last)
             v += (float(pull[k]) - F_brake) / m * h
             d += max(v, 0.0) * h
@@ -293,6 +296,21 @@ class WinchGuard:
         if d <= 0.5 * room:
             return math.inf, hard
         return (0.5 * v_r * room / d if room > 0.0 else 0.0), hard
+
+    def stop_spin(self, x: np.ndarray, w_eff: float, wind: np.ndarray) -> float:
+        """The spin the rope-length stop sheds ``w_eff`` toward (rad/s): zero where the
+        model pulls harder at ``w_eff`` than at no spin, else ``w_eff`` itself (kept).
+
+        In flight that sheds a positive spin and keeps a negative one, which lowers the
+        pull. In a dive the relative wind comes from below and the signs swap: a negative
+        spin pulls along the rope (51.8 kN at -20 rad/s against 0.9 kN at zero, the
+        fault matrix's dead-spin-drive row with the added-mass UKF) and is shed, a
+        positive one holds the ABM back and is kept.
+        """
+        if w_eff == 0.0:
+            return 0.0
+        pulls = self.winch.force(x, w_eff, wind, 0.0) > self.winch.force(x, 0.0, wind, 0.0)
+        return 0.0 if pulls else w_eff
 
     def spin_floor(self, x: np.ndarray) -> float:
         """Lowest spin allowed at estimated state ``x`` (rad/s; see
