@@ -165,7 +165,13 @@ class MPCConfig:
     n_fine : int
         Number of fine stages.
     dt_coarse : float
-        Length of the remaining stages, s.
+        Length of the remaining stages, s. The default grid (10 stages of 0.1 s, then
+        0.5 s: 28 stages over 10 s) against its neighbours, turbulent-10 with the full
+        plant and the UKF, 600 s, seeds 0-9 (mean ratio to the reference; runs past the
+        turbulent band): the default 0.895, 1 of 10; ``dt_coarse`` 1.0 (19 stages) 0.880,
+        2; ``dt_coarse`` 0.25 (46 stages) 0.891, 3; ``n_fine`` 20 (36 stages) 0.894, 1;
+        ``dt_fine`` 0.2 with ``n_fine`` 5 (solves at 5 Hz) 0.875, 6, up to 5.48 m/s and
+        58.1 kN; the same with ``dt_coarse`` 1.0 0.841, 5.
     dt_guard : float
         Controller period (inter-sample guard rate), s; divides ``dt_fine``.
     q_position, q_velocity : float
