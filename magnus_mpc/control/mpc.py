@@ -233,7 +233,15 @@ class MPCConfig:
         altitude margin, not adopted). High up, the reel-in's negative spin is worth its
         power: a floor at 0 everywhere lowered turbulent-10 from 0.894 to 0.840.
     guard_gain : float
-        Rope-speed guard gain, 1/s.
+        Rope-speed guard gain, 1/s. With the model's 150 kg a gain of 5 turns 1 m/s of
+        overspeed into only 750 N of extra brake, so the guard holds the reel-out limit
+        loosely. A stiffer guard harvests more and holds the band less often
+        (turbulent-10, full plant, UKF, 600 s, seeds 0-9, mean ratio to the reference;
+        runs past the turbulent band): 5 gives 0.895, 1 of 10; 10 0.900, 4; 20 0.901, 4
+        (every seed better than with 5). Along the prediction (``linearize_along``) 5
+        gives 0.913, 3; 10 0.921, 3; 20 0.925, 7; 20 with ``guard_margin_per_sigma`` 0.1
+        0.908, 2; with 0.15 0.904, 3. The passes are gusts at the force cap (up to
+        4.90 m/s and 52.2 kN), where the gain no longer acts.
     guard_margin : float
         The guard holds ``v_r`` this far inside its limits, m/s.
     guard_margin_per_sigma : float
