@@ -83,7 +83,9 @@ class Scenario:
     seed : int
         Seed of every random process of the run (>= 0).
     x0 : tuple of float
-        Initial ABM state ``[x, z, vx, vz]`` (m, m, m/s, m/s).
+        Initial ABM state ``[x, z, vx, vz]`` (m, m, m/s, m/s) of the heuristic
+        controllers' runs. The MPC's runs (``magnus-mpc simulate``, campaigns) start on
+        its reference cycle's first point instead: it tracks that cycle.
     """
 
     name: str
@@ -201,8 +203,15 @@ class Scenario:
     @classmethod
     def from_toml(cls, source: str | Path) -> Scenario:
         """Load from a TOML file path or TOML text."""
-        name = Path(source).stem if isinstance(source, Path) or "\n" not in str(source) else None
-        return cls.from_dict(load_toml_section(source), name=name)
+        is_path = isinstance(source, Path) or "\n" not in str(source)
+        name = Path(source).stem if is_path else None
+        data = load_toml_section(source)
+        try:
+            return cls.from_dict(data, name=name)
+        except ValueError as e:  # name the file, as ``--config`` errors do
+            if not is_path or str(source) in str(e):
+                raise
+            raise ValueError(f"{source}: {e}") from None
 
 
 @dataclass

@@ -188,6 +188,24 @@ def test_the_table_says_why_power_is_missing_names_envelope_trips_and_reads_forc
     assert "0.50 s beyond, worst 2.748 kN past 50 kN" in table
 
 
+def test_the_table_shows_the_event_that_ended_the_run_after_many_others(capsys):
+    """A run cut short by a terminal event past the table's first five events shows that
+    event and a line saying the run ended early (only ``--json`` had it before)."""
+    from magnus_mpc.cli.simulate import summary_table
+
+    assert main(["simulate", "--controller", "baseline", "--duration", "60", "--json"]) == 0
+    s = json.loads(capsys.readouterr().out)
+    s["events"] = [{"t": 1.0 + i, "kind": "rope_overload", "detail": f"overload {i}",
+                    "terminal": False} for i in range(7)] + [
+        {"t": 50.5, "kind": "winch_contact", "detail": "ABM at the winch", "terminal": True}]
+    s |= {"terminated_early": True, "duration_s": 50.5}
+    lines = summary_table(s).splitlines()
+    assert any("winch_contact: ABM at the winch" in ln for ln in lines)
+    assert lines[-2].split() == ["more", "events", "2", "(all", "of", "them", "in", "--json)"]
+    assert lines[-1].split() == ["TERMINATED", "EARLY", "at", "50.50", "s", "by",
+                                 "winch_contact"]
+
+
 def test_a_cycle_for_a_heuristic_rule_is_an_error(tmp_path, capsys):
     from magnus_mpc.control.reference_cache import tracking_reference
 

@@ -99,6 +99,57 @@ def test_an_output_path_under_a_file_is_refused_before_any_work(args, tmp_path, 
     assert out == "" and len(list(tmp_path.iterdir())) == 1, flag
 
 
+@pytest.mark.parametrize("args", [
+    ["simulate", "--controller", "baseline", "--duration", "1", "--plot", "{d}/x.foo",
+     "--out", "{d}/x.json"],
+    ["optimize", "--plot", "{d}/x.foo", "--out", "{d}/c.npz"],
+    ["wind", "--scenario", "calm", "--plot", "{d}/x.foo"],
+])
+def test_a_figure_type_the_plots_cannot_write_is_refused_before_any_work(args, tmp_path,
+                                                                        capsys):
+    """``--plot x.foo`` used to fly the whole run (or every optimization), then fail while
+    saving the figure: now one line naming the flag, the type and the types allowed, exit
+    2, and nothing written."""
+    args = [a.replace("{d}", str(tmp_path)) for a in args]
+    assert _exit_code(args) == 2
+    _one_line_error(capsys, "--plot", "figure type 'foo'", "png", "pdf", "svg")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_figure_without_a_suffix_is_a_png_at_exactly_that_path(tmp_path, capsys):
+    """No suffix: PNG, written where asked (the figure writer appended ".png" before, and
+    the message named a file that did not exist)."""
+    f = tmp_path / "run_figure"
+    assert main(["simulate", "--controller", "baseline", "--duration", "2", "--plot",
+                 str(f)]) == 0
+    assert f"figure written to {f}" in capsys.readouterr().out
+    assert f.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert [p.name for p in tmp_path.iterdir()] == ["run_figure"]
+
+
+def test_an_error_inside_a_scenario_file_names_the_file(tmp_path, capsys):
+    f = tmp_path / "mine.toml"
+    f.write_text('name = "mine"\n[wind.turbulence]\nintensity = -0.1\n')
+    assert _exit_code(["simulate", "--scenario", str(f), "--duration", "1"]) == 2
+    _one_line_error(capsys, f"{f}: TurbulenceConfig.intensity = -0.1", "[0, 1]")
+
+
+def test_a_settings_table_the_run_does_not_use_is_said(tmp_path, capsys):
+    """``--config`` with an ``[mpc]`` table and the baseline rule: the run flies, and a
+    note on stderr says the table was not used (it was silently ignored)."""
+    f = tmp_path / "tuning.toml"
+    f.write_text("[mpc]\nguard_gain = 20.0\n[ukf]\nwind_tau_s = 3.0\n")
+    assert main(["simulate", "--controller", "baseline", "--duration", "1", "--config",
+                 str(f)]) == 0
+    err = capsys.readouterr().err
+    assert f"note: --config {f}: [mpc] and [ukf] not used by --controller baseline " \
+           "--estimator truth" in err
+    assert main(["simulate", "--controller", "mpc", "--duration", "1", "--config",
+                 str(f)]) == 0
+    err = capsys.readouterr().err
+    assert f"note: --config {f}: [ukf] not used by --controller mpc --estimator truth" in err
+
+
 def test_a_folder_given_as_an_output_file_is_refused(tmp_path, capsys):
     assert _exit_code(["simulate", "--controller", "baseline", "--duration", "1",
                        "--out", str(tmp_path)]) == 2

@@ -133,6 +133,24 @@ def check_output(flag: str, path: str | Path | None, folder: bool = False) -> No
                          f"{str(anc)!r}")
 
 
+def check_figure(flag: str, path: str | Path | None) -> None:
+    """``check_output``, and a figure type the plotting library writes (the path's
+    suffix; none: PNG), before any work. ``ValueError`` naming the flag, the path, the
+    type and the types allowed; ``None`` passes."""
+    check_output(flag, path)
+    if path is None:
+        return
+    ext = Path(path).suffix.lower().lstrip(".")
+    if not ext:
+        return
+    from matplotlib.backend_bases import FigureCanvasBase
+
+    kinds = FigureCanvasBase.get_supported_filetypes()
+    if ext not in kinds:
+        raise ValueError(f"{flag} {str(path)!r}: figure type {ext!r} is not one of "
+                         f"{', '.join(sorted(kinds))}")
+
+
 def write_text_atomic(path: str | Path, text: str) -> Path:
     """Write ``text`` to ``path`` through a temporary file and a rename.
 

@@ -20,6 +20,7 @@ import numpy as np
 
 from magnus_mpc.cli import EXIT_FAILED, EXIT_OK, CliError
 from magnus_mpc.cli.common import (
+    check_figure,
     check_flag,
     check_output,
     int_at_least,
@@ -254,7 +255,7 @@ def run(args: argparse.Namespace) -> int:
     """Run the command; returns the exit code."""
     _check_args(args)
     check_output("--out", args.out)
-    check_output("--plot", args.plot)
+    check_figure("--plot", args.plot)
     wind = _wind(args)
     homotopy = _parse_homotopy(args.homotopy)
     if args.sweep == "spin-limit":

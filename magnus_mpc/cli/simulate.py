@@ -9,6 +9,7 @@ import sys
 from typing import Any
 
 from magnus_mpc.cli.common import (
+    check_figure,
     check_flag,
     check_output,
     non_negative_int,
@@ -175,10 +176,17 @@ def summary_table(s: dict[str, Any]) -> str:
                                        f"{v['limit'] / scale:g}{unit}"))
     else:
         rows.append(("limits", "all held at the plant rate"))
-    for e in s["events"][:5]:
+    # the first events, and always the one that ended the run
+    events = s["events"]
+    shown = events[:5] + [e for e in events[5:] if e.get("terminal")]
+    for e in shown:
         rows.append((f"event at {e['t']:.2f} s", f"{e['kind']}: {e['detail']}"))
-    if len(s["events"]) > 5:
-        rows.append(("more events", f"{len(s['events']) - 5} (all of them in --json)"))
+    if len(events) > len(shown):
+        rows.append(("more events", f"{len(events) - len(shown)} (all of them in --json)"))
+    if s.get("terminated_early"):
+        end = next((e for e in events if e.get("terminal")), None)
+        rows.append(("TERMINATED EARLY", f"at {s['duration_s']:.2f} s" + (
+            f" by {end['kind']}" if end else "")))
     w = max(len(r[0]) for r in rows)
     return "\n".join(f"  {a:<{w}}  {b}" for a, b in rows)
 
@@ -272,9 +280,9 @@ def _main(args: argparse.Namespace) -> int:
 
     if args.duration is not None:
         check_flag("--duration", args.duration, 0.0, 1e7, lo_open=True, unit="s")
-    for flag, path in (("--out", args.out), ("--plot", args.plot),
-                       ("--rerun", parse_rerun_mode(args.rerun).path)):
+    for flag, path in (("--out", args.out), ("--rerun", parse_rerun_mode(args.rerun).path)):
         check_output(flag, path)  # before the run, not after it
+    check_figure("--plot", args.plot)
     mpc_cfg, ukf_cfg, env_cfg = _load_configs(args.config)
     if args.no_envelope:
         env_cfg = None
@@ -308,6 +316,13 @@ def _main(args: argparse.Namespace) -> int:
         if estimator == "ukf":
             raise ValueError("--estimator ukf needs --scenario (the sensors are part of the "
                              "world)")
+    unused = [f"[{k}]" for k, cfg, used in (("mpc", mpc_cfg, args.controller == "mpc"),
+                                             ("ukf", ukf_cfg, estimator == "ukf"))
+              if cfg is not None and not used]
+    if unused:  # said, not refused: one settings file serves several runs
+        print(f"note: --config {args.config}: {' and '.join(unused)} not used by "
+              f"--controller {args.controller} --estimator {estimator}",
+              file=sys.stderr)
     if cycle is not None and args.controller != "mpc":
         raise ValueError("--cycle needs --controller mpc (the heuristic rules track no "
                          "cycle)")

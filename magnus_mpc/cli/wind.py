@@ -6,12 +6,11 @@ import argparse
 import json
 import math
 import sys
-from pathlib import Path
 from typing import Any
 
 from magnus_mpc.cli.common import (
+    check_figure,
     check_flag,
-    check_output,
     non_negative_float,
     non_negative_int,
     number,
@@ -105,6 +104,8 @@ def _plot(path: str, summary: dict[str, Any], wf: Any, rec: Any) -> None:
     import numpy as np
     from scipy.signal import welch
 
+    from magnus_mpc.viz.plots import save_figure
+
     t, along, vert = rec
     fs = 1.0 / (t[1] - t[0])
     fig, ax = plt.subplots(2, 2, figsize=(12, 7), constrained_layout=True)
@@ -123,17 +124,14 @@ def _plot(path: str, summary: dict[str, Any], wf: Any, rec: Any) -> None:
                                 lw=1.0, label=f"target ({summary['model']})")
             ax[1, j].legend(loc="lower left")
         ax[1, j].set(xlabel="f [Hz]", ylabel="PSD [(m/s)^2/Hz]")
-    p = Path(path)
-    tmp = p.with_name(f".{p.name}.tmp{p.suffix}")
-    fig.savefig(tmp, dpi=110)
+    save_figure(fig, path, dpi=110)  # atomic: a reader never sees a half-written figure
     plt.close(fig)
-    tmp.replace(p)  # atomic: a reader never sees a half-written figure
 
 
 def _main(args: argparse.Namespace) -> int:
     from sim.scenarios import load_scenario
 
-    check_output("--plot", args.plot)
+    check_figure("--plot", args.plot)
     sc = load_scenario(args.scenario)
     summary, wf, rec = wind_summary(sc, args.duration, args.height, args.x, args.seed)
     if args.plot:

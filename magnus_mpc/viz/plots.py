@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["plot_cycle", "plot_feasible_regions", "plot_spin_sweep"]
+__all__ = ["plot_cycle", "plot_feasible_regions", "plot_spin_sweep", "save_figure"]
 
 
 def _pyplot() -> Any:
@@ -22,14 +22,21 @@ def _pyplot() -> Any:
     return plt
 
 
-def _save(fig: Any, path: str | Path | None) -> None:
-    if path is None:
-        return
+def save_figure(fig: Any, path: str | Path, dpi: int = 120) -> None:
+    """Write ``fig`` to exactly ``path`` (its suffix the type; none: PNG) through a
+    temporary file and a rename."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".tmp" + path.suffix)
-    fig.savefig(tmp, dpi=120)
+    # the type from the path asked for, not from the temporary name (and with it given,
+    # no suffix is appended)
+    fig.savefig(tmp, dpi=dpi, format=path.suffix[1:].lower() or "png")
     os.replace(tmp, path)
+
+
+def _save(fig: Any, path: str | Path | None) -> None:
+    if path is not None:
+        save_figure(fig, path)
 
 
 def plot_cycle(cycle: Any, path: str | Path | None = None, *, title: str | None = None) -> Any:

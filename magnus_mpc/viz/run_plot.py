@@ -8,6 +8,8 @@ from typing import Any
 
 import numpy as np
 
+from magnus_mpc.viz.plots import save_figure
+
 __all__ = ["plot_run"]
 
 
@@ -115,7 +117,6 @@ def plot_run(run: Any, path: str | Path | None = None, title: str | None = None,
     if title:
         fig.suptitle(title)
     if path is not None:
-        Path(path).parent.mkdir(parents=True, exist_ok=True)
-        fig.savefig(path, dpi=110)
+        save_figure(fig, path, dpi=110)
         plt.close(fig)
     return fig
