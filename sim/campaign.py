@@ -34,7 +34,9 @@ Grid TOML (every key optional except ``controllers``; unknown keys are an error)
     turbulence_intensities = [0.1]     # default: the scenario's
     seeds = 3                          # number of seeds (>= 1), default 1
     faults = ["none", "load_cell.bias"]  # names of FAULT_CASES, default ["none"]
-    duration_s = 600.0                 # simulated time of each run, s
+    duration_s = 600.0                 # simulated time of each run, s (a scenario's own
+                                       # events and faults past it are left out, and the
+                                       # campaign says so: ``left_out``)
 
     [settings.default]                 # optional: named controller-stack settings, each
     [settings.margin-1k.mpc]           # flown on every grid point and seed (tables mpc,
@@ -418,6 +420,22 @@ class CampaignSpec:
         return (len(self.controllers) * len(self.estimators) * len(self.scenarios)
                 * len(self.wind_speeds_m_s or (0,)) * len(self.turbulence_intensities or (0,))
                 * self.seeds * len(self.faults) * len(self.settings or (0,)))
+
+    def left_out(self) -> list[str]:
+        """What the grid's ``duration_s`` leaves out of its scenarios: one line per scenario
+        whose own wind events end, or faults start, past the end of the run (``scenario_for``
+        drops them from every run of that scenario)."""
+        out = []
+        for name in self.scenarios:
+            sc = load_scenario(name)
+            ev = [e for e in sc.wind.events if e.t_end_s > self.duration_s]
+            fl = [f for f in sc.faults if f.start_s >= self.duration_s]
+            if ev or fl:
+                last = max([e.t_end_s for e in ev] + [f.start_s for f in fl])
+                out.append(f"scenario {name!r}: {len(ev)} wind event(s) and {len(fl)} "
+                           f"fault(s) past duration_s = {self.duration_s:g} s are left out "
+                           f"(they reach to {last:g} s)")
+        return out
 
     def runs(self) -> list[RunSpec]:
         """Every run of the grid, in a fixed order (needs ``entropy``; see ``with_entropy``)."""

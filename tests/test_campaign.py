@@ -104,6 +104,21 @@ def test_scenario_for_applies_the_grid_coordinates() -> None:
     assert ("winch", "force_cap", 48.0) in kinds
 
 
+def test_the_grid_says_what_its_duration_leaves_out_of_a_scenario() -> None:
+    """``gusty``'s two gusts come after 10 s: a 10 s grid drops them from its runs and
+    ``left_out`` says so (the campaign prints it); a 600 s grid keeps them."""
+    short = CampaignSpec(controllers=("baseline",), scenarios=("gusty", "calm"),
+                         duration_s=10.0, entropy=1)
+    (line,) = short.left_out()
+    assert "'gusty'" in line and "2 wind event(s)" in line and "10 s" in line
+    (gusty,) = [rs for rs in short.runs() if rs.scenario == "gusty"]
+    assert scenario_for(gusty).wind.events == ()
+    full = CampaignSpec(controllers=("baseline",), scenarios=("gusty",), duration_s=600.0,
+                        entropy=1)
+    assert full.left_out() == []
+    assert len(scenario_for(full.runs()[0]).wind.events) == 2
+
+
 @pytest.mark.parametrize("text, words", [
     ("controllers = ['mpc']\nwind_speed = [3.0]\n", ["wind_speed", "unknown"]),
     ("controllers = ['mpc']\nseeds = 0\n", ["seeds", "0"]),

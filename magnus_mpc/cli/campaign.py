@@ -42,7 +42,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="run a grid of closed-loop simulations (resumable; processes or Dask)",
         description="Expand a grid (controller x estimator x scenario x wind speed x "
         "turbulence intensity x seed x fault), fly every run not yet in OUT/results.csv "
-        "and write a summary and figures. Re-running the same command resumes. "
+        "and write a summary (and a figure of power against wind speed where the grid sets "
+        "wind speeds). Re-running the same command resumes. "
         "Units: s, m/s, W, N.",
     )
     src = p.add_mutually_exclusive_group(required=True)
@@ -201,6 +202,8 @@ def _main(args: argparse.Namespace) -> int:
 
     workers = args.workers if args.workers is not None else (os.cpu_count() or 1)
     prog = None if args.json else _progress
+    for line in spec.left_out():  # on stderr with --json too: the results lack them
+        _progress(line)
     if prog:
         prog(f"campaign {spec.name}: {spec.n_runs} runs -> {out}")
     res = cp.run_campaign(spec, out, campaign_stack, workers=workers,
