@@ -37,10 +37,12 @@ def check_range(
     lo_open: bool = False,
     hi_open: bool = False,
     allow_inf: bool = False,
+    bound: str = "",
 ) -> None:
     """Raise ``ValueError`` unless ``value`` is a real number inside the range.
 
-    The message names ``owner.name``, the value and the allowed range.
+    The message names ``owner.name``, the value and the allowed range, and ``bound``
+    (e.g. ``"dt_fine"``: the field a bound comes from) after it.
     """
     lb = "(" if lo_open else "["
     rb = ")" if hi_open else "]"
@@ -54,7 +56,8 @@ def check_range(
     above = v >= hi if hi_open else v > hi
     if below or above:
         shown = int(value) if isinstance(value, (int, np.integer)) else v
-        raise ValueError(f"{owner}.{name} = {shown!r} is outside the allowed range {rng}")
+        why = f" (set by {bound})" if bound else ""
+        raise ValueError(f"{owner}.{name} = {shown!r} is outside the allowed range {rng}{why}")
 
 
 def _fmt_bound(x: float) -> str:

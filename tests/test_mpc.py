@@ -192,7 +192,12 @@ def test_stage_jacobians_match_finite_differences_of_rk4(reference):
                                              "linearize_spin_gap = 3.0"),
                                             ({"linearize_spin_gap_exit": -1.0},
                                              "linearize_spin_gap_exit"),
-                                            ({"n_fine": 200}, "n_fine")])
+                                            ({"n_fine": 200}, "n_fine"),
+                                            # a bound from another field names that field
+                                            ({"dt_fine": 1e-3}, r"dt_guard = 0\.02 .*"
+                                             r"\(set by dt_fine = 0\.001 s\)"),
+                                            ({"econ_sigma_lo": 0.9, "econ_sigma_hi": 0.5},
+                                             r"\(set by econ_sigma_lo = 0\.9 m/s\)")])
 def test_bad_config(kw, needle):
     with pytest.raises(ValueError, match=needle):
         MPCConfig(**kw)

@@ -514,8 +514,10 @@ class MPCConfig:
         check_range(o, "horizon_s", self.horizon_s, 0.0, 600.0, lo_open=True)
         check_range(o, "dt_fine", self.dt_fine, 0.0, 5.0, lo_open=True)
         check_range(o, "n_fine", self.n_fine, 1, 1000)
-        check_range(o, "dt_coarse", self.dt_coarse, self.dt_fine, 10.0)
-        check_range(o, "dt_guard", self.dt_guard, 0.0, self.dt_fine, lo_open=True)
+        check_range(o, "dt_coarse", self.dt_coarse, self.dt_fine, 10.0,
+                    bound=f"dt_fine = {self.dt_fine:g} s")
+        check_range(o, "dt_guard", self.dt_guard, 0.0, self.dt_fine, lo_open=True,
+                    bound=f"dt_fine = {self.dt_fine:g} s")
         ratio = self.dt_fine / self.dt_guard
         if abs(ratio - round(ratio)) > 1e-9:
             raise ValueError(f"MPCConfig.dt_guard = {self.dt_guard} must divide "
@@ -557,11 +559,12 @@ class MPCConfig:
                     lo_open=True)
         check_range(o, "max_shifted_solves", self.max_shifted_solves, 0, 1000)
         check_range(o, "sync_ahead_s", self.sync_ahead_s, 0.0, 1e4, lo_open=True)
-        check_range(o, "first_state_stage", self.first_state_stage, 1, self.n_fine)
+        check_range(o, "first_state_stage", self.first_state_stage, 1, self.n_fine,
+                    bound=f"n_fine = {self.n_fine}")
         check_range(o, "econ_sigma_lo", self.econ_sigma_lo, 0.0, 100.0)
         if self.econ_sigma_hi != 0.0:
             check_range(o, "econ_sigma_hi", self.econ_sigma_hi, self.econ_sigma_lo, 100.0,
-                        lo_open=True)
+                        lo_open=True, bound=f"econ_sigma_lo = {self.econ_sigma_lo:g} m/s")
         check_range(o, "turbulence_window_s", self.turbulence_window_s, 0.0, 1e5,
                     lo_open=True)
         check_range(o, "spin_drive_tau_s", self.spin_drive_tau_s, 0.0, 10.0)

@@ -136,7 +136,7 @@ class EnvelopeConfig:
         check_types(self)
         check_range(o, "cut_out_m_s", self.cut_out_m_s, 0.0, 100.0, lo_open=True)
         check_range(o, "resume_m_s", self.resume_m_s, 0.0, self.cut_out_m_s, lo_open=True,
-                    hi_open=True)
+                    hi_open=True, bound=f"cut_out_m_s = {self.cut_out_m_s:g} m/s")
         check_range(o, "window_s", self.window_s, 0.0, 3600.0, lo_open=True)
         check_range(o, "resume_hold_s", self.resume_hold_s, 0.0, 86400.0)
         check_range(o, "v_reel_in", self.v_reel_in, -50.0, 0.0, hi_open=True)

@@ -323,7 +323,8 @@ class UKFConfig(_TomlMixin):
             raise ValueError(f"{o}.history_length must be an integer >= 1, got "
                              f"{self.history_length!r}")
         check_range(o, "cov_floor", self.cov_floor, 0.0, 1.0, lo_open=True)
-        check_range(o, "cov_ceiling", self.cov_ceiling, self.cov_floor, 1e12, lo_open=True)
+        check_range(o, "cov_ceiling", self.cov_ceiling, self.cov_floor, 1e12, lo_open=True,
+                    bound=f"cov_floor = {self.cov_floor:g}")
         check_range(o, "sigma_alpha", self.sigma_alpha, 0.0, 10.0, lo_open=True)
         check_range(o, "sigma_beta", self.sigma_beta, 0.0, 10.0)
         check_range(o, "sigma_kappa", self.sigma_kappa, -_DIM_X + 1e-6, 100.0)
