@@ -5,6 +5,8 @@
 #     text_representation:
 #       extension: .py
 #       format_name: percent
+#       format_version: '1.3'
+#       jupytext_version: 1.19.7
 #   kernelspec:
 #     display_name: Python 3
 #     language: python
@@ -143,7 +145,8 @@ events = sc_gust.wind.events
 sc_calm = sc_gust.with_(wind=replace(sc_gust.wind, events=()))
 for e in events:
     print(f"wind event {e.kind} ({e.component}) at {e.t_start_s:g} s for {e.duration_s:g} s, "
-          f"magnitude {e.magnitude}")
+          "magnitude " + ("from the IEC formula" if e.magnitude is None
+                          else f"{e.magnitude:g}"))
 r_g, st_g = fly(sc_gust)
 r_n, st_n = fly(sc_calm)
 describe("gusty", r_g, st_g)
