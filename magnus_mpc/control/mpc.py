@@ -238,10 +238,13 @@ class MPCConfig:
         loosely. A stiffer guard harvests more and holds the band less often
         (turbulent-10, full plant, UKF, 600 s, seeds 0-9, mean ratio to the reference;
         runs past the turbulent band): 5 gives 0.895, 1 of 10; 10 0.900, 4; 20 0.901, 4
-        (every seed better than with 5). Along the prediction (``linearize_along``) 5
-        gives 0.913, 3; 10 0.921, 3; 20 0.925, 7; 20 with ``guard_margin_per_sigma`` 0.1
-        0.908, 2; with 0.15 0.904, 3. The passes are gusts at the force cap (up to
-        4.90 m/s and 52.2 kN), where the gain no longer acts.
+        (every seed better than with 5). Seeds 10-19: 5 0.898, 3; 10 0.897, 6 (3 seeds
+        better); 20 0.904, 2 (9 better). So over seeds 0-19: 5 0.896, 4 of 20; 10 0.899,
+        10; 20 0.903, 6, but 4 of seeds 0-4 past the band. Along the prediction
+        (``linearize_along``), seeds 0-9: 5 gives 0.913, 3; 10 0.921, 3; 20 0.925, 7; 20
+        with ``guard_margin_per_sigma`` 0.1 0.908, 2; with 0.15 0.904, 3; and 10 over seeds
+        10-19 0.924, 5 (0-19: 0.923, 8 of 20). The passes are gusts at the force cap (up
+        to 4.97 m/s and 52.4 kN), where the gain no longer acts.
     guard_margin : float
         The guard holds ``v_r`` this far inside its limits, m/s.
     guard_margin_per_sigma : float
