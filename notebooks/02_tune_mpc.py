@@ -273,6 +273,14 @@ if not math.isclose(cli_kw, chosen["Pavg_kW"], rel_tol=1e-3):
 #
 # `simulate --config` reads one file with `[mpc]`, `[ukf]` and `[envelope]` tables: to fly
 # this tuning with the UKF tuning of `03_tune_ukf`, put both tables in one file.
+#
+# Judge the limits as well as the power. In turbulence the settings that harvest more
+# (`linearize_along = "prediction"`, a stiffer `guard_gain`) also pass the drum-speed
+# and rope-force band more often, in gusts at the force cap: along the prediction 91.7 %
+# of the reference with 7 of 20 runs past the band, with `guard_gain = 10.0` as well
+# 92.3 % with 8 of 20, against 89.6 % with 4 of 20 for the defaults (turbulent-10, UKF,
+# 600 s, seeds 0-19; the README's figures table). The campaign's `results.csv` has each
+# run's limit excesses beside its power.
 
 # %%
 from sim.campaign import CampaignSpec
