@@ -42,7 +42,7 @@ def check_range(
     """Raise ``ValueError`` unless ``value`` is a real number inside the range.
 
     The message names ``owner.name``, the value and the allowed range, and ``bound``
-    (e.g. ``"dt_fine"``: the field a bound comes from) after it.
+    after it: the field a bound comes from, with its value (e.g. ``"dt_fine = 0.1 s"``).
     """
     lb = "(" if lo_open else "["
     rb = ")" if hi_open else "]"

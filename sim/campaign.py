@@ -427,9 +427,7 @@ class CampaignSpec:
         drops them from every run of that scenario)."""
         out = []
         for name in self.scenarios:
-            sc = load_scenario(name)
-            ev = [e for e in sc.wind.events if e.t_end_s > self.duration_s]
-            fl = [f for f in sc.faults if f.start_s >= self.duration_s]
+            (_, ev), (_, fl) = _split_at(load_scenario(name), self.duration_s)
             if ev or fl:
                 last = max([e.t_end_s for e in ev] + [f.start_s for f in fl])
                 out.append(f"scenario {name!r}: {len(ev)} wind event(s) and {len(fl)} "
@@ -469,6 +467,17 @@ class CampaignSpec:
         return out
 
 
+def _split_at(sc: Scenario, duration_s: float) -> tuple[tuple[tuple[Any, ...], ...], ...]:
+    """A scenario's own wind events and faults against a run of ``duration_s`` (s):
+    ``((events kept, events dropped), (faults kept, faults dropped))``. An event is kept
+    if it ends by the run's end, a fault if it starts before it."""
+    def split(items: tuple[Any, ...], keep: Callable[[Any], bool]) -> tuple[tuple[Any, ...], ...]:
+        return tuple(i for i in items if keep(i)), tuple(i for i in items if not keep(i))
+
+    return (split(sc.wind.events, lambda e: e.t_end_s <= duration_s),
+            split(sc.faults, lambda f: f.start_s < duration_s))
+
+
 def scenario_for(rs: RunSpec) -> Scenario:
     """The scenario of one run: base scenario with the grid's wind, turbulence and fault."""
     sc = load_scenario(rs.scenario)
@@ -480,8 +489,8 @@ def scenario_for(rs: RunSpec) -> Scenario:
                                                 intensity=rs.turbulence_intensity))
     faults, events, _, _ = fault_case(rs.fault, rs.duration_s)
     # scenario events and faults beyond the run are dropped with the shorter duration
-    keep_ev = tuple(e for e in wind.events if e.t_end_s <= rs.duration_s)
-    keep_f = tuple(f for f in sc.faults if f.start_s < rs.duration_s)
+    # (``CampaignSpec.left_out`` says so)
+    (keep_ev, _), (keep_f, _) = _split_at(sc, rs.duration_s)
     wind = replace(wind, events=keep_ev + events)
     return sc.with_(wind=wind, faults=keep_f + faults, duration_s=rs.duration_s,
                     name=f"{sc.name}")

@@ -261,7 +261,7 @@ class WinchGuard:
 
         The stopping distance from ``v_r`` (m/s) is integrated with the winch braking at
         ``F_brake`` (N) and the spin shed from ``w_eff`` (rad/s) to zero at the drive's
-        acceleration limit (at once without a modelled drive; a spin ``stop_spin`` keeps,
+        acceleration limit (at once without a modelled drive; a spin ``_stop_path`` keeps,
         which pulls less than none, counted as none), after the command's delay
         (one guard step plus the drive's lag); the pull at each spin comes from the model
         (``RopeForceSolver``) on the estimated state and wind. Once that distance passes
@@ -280,14 +280,13 @@ class WinchGuard:
             return math.inf, False
         d = v_r * (self.dt + (c.spin_drive_tau_s if c.has_spin_drive else 0.0))
         solver = self.winch
-        w0 = w_eff if self.stop_spin(x, w_eff, wind) == 0.0 else 0.0  # a kept spin: as none
-        pull = solver.forces(x, solver.spin_grid(w0), wind, 0.0)  # N
+        w0, pull = self._stop_path(x, w_eff, wind)
         rate = c.spin_drive_accel_max if c.has_spin_drive else math.inf
         h, t, v, m = 0.05, 0.0, v_r, solver.m
         last, t_zero = solver.batch - 1, abs(w0) / rate  # s: when the spin reaches zero
         while v > 0.0 and t < _STOP_HORIZON_S:
             # grid index of the spin w0 - rate t sign(w0) (until zero): 0 at w0, the last
-            # one at zero
+            # one at zero (always the last for a kept spin, w0 = 0)
             k = last if t >= t_zero else min(round(t / t_zero * last), last)
             v += (float(pull[k]) - F_brake) / m * h
             d += max(v, 0.0) * h
@@ -297,20 +296,28 @@ class WinchGuard:
             return math.inf, hard
         return (0.5 * v_r * room / d if room > 0.0 else 0.0), hard
 
+    def _stop_path(self, x: np.ndarray, w_eff: float, wind: np.ndarray
+                   ) -> tuple[float, np.ndarray]:
+        """``(w0, pull)``: the spin the rope-length stop sheds from (rad/s) and the
+        model's pull (N) at ``batch`` spins from ``w_eff`` down to zero.
+
+        ``w0`` is ``w_eff`` where the model pulls harder there than at no spin (the last
+        entry), else 0: the spin is kept and counted as none. In flight that sheds a
+        positive spin and keeps a negative one, which lowers the pull. In a dive the
+        relative wind comes from below and the signs swap: a negative spin pulls along the
+        rope (51.8 kN at -20 rad/s against 0.9 kN at zero, the fault matrix's
+        dead-spin-drive row with the added-mass UKF) and is shed, a positive one holds the
+        ABM back and is kept.
+        """
+        solver = self.winch
+        pull = solver.forces(x, solver.spin_grid(w_eff), wind, 0.0)
+        return (w_eff if pull[0] > pull[-1] else 0.0), pull
+
     def stop_spin(self, x: np.ndarray, w_eff: float, wind: np.ndarray) -> float:
         """The spin the rope-length stop sheds ``w_eff`` toward (rad/s): zero where the
-        model pulls harder at ``w_eff`` than at no spin, else ``w_eff`` itself (kept).
-
-        In flight that sheds a positive spin and keeps a negative one, which lowers the
-        pull. In a dive the relative wind comes from below and the signs swap: a negative
-        spin pulls along the rope (51.8 kN at -20 rad/s against 0.9 kN at zero, the
-        fault matrix's dead-spin-drive row with the added-mass UKF) and is shed, a
-        positive one holds the ABM back and is kept.
-        """
-        if w_eff == 0.0:
-            return 0.0
-        pulls = self.winch.force(x, w_eff, wind, 0.0) > self.winch.force(x, 0.0, wind, 0.0)
-        return 0.0 if pulls else w_eff
+        model pulls harder at ``w_eff`` than at no spin, else ``w_eff`` itself (kept; see
+        ``_stop_path``)."""
+        return 0.0 if self._stop_path(x, w_eff, wind)[0] != 0.0 else w_eff
 
     def spin_floor(self, x: np.ndarray) -> float:
         """Lowest spin allowed at estimated state ``x`` (rad/s; see
