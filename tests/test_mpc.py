@@ -109,6 +109,36 @@ def test_failed_solves_fall_back_to_shifted_plan_then_baseline(reference):
     assert bad.counts["rejected"] == bad.counts["solves"]
 
 
+def test_the_spin_gap_switch_linearizes_along_the_plan_only_while_it_lasts(reference):
+    """With the actual spin far from the reference's the solves are linearized along the
+    last accepted plan, through rejected solves too, but not past the plan's end: there
+    the shifted plan is its last state held, and a run (turbulent-10, true state, along
+    the prediction, seed 8) linearized on it for 190 s, every solve at the iteration cap,
+    on the baseline law from 350 s down to 58 m."""
+    mpc = MPCController(reference)
+    x0 = reference.at(0.0)[0]
+    w = reference.wind.velocity(float(x0[1]))
+    assert mpc.solve(0.0, x0, w).action == "accepted"
+    seen = []
+
+    def rejected(x0, xl, ul, ws, xr, *args):  # records the linearization, solves nothing
+        seen.append((xl.copy(), xr.copy()))
+
+    mpc.qp.solve = rejected
+    w_far = -30.0  # rad/s: past linearize_spin_gap_exit from any reference spin
+    horizon = mpc.config.horizon_s
+    for t in (0.5 * horizon, horizon - 0.1, horizon + 0.1, 3.0 * horizon):
+        mpc._along_plan, mpc._u_prev = True, np.array([30e3, w_far])
+        assert mpc.solve(t, x0, w).action == "rejected"
+        assert mpc._along_plan and mpc._plan_t == 0.0  # the switch on, the plan kept
+    (in_a, ref_a), (in_b, ref_b), (out_a, ref_c), (out_b, ref_d) = seen
+    plan_x = mpc._plan_x
+    assert not np.allclose(in_a[1:], ref_a[1:]) and not np.allclose(in_b[1:], ref_b[1:])
+    assert np.allclose(in_b[1, :2], plan_x[-1, :2], atol=1.0)  # the plan's last state
+    # past the plan's end: along the reference (stage 0 is the estimate either way)
+    assert np.array_equal(out_a[1:], ref_c[1:]) and np.array_equal(out_b[1:], ref_d[1:])
+
+
 def test_non_finite_estimate_is_bridged_without_a_crash(reference):
     mpc = MPCController(reference)
     x0 = reference.at(0.0)[0]

@@ -294,7 +294,13 @@ class MPCConfig:
         ``linearize_along = "prediction"`` the switch keeps the plan after rejected solves
         too: the dead drive's solves are rejected one in two, and bounding the stale plan
         to ``max_shifted_solves`` cost 1.0 kW on two of four ``actuator-faults`` seeds
-        (600 s) and took one to -6.52 m/s.
+        (600 s) and took one to -6.52 m/s. It keeps the plan until the plan has run out
+        (``horizon_s`` after its solve), and linearizes at the reference after that:
+        past its end the shifted plan is its last state held. On it, turbulent-10 with
+        the true state along the prediction (seed 8, 600 s) hit the iteration cap on
+        every solve for 190 s and flew the baseline law down to 58 m (0.664 of the
+        reference's power); bounded, it flies the MPC again 25 s after the first
+        rejection (0.888, lowest point 184 m).
     max_iter : int
         OSQP iteration cap: bounds the solve time; a capped solve is used only if its
         primal residual is below ``degraded_residual_max``, else the shifted plan takes over.
@@ -920,7 +926,7 @@ class MPCController:
             self._along_plan = True
         if self._plan_x is not None and (
                 (c.linearize_along == "prediction" and self._shifted_in_row == 0)
-                or self._along_plan):
+                or (self._along_plan and t - self._plan_t < self._edges[-1])):
             xl, ul = self._shifted_plan(t)
         else:
             xl, ul = xr.copy(), ur.copy()
