@@ -256,7 +256,18 @@ class Model:
     def linearize(
         self, x: Any, u: Any, wind: Any = (10.0, 0.0), *, smooth: bool = True
     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """Continuous-time ``(xdot, A, B, Bw)`` at one point (shapes 4, 4x4, 4x2, 4x2)."""
+        """Continuous-time ``(xdot, A, B, Bw)`` at one point: shapes (4,), (4, 4), (4, 2),
+        (4, 2).
+
+        ``x`` (m, m, m/s, m/s), ``u`` (N, rad/s) and ``wind`` (m/s) are one point each (a
+        batch of one row is that point). A batch of more rows is a ``ValueError``: call it
+        per point, or map ``jacobian_function()`` over the batch.
+        """
         xb, ub, wb, _ = self._prepare(x, u, wind)
-        r = self._fun[("jac", smooth)](xb[0], ub[0], wb[0], self._p)
-        return tuple(np.asarray(v) for v in r)  # type: ignore[return-value]
+        for name, a in (("x", x), ("u", u), ("wind", wind)):
+            rows = np.shape(a)[0] if np.ndim(a) == 2 else 1
+            if rows > 1:
+                raise ValueError(f"Model.linearize: {name} has {rows} rows; it takes one "
+                                 "point (call it per row)")
+        xdot, A, B, Bw = self._fun[("jac", smooth)](xb[0], ub[0], wb[0], self._p)
+        return np.asarray(xdot).ravel(), np.asarray(A), np.asarray(B), np.asarray(Bw)

@@ -147,6 +147,28 @@ def test_jacobians_match_finite_differences():
             np.testing.assert_allclose(J[:, j], fd, rtol=1e-5, atol=1e-6)
 
 
+def test_linearize_returns_the_documented_shapes_at_one_point():
+    """``xdot`` came back as (4, 1) next to the documented (4,)."""
+    m = Model()
+    x, u, w = [300.0, 400.0, 2.0, 1.0], [2e4, 25.0], [10.0, 0.5]
+    xdot, A, B, Bw = m.linearize(x, u, w)
+    assert (xdot.shape, A.shape, B.shape, Bw.shape) == ((4,), (4, 4), (4, 2), (4, 2))
+    np.testing.assert_allclose(xdot, m.xdot(x, u, w, smooth=True), rtol=1e-12)
+    # a batch of one row is that point
+    one = m.linearize(np.atleast_2d(x), u, w)
+    for a, b in zip(one, (xdot, A, B, Bw), strict=True):
+        np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize("arg", ["x", "u", "wind"])
+def test_linearize_refuses_a_batch_instead_of_using_its_first_row(arg):
+    m = Model()
+    args = {"x": [300.0, 400.0, 2.0, 1.0], "u": [2e4, 25.0], "wind": [10.0, 0.5]}
+    args[arg] = np.vstack([args[arg], args[arg]])
+    with pytest.raises(ValueError, match=rf"Model.linearize: {arg} has 2 rows.*one point"):
+        m.linearize(args["x"], args["u"], args["wind"])
+
+
 @pytest.mark.parametrize(
     ("x", "u", "w", "needle"),
     [
