@@ -25,7 +25,12 @@ class Command:
     mode : str
         The controller's own label for what it is doing (``reel-out``, ``reel-in``, ...).
     info : dict
-        Diagnostics by name (SI units), recorded by the closed loop.
+        Diagnostics by name, recorded by the closed loop (``Run.control[key]``, one value
+        per control sample, NaN where a step did not set the key). SI units unless the
+        key's suffix says otherwise: ``_ms`` is milliseconds (the MPC's ``solve_ms``, the
+        wall time of a solve: linearization and QP; ``Run.control["step_s"]``, the closed
+        loop's own, is in seconds); counts and flags (1.0 / 0.0) are dimensionless. The
+        MPC's keys are the ones ``MPCController.step`` sets (``magnus_mpc.control.mpc``).
     predicted : ndarray or None
         The state path the controller plans: one row ``[x, z, vx, vz]`` (m, m/s) per
         stage edge, from the plan's start (the MPC's ``N + 1`` edges); ``None`` for a
