@@ -80,7 +80,8 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--scenario", default="turbulent-10")
     ap.add_argument("--seeds", type=int, nargs="+", default=[10, 11, 12, 13, 14])
     ap.add_argument("--duration", type=float, default=None, help="s (default: the scenario's)")
-    ap.add_argument("--config", default=None, help="UKFConfig TOML file")
+    ap.add_argument("--config", default=None,
+                    help="TOML file with a [ukf] table of UKFConfig fields (as simulate --config)")
     a = ap.parse_args(argv)
     cfg = UKFConfig.from_toml(a.config) if a.config else UKFConfig()
     runs = [one(a.scenario, s, a.duration, cfg) for s in a.seeds]

@@ -22,7 +22,7 @@ import numpy as np
 import tomli_w
 
 __all__ = ["Limits", "SystemParams", "check_range", "check_types", "displaced_air_mass",
-           "from_mapping", "load_toml_section", "toml_source_path"]
+           "from_mapping", "load_toml_section", "toml_source_path", "toml_table"]
 
 T = TypeVar("T")
 
@@ -149,8 +149,41 @@ def from_mapping(cls: type[T], data: dict[str, Any]) -> T:
     return cls(**data)
 
 
+def toml_table(config: Any) -> dict[str, Any]:
+    """The TOML table of a flat config dataclass: ``{field: value}`` of its ``to_dict()``
+    (or of its fields), with every ``None`` left out.
+
+    TOML has no null: a field that is ``None`` is not written, so reading the table back
+    gives the field's default. That is ``None`` for every optional field of the stack's
+    configs; a ``None`` field whose default is not ``None`` would read back as something
+    else, and is a ``ValueError`` naming it. NumPy scalars are written as Python numbers.
+    """
+    data = config.to_dict() if hasattr(config, "to_dict") else asdict(config)
+    defaults = {f.name: f.default for f in fields(config)}
+    name = type(config).__name__
+    out = {}
+    for k, v in data.items():
+        if v is None:
+            if defaults.get(k) is not None:
+                raise ValueError(f"{name}.{k} = None cannot be written to TOML: left out, it "
+                                 f"would read back as its default {defaults[k]!r}")
+            continue
+        out[k] = v.item() if isinstance(v, np.generic) else v
+    return out
+
+
 class _TomlMixin:
-    """TOML round-trip for flat dataclasses of floats."""
+    """TOML round-trip for flat config dataclasses (numbers, booleans, strings, ``None``).
+
+    ``_toml_section`` is the table the class's ``to_toml`` writes and ``from_toml`` reads
+    by default (``None``: the document's top level): ``"ukf"`` for ``UKFConfig`` and
+    ``"envelope"`` for ``EnvelopeConfig``, their tables of a ``simulate --config`` file
+    (``magnus_mpc.settings``), so one combined file serves each (``MPCConfig.from_toml``
+    reads ``[mpc]`` the same way; ``StackSettings.to_toml`` writes an ``MPCConfig``). A
+    ``None`` field is left out of the file and reads back as its default (``toml_table``).
+    """
+
+    _toml_section: str | None = None
 
     def to_dict(self) -> dict[str, float]:
         """Plain ``{field: value}`` mapping."""
@@ -161,18 +194,36 @@ class _TomlMixin:
         """Build from a mapping; an unknown key is an error naming it."""
         return from_mapping(cls, data)
 
-    def to_toml(self, path: str | Path | None = None, section: str | None = None) -> str:
-        """Serialize to TOML text (under ``[section]`` if given) and optionally write ``path``."""
-        body = self.to_dict()
-        text = tomli_w.dumps({section: body} if section else body)
+    @classmethod
+    def _table(cls, section: str | types.EllipsisType | None) -> str | None:
+        return cls._toml_section if section is ... else section
+
+    def to_toml(self, path: str | Path | None = None,
+                section: str | types.EllipsisType | None = ...) -> str:
+        """Serialize to TOML text and optionally write ``path``.
+
+        ``section``: the table to write under (default the class's own, ``_toml_section``;
+        ``None``: the top level).
+        """
+        table, body = self._table(section), toml_table(self)
+        text = tomli_w.dumps({table: body} if table else body)
         if path is not None:
             Path(path).write_text(text)
         return text
 
     @classmethod
-    def from_toml(cls, source: str | Path, section: str | None = None) -> Self:
-        """Load from a TOML file path or TOML text (optionally the table ``[section]``)."""
-        return cls.from_dict(load_toml_section(source, section))
+    def from_toml(cls, source: str | Path,
+                  section: str | types.EllipsisType | None = ...) -> Self:
+        """Load from a TOML file path or TOML text.
+
+        ``section``: the table to read (default the class's own, ``_toml_section``;
+        ``None``: the top level). A missing table is a ``ValueError``; a field left out
+        keeps its default.
+        """
+        table = cls._table(section)
+        hint = (f" (section=None reads {cls.__name__}'s fields from the top level)"
+                if table is not None else "")
+        return cls.from_dict(load_toml_section(source, table, missing_hint=hint))
 
 
 def toml_source_path(source: str | Path) -> Path | None:
@@ -185,8 +236,12 @@ def toml_source_path(source: str | Path) -> Path | None:
     return None
 
 
-def load_toml_section(source: str | Path, section: str | None = None) -> dict[str, Any]:
-    """Parse TOML from a path or text and return the table ``section`` (or the whole document)."""
+def load_toml_section(source: str | Path, section: str | None = None, *,
+                      missing_hint: str = "") -> dict[str, Any]:
+    """Parse TOML from a path or text and return the table ``section`` (or the whole document).
+
+    A missing table is a ``ValueError``; ``missing_hint`` is appended to its message.
+    """
     where = "TOML"
     path = toml_source_path(source)
     if path is not None:
@@ -204,7 +259,7 @@ def load_toml_section(source: str | Path, section: str | None = None) -> dict[st
     if section is None:
         return doc
     if section not in doc or not isinstance(doc[section], dict):
-        raise ValueError(f"{where} has no table [{section}]")
+        raise ValueError(f"{where} has no table [{section}]{missing_hint}")
     return doc[section]
 
 

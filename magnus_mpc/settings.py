@@ -10,9 +10,12 @@ campaign grid's ``[settings.NAME]`` tables (``sim.campaign``)::
     [envelope]
     cut_out_m_s = 24.0                # EnvelopeConfig fields
 
-A table left out keeps the defaults. Given explicitly, the ``[ukf]`` table is used as
-written: the stack does not widen the wind model to the site's turbulence (see
-``magnus_mpc.cli.stack.build_stack``).
+Each config's ``from_toml(path)`` reads its own table of such a file
+(``MPCConfig.from_toml``, ``UKFConfig.from_toml``, ``EnvelopeConfig.from_toml``), and
+``StackSettings(...).to_toml(path)`` writes one (a ``None`` field is left out: it reads
+back as its default, ``None``). A table left out keeps the defaults. Given explicitly,
+the ``[ukf]`` table is used as written: the stack does not widen the wind model to the
+site's turbulence (see ``magnus_mpc.cli.stack.build_stack``).
 """
 
 from __future__ import annotations
@@ -21,10 +24,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import tomli_w
+
 from magnus_mpc.control.mpc import MPCConfig
 from magnus_mpc.control.supervisor import EnvelopeConfig
 from magnus_mpc.estimation.ukf import UKFConfig
-from magnus_mpc.params import load_toml_section
+from magnus_mpc.params import load_toml_section, toml_table
 
 __all__ = ["SETTINGS_TABLES", "StackSettings"]
 
@@ -89,3 +94,19 @@ class StackSettings:
     def from_toml(cls, path: str | Path) -> StackSettings:
         """Load a settings file (TOML)."""
         return cls.from_dict(load_toml_section(Path(path)), str(path))
+
+    def to_dict(self) -> dict[str, dict[str, Any]]:
+        """The document's tables: ``mpc`` and ``ukf`` where given (``None`` leaves the table
+        out: the stack's defaults), ``envelope`` always. A ``None`` field is left out of
+        its table and reads back as its default, ``None`` (``params.toml_table``)."""
+        tables = {"mpc": self.mpc, "ukf": self.ukf, "envelope": self.envelope}
+        return {k: toml_table(v) for k, v in tables.items() if v is not None}
+
+    def to_toml(self, path: str | Path | None = None) -> str:
+        """The settings as a ``simulate --config`` file (TOML text), written to ``path`` if
+        given; ``from_toml`` reads it back to equal settings. This is how an
+        ``MPCConfig`` is written: ``StackSettings(mpc=cfg).to_toml("tuning.toml")``."""
+        text = tomli_w.dumps(self.to_dict())
+        if path is not None:
+            Path(path).write_text(text)
+        return text

@@ -37,7 +37,7 @@ Everything is judged on the estimate; the supervisor never sees the world.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
@@ -46,7 +46,7 @@ from magnus_mpc.control.base import Command, Controller, running_mean
 from magnus_mpc.control.winch import RopeForceSolver
 from magnus_mpc.estimation.base import Estimate
 from magnus_mpc.model import Model
-from magnus_mpc.params import Limits, check_range, check_types, from_mapping
+from magnus_mpc.params import Limits, _TomlMixin, check_range, check_types
 
 __all__ = ["SAFE_MODES", "EnvelopeConfig", "EnvelopeSupervisor"]
 
@@ -55,8 +55,12 @@ SAFE_MODES: tuple[str, ...] = ("safe-reel-in", "safe-park", "safe-return", "safe
 
 
 @dataclass(frozen=True)
-class EnvelopeConfig:
+class EnvelopeConfig(_TomlMixin):
     """Where the operating envelope ends and how the machine is made safe beyond it.
+
+    Loadable from and written to TOML: the ``[envelope]`` table of a ``simulate --config``
+    file by default (``from_toml`` / ``to_toml``; a ``None`` field is left out and reads
+    back as ``None``).
 
     Attributes
     ----------
@@ -157,10 +161,12 @@ class EnvelopeConfig:
         if self.spin_accel_rad_s2 is not None:
             check_range(o, "spin_accel_rad_s2", self.spin_accel_rad_s2, 0.0, 1e6, lo_open=True)
 
-    @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> EnvelopeConfig:
-        """Build from a mapping (a TOML table); an unknown key is an error naming it."""
-        return from_mapping(cls, data)
+    #: The table of a ``simulate --config`` file that ``to_toml`` / ``from_toml`` use.
+    _toml_section = "envelope"
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain ``{field: value}`` mapping (``None`` kept; ``to_toml`` leaves it out)."""
+        return asdict(self)
 
 
 class EnvelopeSupervisor:

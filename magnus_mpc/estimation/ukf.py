@@ -123,7 +123,8 @@ _MAX_SPEED_M_S = 100.0
 
 @dataclass(frozen=True)
 class UKFConfig(_TomlMixin):
-    """Tuning of the unscented Kalman filter (SI units; loadable from TOML).
+    """Tuning of the unscented Kalman filter (SI units; loadable from TOML: the ``[ukf]``
+    table of a ``simulate --config`` file by default, ``from_toml`` / ``to_toml``).
 
     The defaults are tuned on the full plant (``turbulent-10``: added mass, elastic
     rope, actuator lags) with the world's default sensors.
@@ -345,6 +346,9 @@ class UKFConfig(_TomlMixin):
                     0.0)
         check_range(o, "load_cell_check_v_max_m_s", self.load_cell_check_v_max_m_s, 0.0,
                     100.0)
+
+    #: The table of a ``simulate --config`` file that ``to_toml`` / ``from_toml`` use.
+    _toml_section = "ukf"
 
     def to_dict(self) -> dict[str, Any]:
         """Plain ``{field: value}`` mapping (booleans and strings kept as they are)."""
