@@ -64,7 +64,7 @@ import os
 import time
 import traceback
 import uuid
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 from typing import Any
@@ -75,6 +75,7 @@ from magnus_mpc.files import mkstemp_shared
 from magnus_mpc.params import Limits, check_range, load_toml_section, toml_source_path
 from magnus_mpc.settings import StackSettings
 from sim.faults import Fault
+from sim.metrics import Metrics
 from sim.scenarios import Scenario, load_scenario
 from sim.wind import WindEvent
 
@@ -515,15 +516,25 @@ def _hard_violations(viol: dict[str, Any]) -> list[str]:
             if k in viol and viol[k].worst_excess > tol]
 
 
-def band_violations(row: dict[str, Any]) -> dict[str, float]:
-    """The hard limits a row's run passed beyond ``TURBULENT_BAND``: ``{limit: worst
-    excess}`` (SI units of the limit), from the row's ``*_excess`` columns."""
-    out = {}
-    for k, tol in TURBULENT_BAND.items():
-        a = _num(row.get(f"{k}_excess"))
-        if math.isfinite(a) and a > tol:
-            out[k] = a
-    return out
+def band_violations(result: Mapping[str, Any] | Metrics | Any) -> dict[str, float]:
+    """The hard limits a run passed beyond ``TURBULENT_BAND``: ``{limit: worst excess}``
+    (SI units of the limit).
+
+    ``result`` is a campaign row (its ``*_excess`` columns), a run's ``sim.metrics.Metrics``
+    or the ``sim.closed_loop.Run`` itself (its ``metrics``): a run flown from Python is
+    judged as the campaign judges its row, e.g. ``band_violations(run(...))``. ``{}``: the
+    run stayed within the band.
+    """
+    if isinstance(result, Mapping):
+        excess = {k: _num(result.get(f"{k}_excess")) for k in TURBULENT_BAND}
+    else:
+        viol = getattr(getattr(result, "metrics", result), "violations", None)
+        if not isinstance(viol, Mapping):
+            raise TypeError("band_violations: result must be a campaign row (a mapping), a "
+                            f"Metrics or a Run, got {type(result).__name__}")
+        excess = {k: _num(viol[k].worst_excess) if k in viol else math.nan
+                  for k in TURBULENT_BAND}
+    return {k: a for k, a in excess.items() if math.isfinite(a) and a > TURBULENT_BAND[k]}
 
 
 def added_violations(row: dict[str, Any], twin: dict[str, Any]) -> dict[str, float]:
