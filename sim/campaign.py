@@ -1169,6 +1169,12 @@ def compare_settings(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     the pairs, and per hard limit ``k`` of ``HARD_LIMIT_TOLERANCES`` the mean over the
     pairs of each run's worst excess (``{k}_excess_mean``, ``base_{k}_excess_mean``, SI
     units of the limit). A difference whose interval holds 0 is not one the seeds can tell.
+
+    ``note`` says why figures are missing (``""`` when every seed is paired, two or
+    more): below two pairs the spread and the interval are NaN, with no pair the power
+    figures and the excess means as well; and it counts the seeds left out, by cause: a
+    run without a whole cycle (its ``average_power_W`` is NaN: a run shorter than one
+    cycle), a run that raised an error, no run of the base settings on that seed.
     """
     from scipy.stats import t as student_t
 
@@ -1206,8 +1212,36 @@ def compare_settings(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
                                                            for r in pairs]))
                    if n else math.nan
                    for k in HARD_LIMIT_TOLERANCES for who, i in (("base_", 0), ("", 1))},
+                "note": _pairing_note(base, by_lab[lab], n),
             })
     return out
+
+
+def _pairing_note(base: dict[Any, dict[str, Any]], other: dict[Any, dict[str, Any]],
+                  n: int) -> str:
+    """``compare_settings``'s ``note``: why seeds of ``other`` (seed index -> row) found no
+    pair in ``base``, and what ``n`` pairs leave out of the figures."""
+    causes = {"cycle": 0, "error": 0, "base": 0}
+    duration = math.nan
+    for j, r in other.items():
+        if j not in base:
+            causes["base"] += 1
+        elif "error" in (base[j]["status"], r["status"]):
+            causes["error"] += 1
+        elif not all(math.isfinite(_num(a["average_power_W"])) for a in (base[j], r)):
+            causes["cycle"] += 1
+            duration = _num(r.get("duration_s"))
+    run_s = f" of {duration:g} s" if math.isfinite(duration) else ""
+    left = [text for c, text in (
+        ("cycle", f"{causes['cycle']} without a whole cycle in a run{run_s} (average_power_W "
+                  "is NaN: a run shorter than one cycle holds none; fly longer runs)"),
+        ("error", f"{causes['error']} with a run that raised an error (its error column)"),
+        ("base", f"{causes['base']} without a run of the base settings")) if causes[c]]
+    head = ("no pairs, so no figures" if n == 0 else
+            "one pair, so no spread and no 95 % interval (they need two)" if n == 1 else "")
+    if left:
+        return (head + "; " if head else "") + "seeds left out: " + ", ".join(left)
+    return head
 
 
 def write_summary(path: str | Path, rows: Sequence[dict[str, Any]]) -> Path:

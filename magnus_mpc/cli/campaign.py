@@ -273,7 +273,7 @@ def _main(args: argparse.Namespace) -> int:
                     f"{c['estimator']} {c['scenario']} v={_g(c['wind_speed_m_s'])} "
                     f"ti={_g(c['turbulence_intensity'])} {c['fault']}: ")
             if not c["pairs"]:
-                print(head + "no comparable pairs (no seed with a whole cycle in both)")
+                print(head + c["note"])
                 continue
             verdict = ("the same runs" if d == 0.0 and c["power_diff_std_W"] == 0.0 else
                        "not told apart by these seeds" if not math.isfinite(ci) or abs(d) <= ci
@@ -286,7 +286,8 @@ def _main(args: argparse.Namespace) -> int:
                   f"{_g(c['rope_force_abm_max_excess_mean'] / 1e3)} kN (base "
                   f"{_g(c['base_rope_force_abm_max_excess_mean'] / 1e3)}), drum reel-out "
                   f"{_g(c['rope_speed_max_excess_mean'])} m/s (base "
-                  f"{_g(c['base_rope_speed_max_excess_mean'])})")
+                  f"{_g(c['base_rope_speed_max_excess_mean'])})"
+                  + (f"; {c['note']}" if c["note"] else ""))
         if comparison:
             print(f"  written: {out / cp.COMPARISON_FILE}")
         for f in figures:
