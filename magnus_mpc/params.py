@@ -176,11 +176,11 @@ class _TomlMixin:
     """TOML round-trip for flat config dataclasses (numbers, booleans, strings, ``None``).
 
     ``_toml_section`` is the table the class's ``to_toml`` writes and ``from_toml`` reads
-    by default (``None``: the document's top level): ``"ukf"`` for ``UKFConfig`` and
-    ``"envelope"`` for ``EnvelopeConfig``, their tables of a ``simulate --config`` file
-    (``magnus_mpc.settings``), so one combined file serves each (``MPCConfig.from_toml``
-    reads ``[mpc]`` the same way; ``StackSettings.to_toml`` writes an ``MPCConfig``). A
-    ``None`` field is left out of the file and reads back as its default (``toml_table``).
+    by default (``None``: the document's top level): ``"mpc"`` for ``MPCConfig``,
+    ``"ukf"`` for ``UKFConfig`` and ``"envelope"`` for ``EnvelopeConfig``, their tables of
+    a ``simulate --config`` file (``magnus_mpc.settings``), so one combined file serves
+    each. A ``None`` field is left out of the file and reads back as its default
+    (``toml_table``).
     """
 
     _toml_section: str | None = None

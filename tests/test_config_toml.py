@@ -1,9 +1,8 @@
 """The three controller-stack configs read and write the same ``--config`` document.
 
 ``MPCConfig``, ``UKFConfig`` and ``EnvelopeConfig`` each read their own table of a combined
-file by default; ``UKFConfig`` and ``EnvelopeConfig`` write it with ``to_toml``, and
-``StackSettings.to_toml`` writes the whole document (``MPCConfig`` included). A ``None``
-field is left out, so reading it back gives its default, ``None``.
+file by default and write it with ``to_toml``; ``StackSettings.to_toml`` writes the whole
+document. A ``None`` field is left out, so reading it back gives its default, ``None``.
 """
 
 from __future__ import annotations
@@ -122,3 +121,15 @@ def test_a_none_field_whose_default_is_not_none_is_refused() -> None:
     assert Odd.from_toml(Odd(2.0).to_toml()) == Odd(2.0)
     with pytest.raises(ValueError, match=r"Odd.a = None cannot be written to TOML"):
         Odd(None).to_toml()
+
+
+@pytest.mark.parametrize("cfg", [
+    MPCConfig(),  # drum_damping None
+    MPCConfig(linearize_along="prediction", guard_gain=20.0, n_fine=12, drum_damping=4000.0,
+              econ_reel_out_only=False),
+])
+def test_mpc_config_round_trips_through_its_own_table(cfg: MPCConfig, tmp_path: Path) -> None:
+    text = cfg.to_toml(tmp_path / "mpc.toml")
+    assert text.startswith("[mpc]\n")
+    assert MPCConfig.from_toml(tmp_path / "mpc.toml") == cfg
+    assert MPCConfig.from_toml(text) == cfg

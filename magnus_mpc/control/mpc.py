@@ -76,7 +76,7 @@ import math
 import time
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field, replace
-from typing import Any, Self
+from typing import Any
 
 import numpy as np
 import osqp
@@ -91,10 +91,9 @@ from magnus_mpc.model import Model
 from magnus_mpc.params import (
     Limits,
     SystemParams,
+    _TomlMixin,
     check_range,
     check_types,
-    from_mapping,
-    load_toml_section,
 )
 from magnus_mpc.site import WindProfile
 
@@ -152,7 +151,7 @@ def _interp(x: float, xp: list[float], fp: np.ndarray) -> float:
 
 
 @dataclass(frozen=True)
-class MPCConfig:
+class MPCConfig(_TomlMixin):
     """Settings of the MPC. Weights act on scaled deviations (state scales 10 m, 10 m,
     1 m/s, 1 m/s; input scales 10 kN, 5 rad/s) per second of stage.
 
@@ -614,19 +613,12 @@ class MPCConfig:
         n_coarse = max(math.ceil(rest / self.dt_coarse - 1e-9), 0)
         return np.array([self.dt_fine] * self.n_fine + [self.dt_coarse] * n_coarse)
 
+    _toml_section = "mpc"  # from_toml / to_toml: the [mpc] table of a --config file
+
     def to_dict(self) -> dict[str, Any]:
-        """Plain mapping of the fields."""
+        """Plain mapping of the fields (their own types: ``linearize_along`` a string,
+        ``drum_damping`` possibly ``None``)."""
         return asdict(self)
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any]) -> Self:
-        """Build from a mapping; an unknown key is an error naming it."""
-        return from_mapping(cls, data)
-
-    @classmethod
-    def from_toml(cls, source: Any, section: str | None = "mpc") -> Self:
-        """Load from a TOML file or text (the table ``[mpc]`` by default)."""
-        return cls.from_dict(load_toml_section(source, section))
 
 
 @dataclass(frozen=True)
