@@ -15,7 +15,9 @@ Each config's ``from_toml(path)`` reads its own table of such a file
 ``StackSettings(...).to_toml(path)`` writes one (a ``None`` field is left out: it reads
 back as its default, ``None``). A table left out keeps the defaults. Given explicitly,
 the ``[ukf]`` table is used as written: the stack does not widen the wind model to the
-site's turbulence (see ``magnus_mpc.cli.stack.build_stack``).
+site's turbulence (see ``magnus_mpc.cli.stack.build_stack``;
+``magnus_mpc.cli.stack.site_ukf_config`` gives the widened values, to copy into the
+table).
 """
 
 from __future__ import annotations

@@ -123,3 +123,26 @@ def test_the_stack_widens_the_wind_prior_to_a_more_turbulent_site():
         assert (c.wind_std_m_s, c.anemometer_std_m_s) == (1.0, 1.2)
     given = cfg_of("turbulent-18", UKFConfig(wind_std_m_s=0.7))
     assert (given.wind_std_m_s, given.anemometer_std_m_s) == (0.7, 1.2)
+
+
+def test_site_ukf_config_is_the_stacks_widening_and_a_starting_point_for_one_change():
+    """``site_ukf_config`` is what ``build_stack`` gives a site's UKF without settings
+    (turbulent-18: wind 2.286 m/s, anemometer 2.743 m/s); an explicit ``ukf_config`` is
+    used exactly as given, so one field changed on the site's settings keeps the others."""
+    from dataclasses import replace
+
+    from magnus_mpc.cli.stack import build_stack, site_ukf_config
+    from sim.scenarios import get_scenario
+
+    sc = get_scenario("turbulent-18")
+    site = site_ukf_config(sc)
+    assert site == build_stack("baseline", "ukf", sc).estimator.config
+    assert site.wind_std_m_s == pytest.approx(2.286, abs=1e-12)
+    assert site.anemometer_std_m_s == pytest.approx(2.7432, abs=1e-12)
+    tuned = replace(site, accel_psd_m2_s3=0.3)
+    assert build_stack("baseline", "ukf", sc, ukf_config=tuned).estimator.config == tuned
+    # from another base the same widening; calm air and no scenario keep the base
+    base = UKFConfig(accel_psd_m2_s3=0.3)
+    assert site_ukf_config(sc, base) == tuned
+    assert site_ukf_config(get_scenario("calm"), base) == base
+    assert site_ukf_config(None) == UKFConfig()

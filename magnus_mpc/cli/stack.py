@@ -8,14 +8,15 @@ cached (optionally with a family of references for that profile scaled by
 ``REFERENCE_FAMILY_SCALES``, which the MPC switches between at cycle wraps as
 its estimate of the mean wind drifts); the controller never sees the
 turbulence realization. Every controller is wrapped in the operating-envelope
-supervisor (``magnus_mpc.control.supervisor``) unless ``envelope=None``.
+supervisor (``magnus_mpc.control.supervisor``) unless ``envelope=None``. The UKF's
+settings default to ``site_ukf_config(scenario)`` (sized by the site's turbulence).
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass, replace
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -27,7 +28,10 @@ from magnus_mpc.model import Model
 from magnus_mpc.params import Limits, SystemParams
 from magnus_mpc.site import WindProfile
 
-__all__ = ["CONTROLLERS", "ESTIMATORS", "Stack", "build_stack"]
+if TYPE_CHECKING:
+    from magnus_mpc.estimation.ukf import UKFConfig
+
+__all__ = ["CONTROLLERS", "ESTIMATORS", "Stack", "build_stack", "site_ukf_config"]
 
 CONTROLLERS: tuple[str, ...] = ("mpc", "baseline", "baseline-nospin")
 ESTIMATORS: tuple[str, ...] = ("ukf", "truth")
@@ -102,20 +106,37 @@ def _with_actuators(config: MPCConfig | None, scenario: Any) -> MPCConfig:
     return cfg
 
 
-def _with_site_turbulence(config: Any, scenario: Any) -> Any:
-    """The UKF settings with the wind prior and the anemometer noise sized by the site's
-    turbulence.
+def site_ukf_config(scenario: Any = None, base: UKFConfig | None = None) -> UKFConfig:
+    """The UKF settings ``build_stack`` gives a scenario's site when none are given.
 
-    The filter's Gauss-Markov wind has a stationary spread ``wind_std_m_s`` (default
-    1 m/s: turbulent-10's ``sigma_u``). A site more turbulent than that (the scenario's
-    turbulence intensity times its hub-height mean speed: a site-assessment figure, not
-    the realized wind) gets ``wind_std_m_s = sigma_u``, and the ground anemometer's noise
-    as a reading of the ABM's wind (``anemometer_std_m_s``, 1.2 m/s at 1 m/s) scaled by
-    the same factor: the gusts that reach the ABM and not the 10 m mast grow with
-    ``sigma_u``. A calmer site keeps the defaults (a prior narrower than the gusts and
-    events a site without a turbulence figure may still see would make the filter slow to
-    follow them). Settings given explicitly (``config`` not ``None``) are used as they are.
+    ``base`` (default ``UKFConfig()``) with the wind prior and the anemometer noise sized by
+    the site's turbulence. To change one field and keep the site's sizing, start from it:
+    ``replace(site_ukf_config(scenario), accel_psd_m2_s3=0.3)`` (``dataclasses.replace``)
+    and pass that as ``build_stack(..., ukf_config=...)``, which uses it as given.
 
+    Parameters
+    ----------
+    scenario
+        A ``sim.scenarios.Scenario``; ``None`` (no site turbulence) returns ``base``.
+    base
+        The settings to widen (default ``UKFConfig()``).
+
+    Returns
+    -------
+    UKFConfig
+        The filter's Gauss-Markov wind has a stationary spread ``wind_std_m_s`` (default
+        1 m/s: turbulent-10's ``sigma_u``). A site more turbulent than ``base``'s spread
+        (the scenario's turbulence intensity times its hub-height mean speed, m/s: a
+        site-assessment figure, not the realized wind) gets ``wind_std_m_s = sigma_u``,
+        and the ground anemometer's noise as a reading of the ABM's wind
+        (``anemometer_std_m_s``, 1.2 m/s at 1 m/s) scaled by the same factor: the gusts
+        that reach the ABM and not the 10 m mast grow with ``sigma_u`` (turbulent-18:
+        2.286 and 2.743 m/s). A calmer site keeps ``base`` (a prior narrower than the
+        gusts and events a site without a turbulence figure may still see would make the
+        filter slow to follow them).
+
+    Notes
+    -----
     Measured, the prior (MPC + UKF, full plant, 600 s, seeds 0-3, 10 m/s at intensity
     0.20, i.e. sigma_u = 2 m/s): rejected samples 1007 / 1506 / 709 / 1139 -> 841 / 1218 /
     526 / 686, energy over the run 34.6 / 33.3 / 41.1 / 32.4 -> 35.3 / 33.9 / 41.0 /
@@ -131,9 +152,7 @@ def _with_site_turbulence(config: Any, scenario: Any) -> Any:
     """
     from magnus_mpc.estimation.ukf import UKFConfig
 
-    if config is not None:
-        return config
-    cfg = UKFConfig()
+    cfg = UKFConfig() if base is None else base
     sigma_u = _site_sigma_u(scenario)
     if sigma_u > cfg.wind_std_m_s:
         cfg = replace(cfg, wind_std_m_s=sigma_u,
@@ -208,7 +227,7 @@ def build_stack(
     limits: Limits | None = None,
     cycle: Any = None,
     mpc_config: MPCConfig | None = None,
-    ukf_config: Any = None,
+    ukf_config: UKFConfig | None = None,
     progress: Callable[[str], None] | None = None,
     reference_family: bool = False,
     envelope: EnvelopeConfig | None = DEFAULT_ENVELOPE,
@@ -230,13 +249,20 @@ def build_stack(
     reference_speed_margin
         How far inside the rope-speed limits the tracking reference is optimized, m/s
         (``None``: ``ReferenceBackoff.v_r``, 0.1 m/s); only without ``cycle``. Measured on
-        turbulent-10 (UKF, full plant, 600 s, seeds 0-4): 0.4 held every limit (drum
-        within [-6.15, 4.39] m/s, rope force <= 50.2 kN) at 92.4 % of its own reference's
-        power and 86.9 % of the default reference's; the default 0.1 harvests 2.3 kW more
-        and breaks the drum-speed and rope-force limits on two of the five seeds.
-    mpc_config, ukf_config
-        Settings (defaults when ``None``). The MPC's cylinder-drive model is taken from
-        the scenario's plant unless ``mpc_config`` sets one (see ``_with_actuators``).
+        turbulent-10 (UKF, full plant, 600 s, seeds 0-4; README.md): 0.4 held every limit
+        (drum within [-6.07, 4.46] m/s, rope force <= 50.2 kN) at 92.1 % of its own
+        reference's power and 86.7 % of the default reference's; the default 0.1
+        harvests 2.5 kW more per seed and breaks the drum-speed and rope-force limits on
+        one of the five seeds.
+    mpc_config
+        MPC settings (defaults when ``None``). The MPC's cylinder-drive model is taken
+        from the scenario's plant unless ``mpc_config`` sets one (see ``_with_actuators``).
+    ukf_config
+        UKF settings. ``None``: ``site_ukf_config(scenario)``, the defaults with the wind
+        prior and the anemometer noise widened to the site's turbulence. Given, they are
+        used exactly as given (not widened): to change one field and keep the site's
+        widening, pass ``dataclasses.replace(site_ukf_config(scenario), field=value)``.
+        ``magnus-mpc simulate --config`` uses its ``[ukf]`` table the same way.
     envelope
         The operating envelope: the controller is wrapped in an ``EnvelopeSupervisor``
         that reels the machine in safely beyond it; ``None`` flies the bare controller.
@@ -302,6 +328,6 @@ def build_stack(
     if estimator == "ukf":
         from magnus_mpc.estimation.ukf import UnscentedKalmanEstimator
 
-        est = UnscentedKalmanEstimator(model, _with_site_turbulence(ukf_config, scenario),
-                                       profile=profile)
+        cfg_ukf = site_ukf_config(scenario) if ukf_config is None else ukf_config
+        est = UnscentedKalmanEstimator(model, cfg_ukf, profile=profile)
     return Stack(ctrl, est, x0, reference)
