@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import functools
 import math
+import reprlib
 import tomllib
 import types
 import typing
@@ -21,8 +22,9 @@ from typing import Any, Literal, Self, TypeVar
 import numpy as np
 import tomli_w
 
-__all__ = ["Limits", "SystemParams", "check_range", "check_types", "displaced_air_mass",
-           "from_mapping", "load_toml_section", "toml_source_path", "toml_table"]
+__all__ = ["Limits", "SystemParams", "argument_type_error", "check_instance", "check_range",
+           "check_types", "displaced_air_mass", "from_mapping", "load_toml_section",
+           "toml_source_path", "toml_table"]
 
 T = TypeVar("T")
 
@@ -58,6 +60,35 @@ def check_range(
         shown = int(value) if isinstance(value, (int, np.integer)) else v
         why = f" (set by {bound})" if bound else ""
         raise ValueError(f"{owner}.{name} = {shown!r} is outside the allowed range {rng}{why}")
+
+
+def argument_type_error(owner: str, name: str, value: Any, expected: str,
+                        hint: str = "") -> TypeError:
+    """The ``TypeError`` for an argument of the wrong kind, to raise at the boundary.
+
+    The message names ``owner``'s argument ``name``, what it must be (``expected``, text),
+    what was given (its type and a short repr) and then ``hint`` (what to do instead).
+    """
+    got = f"{type(value).__name__} {reprlib.repr(value)}" if value is not None else "None"
+    more = f"; {hint}" if hint else ""
+    return TypeError(f"{owner}: {name} must be {expected}, got {got}{more}")
+
+
+def check_instance(owner: str, name: str, value: Any, cls: type, *, optional: bool = True,
+                   hint: str = "") -> None:
+    """Raise ``TypeError`` unless ``value`` is a ``cls`` (or ``None`` when ``optional``).
+
+    The message is ``argument_type_error``'s: the argument, the class expected and what
+    was given, e.g. ``build_stack: mpc_config must be of type MPCConfig (or None), got dict
+    {'horizon_s': 5.0}``, and ``hint`` (for a mapping given where ``cls`` has
+    ``from_dict``, by default: build one with it).
+    """
+    if isinstance(value, cls) or (optional and value is None):
+        return
+    if not hint and isinstance(value, Mapping) and hasattr(cls, "from_dict"):
+        hint = f"build one from a mapping with {cls.__name__}.from_dict(...)"
+    expected = f"of type {cls.__name__}" + (" (or None)" if optional else "")
+    raise argument_type_error(owner, name, value, expected, hint)
 
 
 def _fmt_bound(x: float) -> str:

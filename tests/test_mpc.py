@@ -155,6 +155,21 @@ def test_non_finite_estimate_is_bridged_without_a_crash(reference):
     assert math.isfinite(cmd.F_rw) and math.isfinite(cmd.w_cyl)
 
 
+def test_arguments_of_the_wrong_kind_are_type_errors_naming_them(reference):
+    with pytest.raises(TypeError, match=r"MPCController: cycle must be a reference Cycle .*"
+                                        r"got None; load one with Cycle.load"):
+        MPCController(None)
+    with pytest.raises(TypeError, match=r"MPCController: config must be of type MPCConfig "
+                                        r"\(or None\), got dict \{'horizon_s': 5.0\}; "
+                                        r"build one from a mapping with MPCConfig.from_dict"):
+        MPCController(reference, config={"horizon_s": 5.0})
+    with pytest.raises(TypeError, match="MPCController: model must be of type Model"):
+        MPCController(reference, SystemParams())
+    with pytest.raises(TypeError, match=r"MPCController: the family cycle for wind_scale 0\.9 "
+                                        "must be a reference Cycle"):
+        MPCController(reference, family=[(0.9, "cycle.npz")])
+
+
 @pytest.mark.parametrize("row_kind", ["lower +inf", "lower huge", "upper -inf", "upper huge"])
 def test_unusable_bounds_are_a_rejection_not_an_osqp_error(reference, capfd, row_kind):
     """A bound OSQP would refuse once clipped to its infinity (1e30) is caught before it

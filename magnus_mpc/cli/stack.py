@@ -25,7 +25,7 @@ from magnus_mpc.control.mpc import MPCConfig, MPCController
 from magnus_mpc.control.supervisor import EnvelopeConfig, EnvelopeSupervisor
 from magnus_mpc.control.tracking import reverses_spin
 from magnus_mpc.model import Model
-from magnus_mpc.params import Limits, SystemParams
+from magnus_mpc.params import Limits, SystemParams, argument_type_error, check_instance
 from magnus_mpc.site import WindProfile
 
 if TYPE_CHECKING:
@@ -218,6 +218,28 @@ def _drive_feasible_reference(params: SystemParams, limits: Limits, profile: Win
     return tracking_reference(params, limits, profile, backoff=bo, progress=progress)
 
 
+def _check_argument_types(scenario: Any, params: Any, limits: Any, mpc_config: Any,
+                          ukf_config: Any, envelope: Any, wind: Any) -> None:
+    """``TypeError`` naming the first ``build_stack`` argument of the wrong kind."""
+    if scenario is not None and not (hasattr(scenario, "wind") and hasattr(scenario, "x0")):
+        hint = ""
+        if isinstance(scenario, str):  # the stack does not import the world: no look-up
+            hint = f"look a name up with sim.scenarios.load_scenario({scenario!r})"
+        elif hasattr(scenario, "scenario"):
+            hint = "give the Scenario a World is built from (world.scenario)"
+        raise argument_type_error("build_stack", "scenario", scenario,
+                                  "a sim.scenarios.Scenario (or None)", hint)
+    for name, value, cls in (("params", params, SystemParams), ("limits", limits, Limits),
+                             ("mpc_config", mpc_config, MPCConfig),
+                             ("envelope", envelope, EnvelopeConfig),
+                             ("wind", wind, WindProfile)):
+        check_instance("build_stack", name, value, cls)
+    if ukf_config is not None:
+        from magnus_mpc.estimation.ukf import UKFConfig
+
+        check_instance("build_stack", "ukf_config", ukf_config, UKFConfig)
+
+
 def build_stack(
     controller: str,
     estimator: str,
@@ -270,11 +292,20 @@ def build_stack(
         The site's mean wind profile without a scenario (default the study's 10 m/s
         uniform wind): the MPC's reference is optimized for it. Not with ``scenario``,
         whose own profile is used.
+
+    Raises
+    ------
+    TypeError
+        An argument of the wrong kind (a scenario's name instead of the ``Scenario``, a
+        mapping instead of a settings object), named with what was given.
+    ValueError
+        An unknown controller or estimator, or arguments that do not go together.
     """
     if controller not in CONTROLLERS:
         raise ValueError(f"controller {controller!r} is not one of {', '.join(CONTROLLERS)}")
     if estimator not in ESTIMATORS:
         raise ValueError(f"estimator {estimator!r} is not one of {', '.join(ESTIMATORS)}")
+    _check_argument_types(scenario, params, limits, mpc_config, ukf_config, envelope, wind)
     model = Model(params)
     limits = limits if limits is not None else Limits()
     if wind is not None and scenario is not None:

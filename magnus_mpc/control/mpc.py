@@ -92,6 +92,8 @@ from magnus_mpc.params import (
     Limits,
     SystemParams,
     _TomlMixin,
+    argument_type_error,
+    check_instance,
     check_range,
     check_types,
 )
@@ -658,6 +660,15 @@ class MpcSolution:
 
 
 
+def _check_cycle(name: str, cycle: Any) -> None:
+    """``TypeError`` unless ``cycle`` is a reference (``cycle_time_s`` and ``at(t)``)."""
+    if not (hasattr(cycle, "cycle_time_s") and callable(getattr(cycle, "at", None))):
+        raise argument_type_error(
+            "MPCController", name, cycle, "a reference Cycle (magnus_mpc.cycle.Cycle, or "
+            "anything with cycle_time_s, at(t) and params)", "load one with Cycle.load(path) "
+            "or make one with magnus_mpc.control.reference_cache.tracking_reference()")
+
+
 class MPCController:
     """LTV-MPC tracking a periodic reference cycle.
 
@@ -685,6 +696,13 @@ class MPCController:
         (``MPCConfig.reference_window_s``, with ``reference_hysteresis``): a cycle made for
         10 m/s flown in a steady 9 or 11 m/s wind harvests ~20 % less than the cycle
         made for that wind (measured on the full plant, perfect state).
+
+    Raises
+    ------
+    TypeError
+        An argument of the wrong kind (no cycle, a mapping instead of ``MPCConfig``).
+    ValueError
+        A cycle made for other parameters than the model's, or a horizon longer than it.
     """
 
     def __init__(
@@ -696,6 +714,11 @@ class MPCController:
         wind_profile: WindProfile | None = None,
         family: Sequence[tuple[float, Any]] = (),
     ) -> None:
+        _check_cycle("cycle", cycle)
+        for name, value, cls in (("model", model, Model), ("limits", limits, Limits),
+                                 ("config", config, MPCConfig),
+                                 ("wind_profile", wind_profile, WindProfile)):
+            check_instance("MPCController", name, value, cls)
         self.model = model if model is not None else Model(getattr(cycle, "params", None))
         cyc_params = getattr(cycle, "params", None)
         if isinstance(cyc_params, SystemParams) and cyc_params != self.model.params:
@@ -747,6 +770,7 @@ class MPCController:
         members = [(1.0, cycle, self.table, self._terminal)]
         prof = self._mean_profile
         for scale, cyc in family:
+            _check_cycle(f"the family cycle for wind_scale {scale!r}", cyc)
             scale = float(scale)
             check_range("MPCController", "family wind_scale", scale, 0.0, 10.0, lo_open=True)
             if any(abs(scale - m[0]) < 1e-9 for m in members):
