@@ -146,3 +146,26 @@ def test_site_ukf_config_is_the_stacks_widening_and_a_starting_point_for_one_cha
     assert site_ukf_config(sc, base) == tuned
     assert site_ukf_config(get_scenario("calm"), base) == base
     assert site_ukf_config(None) == UKFConfig()
+
+
+@pytest.mark.parametrize("measurements,needles", [
+    ([("gnss_pos", 0.02, [1.0, 2.0])],
+     ("measurements[0] must be a magnus_mpc.measurements.Measurement", "got tuple",
+      "Measurement(sensor, t, value)")),
+    (None, ("measurements must be a sequence of Measurement", "got None", "[] for none")),
+    (Measurement("gnss_pos", 0.02, np.array([40.0, 40.0])),
+     ("measurements must be a sequence of Measurement", "got Measurement")),
+])
+def test_a_measurement_of_the_wrong_kind_is_a_type_error_naming_the_type(measurements,
+                                                                          needles):
+    est = UnscentedKalmanEstimator()
+    est.reset(np.array([40.0, 40.0, 0.0, 0.0]), np.array([10.0, 0.0]))
+    with pytest.raises(TypeError) as exc:
+        est.step(0.02, np.array([1000.0, 0.0]), measurements)
+    assert str(exc.value).startswith("UnscentedKalmanEstimator.step: ")
+    for needle in needles:
+        assert needle in str(exc.value)
+    # a sequence that is not a list or tuple is read as well
+    e = est.step(0.02, np.array([1000.0, 0.0]),
+                 iter([Measurement("gnss_pos", 0.02, np.array([40.0, 40.0]))]))
+    assert e.t == 0.02

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import reprlib
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Protocol
@@ -18,6 +19,9 @@ __all__ = ["Estimate", "Estimator"]
 @dataclass(frozen=True)
 class Estimate:
     """The controller's belief about the machine at one instant.
+
+    ``x`` must be 4 values and ``wind`` 2 (shapes ``(4,)`` and ``(2,)``): another shape is
+    a ``ValueError`` naming the field, raised here rather than deep in a controller.
 
     Attributes
     ----------
@@ -52,11 +56,31 @@ class Estimate:
     rejected: int = 0
     extra: dict[str, float] = field(default_factory=dict)
 
+    def __post_init__(self) -> None:
+        # made at every control step: the common case is two shape comparisons
+        x, w = self.x, self.wind
+        if not (type(x) is np.ndarray and x.shape == (4,)
+                and type(w) is np.ndarray and w.shape == (2,)):
+            _check_shape("x", x, 4, "[x, z, vx, vz] (m, m, m/s, m/s)")
+            _check_shape("wind", w, 2, "[v_wx, v_wz] (m/s)")
+
     def reading(self, name: str) -> float | None:
         """``extra[name]`` as a float if present and finite, else ``None`` (SI units of
         the reading)."""
         v = self.extra.get(name) if self.extra else None
         return float(v) if v is not None and math.isfinite(v) else None
+
+
+def _check_shape(name: str, value: object, n: int, what: str) -> None:
+    """``ValueError`` unless ``value`` is ``n`` values (shape ``(n,)``), naming the field."""
+    try:
+        shape = np.shape(value) if value is not None else None  # type: ignore[arg-type]
+    except ValueError:  # ragged
+        shape = None
+    if shape != (n,):
+        got = f"shape {shape}: " if shape is not None else ""
+        raise ValueError(f"Estimate.{name} must be {n} values {what}, got "
+                         f"{got}{reprlib.repr(value)}")
 
 
 class Estimator(Protocol):

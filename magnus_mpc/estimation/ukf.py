@@ -89,10 +89,11 @@ from magnus_mpc.measurements import (
     TACHOMETER,
     WINCH_LENGTH,
     WINCH_SPEED,
+    Measurement,
 )
 from magnus_mpc.model import Model
 from magnus_mpc.packed import PackedFunction
-from magnus_mpc.params import _TomlMixin, check_range, check_types
+from magnus_mpc.params import _TomlMixin, argument_type_error, check_range, check_types
 from magnus_mpc.site import WindProfile
 
 __all__ = [
@@ -119,6 +120,21 @@ _EPS = float(np.finfo(float).eps)
 #: A state beyond these is a diverged filter (the rope is < 1 km, the ABM is slow).
 _MAX_RANGE_M = 1e4
 _MAX_SPEED_M_S = 100.0
+
+
+def _measurement_tuple(measurements: Any) -> tuple[Any, ...]:
+    """``measurements`` (an iterable that is no list or tuple) as a tuple; ``None``, a
+    single ``Measurement`` or a non-iterable is a ``TypeError`` naming the type expected."""
+    hint = {type(None): "pass [] for none",
+            Measurement: "put a single one in a list"}.get(type(measurements), "")
+    if not hint and not isinstance(measurements, (str, bytes)):
+        try:
+            return tuple(measurements)
+        except TypeError:
+            pass
+    raise argument_type_error("UnscentedKalmanEstimator.step", "measurements", measurements,
+                              "a sequence of Measurement (magnus_mpc.measurements), "
+                              "possibly empty", hint)
 
 
 @dataclass(frozen=True)
@@ -988,9 +1004,11 @@ class UnscentedKalmanEstimator:
         #: ``(t, NIS, dof)`` of every joint update, s, 1, 1.
         self.joint_nis: deque[tuple[float, float, int]] = deque(maxlen=n_keep)
 
-    def step(self, t: float, u: np.ndarray, measurements: Sequence[Any]) -> Estimate:
+    def step(self, t: float, u: np.ndarray, measurements: Sequence[Measurement]) -> Estimate:
         """Advance to ``t`` (s) under ``u = [F_rw (N), w_cyl (rad/s)]`` applied since the
-        last call, then update with the measurements that arrived (possibly none)."""
+        last call, then update with the measurements that arrived (a sequence of
+        ``magnus_mpc.measurements.Measurement``, possibly empty; anything else is a
+        ``TypeError`` naming it)."""
         tic = time.perf_counter()
         t = float(t)
         if not math.isfinite(t) or t < self.t - _EPS_T:
@@ -1248,11 +1266,19 @@ class UnscentedKalmanEstimator:
         if ch == GNSS_VEL and status in ("accepted", "reset"):
             self._velocity_fix_t = tm
 
-    def _sort(self, t: float, measurements: Sequence[Any]
+    def _sort(self, t: float, measurements: Sequence[Measurement]
               ) -> tuple[list[Any], list[Any]]:
+        if not isinstance(measurements, (tuple, list)):
+            measurements = _measurement_tuple(measurements)
         inputs, updates = [], []
         c = self.config
         for m in measurements:
+            if not isinstance(m, Measurement):  # cheap: this runs at 50 Hz
+                raise argument_type_error(
+                    "UnscentedKalmanEstimator.step",
+                    f"measurements[{[id(v) for v in measurements].index(id(m))}]", m,
+                    "a magnus_mpc.measurements.Measurement",
+                    "make one with Measurement(sensor, t, value)")
             ch = m.sensor
             if ch not in self.counts:
                 continue
