@@ -155,6 +155,19 @@ def test_non_finite_estimate_is_bridged_without_a_crash(reference):
     assert math.isfinite(cmd.F_rw) and math.isfinite(cmd.w_cyl)
 
 
+def test_a_cycle_for_other_params_names_each_differing_value(reference):
+    with pytest.raises(ValueError, match=r"the reference cycle was made for other params: "
+                                         r"m_abm \(cycle 150\.0, model 200\.0\); "
+                                         r"rho_air \(cycle 1\.18, model 1\.2\)$"):
+        MPCController(reference, Model(SystemParams(m_abm=200.0, rho_air=1.2)))
+    other = Model(SystemParams(m_abm=200.0))
+    with pytest.raises(ValueError, match=r"the family cycle for wind_scale 0\.9 was made for "
+                                         r"other params: m_abm \(cycle 200\.0, model 150\.0\)$"):
+        MPCController(reference, family=[(0.9, type("C", (), {
+            "params": other.params, "cycle_time_s": reference.cycle_time_s,
+            "at": reference.at})())])
+
+
 def test_arguments_of_the_wrong_kind_are_type_errors_naming_them(reference):
     with pytest.raises(TypeError, match=r"MPCController: cycle must be a reference Cycle .*"
                                         r"got None; load one with Cycle.load"):

@@ -660,6 +660,14 @@ class MpcSolution:
 
 
 
+def _params_diff(cycle: SystemParams, model: SystemParams) -> str:
+    """Each parameter that differs with both values: ``"m_abm (cycle 150.0, model 200.0)"``
+    (SI units of the parameter)."""
+    ours = model.to_dict()
+    return "; ".join(f"{k} (cycle {v!r}, model {ours[k]!r})"
+                     for k, v in cycle.to_dict().items() if ours[k] != v)
+
+
 def _check_cycle(name: str, cycle: Any) -> None:
     """``TypeError`` unless ``cycle`` is a reference (``cycle_time_s`` and ``at(t)``)."""
     if not (hasattr(cycle, "cycle_time_s") and callable(getattr(cycle, "at", None))):
@@ -722,10 +730,8 @@ class MPCController:
         self.model = model if model is not None else Model(getattr(cycle, "params", None))
         cyc_params = getattr(cycle, "params", None)
         if isinstance(cyc_params, SystemParams) and cyc_params != self.model.params:
-            diff = [k for k, v in cyc_params.to_dict().items()
-                    if self.model.params.to_dict()[k] != v]
-            raise ValueError(f"MPCController: the reference cycle was made for other params "
-                             f"({', '.join(diff)} differ)")
+            raise ValueError("MPCController: the reference cycle was made for other params: "
+                             + _params_diff(cyc_params, self.model.params))
         self.limits = limits if limits is not None else Limits()
         self.config = c = config if config is not None else MPCConfig()
         if c.horizon_s > cycle.cycle_time_s:
@@ -779,7 +785,8 @@ class MPCController:
             cp = getattr(cyc, "params", None)
             if isinstance(cp, SystemParams) and cp != self.model.params:
                 raise ValueError(f"MPCController: the family cycle for wind_scale {scale:g} "
-                                 "was made for other params")
+                                 f"was made for other params: "
+                                 f"{_params_diff(cp, self.model.params)}")
             if self.config.horizon_s > cyc.cycle_time_s:
                 raise ValueError(f"MPCConfig.horizon_s = {self.config.horizon_s} s is longer "
                                  f"than the family cycle for wind_scale {scale:g} "
