@@ -284,7 +284,7 @@ def test_the_gusty_16_m_s_campaign_run_that_hit_the_ground_holds_its_altitude():
 def test_the_reference_speed_margin_backs_the_tracking_reference_off_the_rope_speed_limits():
     """``build_stack(..., reference_speed_margin=0.4)`` optimizes the turbulent-10 tracking
     reference 0.4 m/s inside both rope-speed limits (the default 0.1 m/s), and the tighter
-    cycle harvests less (measured: 84.3 against 89.6 kW); a bad margin names the field."""
+    cycle harvests less (measured: 84.3 against 89.6 kW); a bad margin names the argument."""
     def speed_range_and_power(margin):
         c = build_stack("mpc", "truth", get_scenario("turbulent-10"),
                         reference_speed_margin=margin).reference
@@ -299,7 +299,7 @@ def test_the_reference_speed_margin_backs_the_tracking_reference_off_the_rope_sp
     assert hi0 > lim.v_r_max - 0.1 - 1e-3 and lo0 < lim.v_r_min + 0.1 + 1e-3  # the default
     assert hi > lim.v_r_max - 0.4 - 0.05  # the cycle still reels out at its (new) limit
     assert p < p0
-    with pytest.raises(ValueError, match="v_r"):
+    with pytest.raises(ValueError, match=r"reference_speed_margin = 3\.0"):
         build_stack("mpc", "truth", get_scenario("turbulent-10"), reference_speed_margin=3.0)
 
 

@@ -25,7 +25,13 @@ from magnus_mpc.control.mpc import MPCConfig, MPCController
 from magnus_mpc.control.supervisor import EnvelopeConfig, EnvelopeSupervisor
 from magnus_mpc.control.tracking import reverses_spin
 from magnus_mpc.model import Model
-from magnus_mpc.params import Limits, SystemParams, argument_type_error, check_instance
+from magnus_mpc.params import (
+    Limits,
+    SystemParams,
+    argument_type_error,
+    check_instance,
+    check_range,
+)
 from magnus_mpc.site import WindProfile
 
 if TYPE_CHECKING:
@@ -264,13 +270,16 @@ def build_stack(
         A ``sim.scenarios.Scenario`` (its mean wind profile shapes the reference), or
         ``None`` for the study's 10 m/s uniform wind.
     cycle
-        A reference ``Cycle`` to track instead of the cached tracking reference.
+        A reference ``Cycle`` to track instead of the cached tracking reference; only
+        with the ``mpc`` controller (a ``ValueError`` otherwise).
     reference_family
         Give the MPC the family of references over mean wind (``REFERENCE_FAMILY_SCALES``)
-        besides the main one; only without ``cycle``.
+        besides the main one; only with the ``mpc`` controller and without ``cycle`` (a
+        ``ValueError`` otherwise).
     reference_speed_margin
-        How far inside the rope-speed limits the tracking reference is optimized, m/s
-        (``None``: ``ReferenceBackoff.v_r``, 0.1 m/s); only without ``cycle``. Measured on
+        How far inside the rope-speed limits the tracking reference is optimized, m/s, in
+        [0, 2] (``None``: ``ReferenceBackoff.v_r``, 0.1 m/s); only with the ``mpc``
+        controller and without ``cycle``. Measured on
         turbulent-10 (UKF, full plant, 600 s, seeds 0-4; README.md): 0.4 held every limit
         (drum within [-6.07, 4.46] m/s, rope force <= 50.2 kN) at 92.1 % of its own
         reference's power and 86.7 % of the default reference's; the default 0.1
@@ -315,12 +324,22 @@ def build_stack(
     x0 = np.asarray(scenario.x0 if scenario is not None else (40.0, 40.0, 0.0, 0.0), float)
     reference = None
     backoff = None
+    if cycle is not None and controller != "mpc":
+        raise ValueError(f"build_stack: cycle needs the mpc controller (the {controller} "
+                         "rule tracks no cycle)")
+    if reference_family and (controller != "mpc" or cycle is not None):
+        raise ValueError("build_stack: reference_family needs the mpc controller and no "
+                         "cycle (the family is optimized for the mean wind, as the cached "
+                         "reference is; a given cycle has none)")
     if reference_speed_margin is not None:
         if controller != "mpc" or cycle is not None:
-            raise ValueError("reference_speed_margin needs the mpc controller and no cycle")
-        from magnus_mpc.control.reference_cache import ReferenceBackoff
+            raise ValueError("build_stack: reference_speed_margin needs the mpc controller and "
+                             "no cycle")
+        from magnus_mpc.control.reference_cache import V_R_MARGIN_MAX_M_S, ReferenceBackoff
 
-        backoff = ReferenceBackoff(v_r=reference_speed_margin)  # checks the range
+        check_range("build_stack", "reference_speed_margin", reference_speed_margin, 0.0,
+                    V_R_MARGIN_MAX_M_S)
+        backoff = ReferenceBackoff(v_r=reference_speed_margin)
     if controller == "mpc":
         family: list[tuple[float, Any]] = []
         cfg = _with_actuators(mpc_config, scenario)

@@ -27,9 +27,11 @@ from magnus_mpc.packed import cache_dir
 from magnus_mpc.params import Limits, SystemParams, check_range
 from magnus_mpc.site import WindProfile
 
-__all__ = ["ReferenceBackoff", "tracking_reference"]
+__all__ = ["V_R_MARGIN_MAX_M_S", "ReferenceBackoff", "tracking_reference"]
 
 _CACHE_FORMAT = 1
+#: Largest rope-speed margin ``ReferenceBackoff.v_r`` takes, m/s.
+V_R_MARGIN_MAX_M_S = 2.0
 
 
 @dataclass(frozen=True)
@@ -67,7 +69,7 @@ class ReferenceBackoff:
     spin_rate_max: float | None = None
 
     def __post_init__(self) -> None:
-        for name, hi in (("v_r", 2.0), ("F_r", 1e4), ("l_r", 100.0), ("z", 100.0),
+        for name, hi in (("v_r", V_R_MARGIN_MAX_M_S), ("F_r", 1e4), ("l_r", 100.0), ("z", 100.0),
                          ("omega", 2.0)):
             check_range("ReferenceBackoff", name, getattr(self, name), 0.0, hi)
         if (self.F_rate_max is None) != (self.spin_rate_max is None):
