@@ -135,7 +135,14 @@ def run(
     controller
         Anything with ``dt``, ``reset()`` and ``step(t, estimate) -> Command``.
     duration_s
-        Simulated time, s (> 0); default 600 s, or the scenario's.
+        Simulated time, s (> 0); default 600 s, or the scenario's. With a scenario, at
+        most its ``duration_s``: the wind field is drawn for the scenario's duration, and a
+        shorter run flies that field's first ``duration_s`` seconds. So
+        ``run(ctrl, scenario=load_scenario("turbulent-10"), duration_s=20.0, seed=1)``
+        flies other wind than ``magnus-mpc simulate --scenario turbulent-10 --duration 20
+        --seed 1``, which draws a 20 s field; the CLI's run from Python is
+        ``run(ctrl, scenario=load_scenario("turbulent-10").with_(duration_s=20.0),
+        seed=1)`` (with ``build_stack``'s estimator and ``x0`` for its stack).
     x0
         Initial state (m, m, m/s, m/s); default ``(40, 40, 0, 0)``, or the scenario's.
     wind
@@ -160,18 +167,25 @@ def run(
         scenario's truth plant the drum's rope speed and the winch tension in
         ``Estimate.extra`` (``v_d`` m/s, ``F_winch`` N), as the UKF passes its readings.
     seed
-        Seed for building ``scenario`` (default: the scenario's own).
+        Seed for building ``scenario`` (default: the scenario's own). A ``World`` is
+        already drawn: its own seed (``World.seed``) is flown and recorded in
+        ``meta["seed"]``, and a ``seed`` that differs from it is a ``ValueError``.
     """
     world: World | None = None
     if scenario is not None:
         if plant is not None:
             raise ValueError("run: give either plant or scenario, not both")
         world = scenario if isinstance(scenario, World) else scenario.build(seed)
+        if seed is not None and world.seed is not None and seed != world.seed:
+            raise ValueError(f"run: seed = {seed!r} is not the seed the world was built with "
+                             f"({world.seed!r}); give the Scenario and the seed, or the "
+                             "World without one")
         plant = world.plant  # type: ignore[assignment]
         sc = world.scenario
         duration_s = sc.duration_s if duration_s is None else duration_s
         x0 = sc.x0 if x0 is None else x0
-        meta = {"scenario": sc.name, "seed": sc.seed if seed is None else seed, **(meta or {})}
+        flown = world.seed if world.seed is not None else (sc.seed if seed is None else seed)
+        meta = {"scenario": sc.name, "seed": flown, **(meta or {})}
     elif estimator is not None:
         raise ValueError("run: an estimator needs a scenario (its sensors)")
     duration_s = 600.0 if duration_s is None else duration_s

@@ -129,14 +129,19 @@ class Scenario:
         return replace(self, **changes)
 
     def build(self, seed: int | None = None) -> World:
-        """Realize the scenario: wind field, plant, sensors, faults (seed default ``self.seed``)."""
-        ss = np.random.SeedSequence(self.seed if seed is None else seed)
+        """Realize the scenario: wind field, plant, sensors, faults (seed default ``self.seed``).
+
+        The wind field is drawn for ``duration_s``: the same seed over a different
+        duration is a different field (``with_(duration_s=...)`` first for a shorter run).
+        """
+        seed = self.seed if seed is None else seed
+        ss = np.random.SeedSequence(seed)
         s_wind, s_sens = ss.spawn(2)
         wind = WindField(self.wind, self.duration_s, np.random.default_rng(s_wind))
         plant = TruthPlant(config=self.plant)
         faults = FaultSchedule(self.faults)
         sensors = SensorSuite(self.sensors, wind, np.random.default_rng(s_sens), faults)
-        return World(self, wind, plant, sensors, faults)
+        return World(self, wind, plant, sensors, faults, seed)
 
     # ----- TOML ------------------------------------------------------------------------------
     @classmethod
@@ -230,6 +235,9 @@ class World:
         The sensors, reading ``plant`` and ``wind``.
     faults : FaultSchedule
         Sensor and actuator faults.
+    seed : int or None
+        The seed the random processes were drawn with (``Scenario.build`` sets it; not
+        necessarily ``scenario.seed``); ``None`` for a world put together by hand.
     """
 
     scenario: Scenario
@@ -237,6 +245,7 @@ class World:
     plant: TruthPlant
     sensors: SensorSuite
     faults: FaultSchedule
+    seed: int | None = None
 
 
 def _table(where: str, v: Any) -> dict[str, Any]:

@@ -224,3 +224,27 @@ def test_same_seed_same_closed_loop_run_bit_for_bit():
     assert [(m.sensor, m.t, *m.value) for m in a.measurements] == \
         [(m.sensor, m.t, *m.value) for m in b.measurements]
     assert not np.array_equal(a.x, c.x)
+
+
+def test_a_built_world_flies_and_records_its_own_seed():
+    """``run(ctrl, scenario=sc.build(3), seed=7)`` flew seed 3 and recorded 7 (without
+    ``seed``, the scenario's 10): the world knows its seed, and a seed that disagrees is an
+    error."""
+    sc = BUILTIN["turbulent-10"].with_(duration_s=1.0)
+    assert run(BaselineController(), scenario=sc.build(3)).meta["seed"] == 3
+    assert run(BaselineController(), scenario=sc.build(3), seed=3).meta["seed"] == 3
+    assert run(BaselineController(), scenario=sc, seed=3).meta["seed"] == 3
+    assert run(BaselineController(), scenario=sc).meta["seed"] == sc.seed == 10
+    with pytest.raises(ValueError, match=r"run: seed = 7 is not the seed the world was "
+                                         r"built with \(3\)"):
+        run(BaselineController(), scenario=sc.build(3), seed=7)
+
+
+def test_the_wind_field_depends_on_the_scenarios_duration_as_runs_docstring_says():
+    """A 20 s run of the 600 s scenario flies the first 20 s of its 600 s field, not the
+    20 s field ``magnus-mpc simulate --duration 20`` flies (``scenario.with_(duration_s=20)``)."""
+    sc = BUILTIN["turbulent-10"]
+    long = run(BaselineController(), scenario=sc, duration_s=20.0, seed=1)
+    cli = run(BaselineController(), scenario=sc.with_(duration_s=20.0), seed=1)
+    assert long.duration_s == pytest.approx(20.0) and cli.duration_s == pytest.approx(20.0)
+    assert not np.allclose(long.wind, cli.wind)
