@@ -188,6 +188,36 @@ def test_the_table_says_why_power_is_missing_names_envelope_trips_and_reads_forc
     assert "0.50 s beyond, worst 2.748 kN past 50 kN" in table
 
 
+def test_the_fallbacks_count_the_control_steps_flown_on_an_unusable_estimate(capsys):
+    """An unusable (NaN) estimate flies the shifted plan (or holds) without a solve, so the
+    solves' shifted / baseline counts missed it: the JSON's fallbacks and the table say
+    how many control steps had one."""
+    from types import SimpleNamespace
+
+    from magnus_mpc.cli.simulate import stack_summary, summary_table
+    from magnus_mpc.control.mpc import MPCController
+    from magnus_mpc.control.reference_cache import tracking_reference
+    from magnus_mpc.estimation.base import Estimate
+
+    ref = tracking_reference()
+    mpc = MPCController(ref)
+    x0, w, bad = ref.at(0.0)[0], np.array([10.0, 0.0]), np.full(4, np.nan)
+    modes = [mpc.step(0.02 * k, Estimate(0.02 * k, bad if k % 2 else x0, w)).mode
+             for k in range(6)]
+    assert modes == ["mpc", "shifted"] * 3
+    t = 0.02 * np.arange(6)
+    run = SimpleNamespace(metrics=SimpleNamespace(average_power_W=float("nan")),
+                          control={"t": t, "step_s": np.full(6, 1e-4)})
+    got = stack_summary(run, SimpleNamespace(controller=mpc, estimator=None, reference=ref))
+    assert got["fallbacks"] == {"shifted": 0, "baseline": 0, "estimate_rejected": 3}
+    assert main(["simulate", "--controller", "baseline", "--duration", "60", "--json"]) == 0
+    s = json.loads(capsys.readouterr().out) | got
+    line = next(ln for ln in summary_table(s).splitlines() if "QP solves" in ln)
+    assert line.split() == ["QP", "solves", "/", "fallbacks", "1", "/", "shifted", "0,",
+                            "baseline", "0;", "unusable", "estimate", "on", "3", "control",
+                            "steps"]
+
+
 def test_the_table_shows_the_event_that_ended_the_run_after_many_others(capsys):
     """A run cut short by a terminal event past the table's first five events shows that
     event and a line saying the run ended early (only ``--json`` had it before)."""
@@ -227,7 +257,7 @@ def test_simulate_json_of_the_mpc_with_the_ukf_carries_the_closed_loop_figures(c
     assert 0.0 < m["median"] <= m["p99"] <= m["max"]
     u = s["ukf_step_ms"]
     assert 0.0 < u["median"] <= u["p99"]
-    assert set(s["fallbacks"]) == {"shifted", "baseline"}
+    assert s["fallbacks"] == {"shifted": 0, "baseline": 0, "estimate_rejected": 0}
     assert sum(s["qp_status_counts"].values()) == s["qp_solves"] == 300  # 10 Hz for 30 s
     e = s["estimation_rmse"]
     assert 0.0 < e["position_m"] < 1.0 and 0.0 < e["wind_m_s"] < 2.0

@@ -153,6 +153,12 @@ def test_non_finite_estimate_is_bridged_without_a_crash(reference):
     cmd = mpc.step(0.06, Estimate(0.06, np.zeros(4), w))
     assert cmd.mode == "shifted" and cmd.info["estimate_rejected"] == 1.0
     assert math.isfinite(cmd.F_rw) and math.isfinite(cmd.w_cyl)
+    # each control step on an unusable estimate is counted (the run's fallbacks report it),
+    # apart from the solves' own shifted / baseline counts
+    assert mpc.counts["estimate_rejected"] == 3
+    assert mpc.counts["shifted"] == 0 and mpc.counts["solves"] == 1
+    mpc.reset()
+    assert mpc.counts["estimate_rejected"] == 0
 
 
 def test_a_cycle_for_other_params_names_each_differing_value(reference):

@@ -143,8 +143,11 @@ def summary_table(s: dict[str, Any]) -> str:
             rows.append(("MPC solve (median / p99 / max)",
                          f"{ms['median']:.2f} / {ms['p99']:.2f} / {ms['max']:.2f} ms"))
         fb = s.get("fallbacks", {})
+        unusable = fb.get("estimate_rejected") or 0
         rows.append(("QP solves / fallbacks", f"{s.get('qp_solves', 0)} / shifted "
-                     f"{fb.get('shifted', 0)}, baseline {fb.get('baseline', 0)}"))
+                     f"{fb.get('shifted', 0)}, baseline {fb.get('baseline', 0)}" + (
+                         f"; unusable estimate on {unusable} control steps" if unusable
+                         else "")))
         stop = s.get("rope_stop_s") or {}
         if stop.get("ceiling") or stop.get("brake"):
             rows.append(("rope-length stop", f"speed ceiling {stop['ceiling']:.2f} s, "
@@ -215,7 +218,8 @@ def stack_summary(run: Any, stack: Any) -> dict[str, Any]:
         out["power_ratio_to_reference"] = p / ref if math.isfinite(p) else None
         out["mpc_step_ms"] = _percentiles_ms(run.control.get("solve_ms", []))
         out["fallbacks"] = {"shifted": ctrl.counts["shifted"],
-                            "baseline": ctrl.counts["baseline"]}
+                            "baseline": ctrl.counts["baseline"],
+                            "estimate_rejected": ctrl.counts.get("estimate_rejected", 0)}
         out["qp_status_counts"] = dict(ctrl.status_counts)
         out["qp_solves"] = ctrl.counts["solves"]
         out["reference_switches"] = ctrl.counts.get("reference_switches", 0)

@@ -66,7 +66,9 @@ reached`` are *degraded* and accepted only if the answer is finite and inside
 the input bounds; anything else, or a non-finite or out-of-bound answer, is
 rejected. A rejected solve falls back to the previous plan shifted in time
 for at most ``max_shifted_solves`` solves, then to the baseline law until a
-solve is accepted again; ``MPCController.counts`` keeps the tally.
+solve is accepted again; an unusable estimate (not finite, or at the winch) is
+not solved on, and the shifted plan flies (or the command is held).
+``MPCController.counts`` keeps the tally of both.
 """
 
 from __future__ import annotations
@@ -763,8 +765,13 @@ class MPCController:
                                 floored=(math.isfinite(c.spin_floor_ramp_m) and not any(
                                     reverses_spin(m[2].u[:, 1]) for m in self._family)))
         self._i_main = next(i for i, m in enumerate(self._family) if m[0] == 1.0)
+        #: Tallies since ``reset``: QP solves and their actions (``accepted``, ``degraded``,
+        #: ``rejected``), solves bridged by the ``shifted`` plan or the ``baseline`` law,
+        #: ``reference_switches``, and ``estimate_rejected``: control steps whose estimate
+        #: was unusable (no solve: the shifted plan flies, or the command is held).
         self.counts = {"solves": 0, "accepted": 0, "degraded": 0, "rejected": 0,
-                       "shifted": 0, "baseline": 0, "reference_switches": 0}
+                       "shifted": 0, "baseline": 0, "reference_switches": 0,
+                       "estimate_rejected": 0}
         self.status_counts: dict[str, int] = {}
         self.reset()
 
@@ -1149,6 +1156,7 @@ class MPCController:
                 self._shifted_in_row += 1
         elif not usable:
             info["estimate_rejected"] = 1.0
+            self.counts["estimate_rejected"] += 1
         self._k += 1
         u_plan = self._plan_at(t)
         stale = self._shifted_in_row > self.config.max_shifted_solves
