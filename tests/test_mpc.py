@@ -62,6 +62,18 @@ def test_solution_record(calm_run):
     assert np.all(np.isfinite(r.control["solve_ms"][::5]))
 
 
+def test_the_step_docstring_names_every_info_key_the_mpc_writes(calm_run):
+    _, r = calm_run
+    run_own = {"t", "F_rw_cmd", "w_cyl_cmd", "x_est", "wind_est", "step_s"}
+    keys = set(r.control) - run_own
+    assert {"solve_ms", "qp_iterations", "tau_s", "guard_active", "F_plan"} <= keys
+    assert np.isnan(r.control["solve_ms"][1:5]).all()  # no solve between the 10 Hz ones
+    missing = sorted(k for k in keys | {"estimate_rejected", "fallback_hold", "w_cyl_assumed",
+                                        "F_winch_available"}
+                     if f"``{k}``" not in MPCController.step.__doc__)
+    assert not missing
+
+
 def test_delayed_start_does_not_cost_a_cycle(reference):
     """Start 30 s into the cycle: the MPC locks onto the ABM, not onto a clock."""
     tau0 = 30.0

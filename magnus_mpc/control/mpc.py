@@ -1129,6 +1129,45 @@ class MPCController:
         the shifted plan is exhausted or too old), ``hold`` (an unusable estimate and no
         plan: the previous command is held). An estimate is unusable when it is not
         finite or puts the ABM at the winch (rope length 0 m).
+
+        ``Command.info`` holds floats (flags are 1.0 / 0.0). On a step that solves the QP
+        (one step in ``dt_fine / dt_guard``, and any step without a plan; not on an
+        unusable estimate):
+
+        - ``solve_ms``: wall time of the whole solve (linearization, QP update, OSQP), ms;
+        - ``qp_iterations``: OSQP's iterations, a count (0 when the QP data were refused
+          before OSQP ran);
+        - ``slack_max``: the largest scaled constraint slack, dimensionless (0 when every
+          tightened constraint holds; NaN without a finite answer);
+        - ``tau_s``: the reference's synchronized cycle time, s;
+        - ``qp_accepted``: 1.0 when the solve was accepted or degraded, 0.0 when rejected;
+        - ``econ_weight``: the economic weight in force (``econ_weight``), per 100 kW;
+        - ``reference_scale``: the wind scale of the reference tracked (1 = main cycle);
+        - ``along_plan``: 1.0 while the spin-gap switch linearizes along the last plan
+          (``MPCConfig.linearize_spin_gap``).
+
+        On the other steps these keys are absent (NaN in the closed loop's
+        ``Run.control``). On some steps, present only then (1.0):
+
+        - ``fallback_shifted``, ``fallback_baseline``, ``fallback_hold``: the mode was
+          ``shifted``, ``baseline`` or ``hold``;
+        - ``estimate_rejected``: the estimate was unusable (counted in
+          ``counts["estimate_rejected"]``).
+
+        On every step:
+
+        - ``guard_active``: 1.0 when the inter-sample guard changed the plan's winch force
+          (rope-speed band, rope-force cap, rope-length stop; not the drum damper);
+        - ``rope_stop``: the rope-length stop (``MPCConfig.stop_check_s``): 0 off,
+          1 speed ceiling, 2 brake;
+        - ``F_plan``: the plan's winch force before the guard (in ``hold`` the held
+          command's), N;
+        - ``w_cyl_assumed``: the actual spin the controller assumes at the step's start
+          (the drive model's, with the tachometer's reading blended in), rad/s (only with
+          a modelled spin drive, ``MPCConfig.spin_drive_tau_s > 0``);
+        - ``F_winch_available``: what the winch is watched to deliver, N (only while the
+          capability watch, ``MPCConfig.winch_shortfall_N``, has seen a shortfall, and
+          the estimate is usable).
         """
         x = np.asarray(estimate.x, dtype=float)
         wind = np.asarray(estimate.wind, dtype=float)
