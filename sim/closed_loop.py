@@ -66,7 +66,10 @@ class Run:
     outputs by name, each (N,)). Control-rate series in ``control`` (``t``,
     ``F_rw_cmd``, ``w_cyl_cmd``, ``x_est`` (M, 4), ``wind_est`` (M, 2),
     ``step_s`` controller wall time, ``estimator_step_s`` estimator wall time when an
-    estimator ran, and each ``Command.info`` key).
+    estimator ran, and each ``Command.info`` key, in that key's units: SI unless its
+    suffix says otherwise, e.g. ``solve_ms`` in ms; NaN on the steps that did not set
+    it, e.g. the MPC's solve keys between solves, so take ``np.nanmedian``; the MPC's
+    keys are listed in ``MPCController.step``).
 
     With a scenario (truth plant) ``u`` is what the actuators delivered (rope
     tension at the winch, actual spin), ``outputs`` holds the truth plant's
