@@ -116,6 +116,27 @@ def test_toml_round_trip_of_every_builtin(name, tmp_path):
     assert Scenario.from_toml(path) == sc
 
 
+def test_a_run_too_short_for_its_events_says_what_to_do(tmp_path):
+    """Shortened past its events or faults a scenario is refused with what to do: the
+    duration its events need, or the scenario written to a file to edit; the file, with
+    the events moved into the run, is a valid 20 s scenario."""
+    gusty = load_scenario("gusty")
+    with pytest.raises(ValueError, match=r"event 0 \(eog\) spans \[300, 310.5\].*more than "
+                       r"458 s.*load_scenario\('gusty'\)\.to_toml\('gusty\.toml'\)"):
+        gusty.with_(duration_s=20.0)
+    with pytest.raises(ValueError, match=r"fault 0 \(gnss_pos.dropout\) starts at 100 s.*more "
+                       r"than 420 s.*to_toml"):
+        load_scenario("sensor-faults").with_(duration_s=60.0)
+    path = tmp_path / "gusty.toml"
+    gusty.to_toml(path)
+    text = path.read_text().replace("t_start_s = 300.0", "t_start_s = 5.0").replace(
+        "t_start_s = 450.0", "t_start_s = 12.0").replace("duration_s = 600.0", "duration_s = 20.0")
+    path.write_text(text)
+    short = load_scenario(path)
+    assert short.duration_s == 20.0
+    assert [ev.t_start_s for ev in short.wind.events] == [5.0, 12.0]
+
+
 def test_unknown_scenario_name_lists_the_builtins():
     with pytest.raises(ValueError, match=r"unknown scenario 'windy'.*calm"):
         get_scenario("windy")
