@@ -106,8 +106,8 @@ class StackSettings:
 
     def to_toml(self, path: str | Path | None = None) -> str:
         """The settings as a ``simulate --config`` file (TOML text), written to ``path`` if
-        given; ``from_toml`` reads it back to equal settings. This is how an
-        ``MPCConfig`` is written: ``StackSettings(mpc=cfg).to_toml("tuning.toml")``."""
+        given; ``from_toml`` reads it back to equal settings (one config alone:
+        ``cfg.to_toml(path)`` writes its own table)."""
         text = tomli_w.dumps(self.to_dict())
         if path is not None:
             Path(path).write_text(text)

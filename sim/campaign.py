@@ -1190,9 +1190,8 @@ def compare_settings(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
         base = by_lab[labs[0]]
         point = next(iter(base.values()))
         for lab in labs[1:]:
-            pairs = [(base[j], r) for j, r in by_lab[lab].items() if j in base
-                     and math.isfinite(_num(base[j]["average_power_W"]))
-                     and math.isfinite(_num(r["average_power_W"]))]
+            causes = {j: _unpaired_cause(base.get(j), r) for j, r in by_lab[lab].items()}
+            pairs = [(base[j], r) for j, r in by_lab[lab].items() if not causes[j]]
             n = len(pairs)
             p0 = np.array([_num(a["average_power_W"]) for a, _ in pairs])
             d = np.array([_num(b["average_power_W"]) for _, b in pairs]) - p0
@@ -1212,31 +1211,36 @@ def compare_settings(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
                                                            for r in pairs]))
                    if n else math.nan
                    for k in HARD_LIMIT_TOLERANCES for who, i in (("base_", 0), ("", 1))},
-                "note": _pairing_note(base, by_lab[lab], n),
+                "note": _pairing_note(causes, by_lab[lab], n),
             })
     return out
 
 
-def _pairing_note(base: dict[Any, dict[str, Any]], other: dict[Any, dict[str, Any]],
-                  n: int) -> str:
+def _unpaired_cause(base_row: dict[str, Any] | None, row: dict[str, Any]) -> str:
+    """Why ``compare_settings`` cannot pair ``row`` with the base settings' run of its seed
+    (``base_row``, ``None`` if there is none), or ``""``: a pair, both powers finite.
+    Otherwise ``"base"`` (no base run), ``"error"`` (either run raised one) or ``"cycle"``
+    (either has no whole cycle: its power is NaN)."""
+    if base_row is None:
+        return "base"
+    if all(math.isfinite(_num(a["average_power_W"])) for a in (base_row, row)):
+        return ""
+    return "error" if "error" in (base_row["status"], row["status"]) else "cycle"
+
+
+def _pairing_note(causes: dict[Any, str], other: dict[Any, dict[str, Any]], n: int) -> str:
     """``compare_settings``'s ``note``: why seeds of ``other`` (seed index -> row) found no
-    pair in ``base``, and what ``n`` pairs leave out of the figures."""
-    causes = {"cycle": 0, "error": 0, "base": 0}
-    duration = math.nan
-    for j, r in other.items():
-        if j not in base:
-            causes["base"] += 1
-        elif "error" in (base[j]["status"], r["status"]):
-            causes["error"] += 1
-        elif not all(math.isfinite(_num(a["average_power_W"])) for a in (base[j], r)):
-            causes["cycle"] += 1
-            duration = _num(r.get("duration_s"))
+    pair (``causes``, seed index -> ``_unpaired_cause``), and what ``n`` pairs leave out of
+    the figures."""
+    counts = {c: sum(1 for v in causes.values() if v == c) for c in ("cycle", "error", "base")}
+    durations = [_num(other[j].get("duration_s")) for j, c in causes.items() if c == "cycle"]
+    duration = durations[-1] if durations else math.nan
     run_s = f" of {duration:g} s" if math.isfinite(duration) else ""
     left = [text for c, text in (
-        ("cycle", f"{causes['cycle']} without a whole cycle in a run{run_s} (average_power_W "
+        ("cycle", f"{counts['cycle']} without a whole cycle in a run{run_s} (average_power_W "
                   "is NaN: a run shorter than one cycle holds none; fly longer runs)"),
-        ("error", f"{causes['error']} with a run that raised an error (its error column)"),
-        ("base", f"{causes['base']} without a run of the base settings")) if causes[c]]
+        ("error", f"{counts['error']} with a run that raised an error (its error column)"),
+        ("base", f"{counts['base']} without a run of the base settings")) if counts[c]]
     head = ("no pairs, so no figures" if n == 0 else
             "one pair, so no spread and no 95 % interval (they need two)" if n == 1 else "")
     if left:

@@ -116,21 +116,24 @@ class Scenario:
         if len(x0) != 4 or not all(math.isfinite(v) for v in x0) or x0[1] <= 0.0:
             raise ValueError(f"{o}: x0 must be 4 finite numbers with z > 0, got {self.x0!r}")
         object.__setattr__(self, "x0", x0)
-        late = max([ev.t_end_s for ev in self.wind.events]
-                   + [f.start_s for f in self.faults], default=0.0)
-        # what to do about it: a longer run, or a copy of the scenario without the event
-        hint = (f"; fly it for more than {late:g} s, or write the scenario to a file "
-                f"(sim.scenarios.load_scenario({self.name!r}).to_toml('{self.name}.toml')), "
-                f"move or drop the events and faults there and fly that file")
         for i, ev in enumerate(self.wind.events):
             if ev.t_end_s > self.duration_s:
                 raise ValueError(f"{o}: wind event {i} ({ev.kind}) spans [{ev.t_start_s:g}, "
                                  f"{ev.t_end_s:g}] s, outside the run [0, {self.duration_s:g}] s"
-                                 + hint)
+                                 + self._too_short_hint())
         try:
             FaultSchedule(self.faults).check_within(self.duration_s)
         except ValueError as e:
-            raise ValueError(f"{o}: {e}{hint}") from None
+            raise ValueError(f"{o}: {e}{self._too_short_hint()}") from None
+
+    def _too_short_hint(self) -> str:
+        """What to do about a run that ends before the scenario's events or faults: fly it
+        longer than the last of them, or a copy of the scenario with them moved."""
+        late = max([ev.t_end_s for ev in self.wind.events]
+                   + [f.start_s for f in self.faults], default=0.0)
+        return (f"; fly it for more than {late:g} s, or write the scenario to a file "
+                f"(sim.scenarios.load_scenario({self.name!r}).to_toml('{self.name}.toml')), "
+                f"move or drop the events and faults there and fly that file")
 
     def with_(self, **changes: Any) -> Scenario:
         """A copy with some attributes replaced (``duration_s``, ``seed``, ...)."""
