@@ -218,6 +218,35 @@ def test_the_fallbacks_count_the_control_steps_flown_on_an_unusable_estimate(cap
                             "steps"]
 
 
+def test_a_reference_with_another_speed_margin_is_judged_by_the_default_one_too(capsys):
+    """With ``--reference-speed-margin`` the tracked reference harvests less itself, so the
+    summary adds the default reference's power and the run's ratio to it (the ratio to
+    the tracked one alone flattered the run: 0.938 against 0.900 of the default's on
+    turbulent-10 seed 2 at 0.3 m/s along the prediction)."""
+    from types import SimpleNamespace
+
+    from magnus_mpc.cli.simulate import stack_summary, summary_table
+    from magnus_mpc.control.mpc import MPCController
+    from magnus_mpc.control.reference_cache import tracking_reference
+
+    ref = tracking_reference()
+    mpc = MPCController(ref)
+    run = SimpleNamespace(metrics=SimpleNamespace(average_power_W=80e3),
+                          control={"t": np.zeros(1), "step_s": np.full(1, 1e-4)})
+    tracked = SimpleNamespace(average_power_W=86e3)
+    got = stack_summary(run, SimpleNamespace(controller=mpc, estimator=None, reference=tracked,
+                                             nominal_reference=ref))
+    assert got["power_ratio_to_reference"] == pytest.approx(80 / 86)
+    assert got["nominal_reference_average_power_W"] == ref.average_power_W
+    assert got["power_ratio_to_nominal_reference"] == pytest.approx(80e3 / ref.average_power_W)
+    plain = stack_summary(run, SimpleNamespace(controller=mpc, estimator=None, reference=ref))
+    assert "power_ratio_to_nominal_reference" not in plain
+    assert main(["simulate", "--controller", "baseline", "--duration", "60", "--json"]) == 0
+    s = json.loads(capsys.readouterr().out) | got
+    line = next(ln for ln in summary_table(s).splitlines() if "default reference" in ln)
+    assert line.split()[-1] == f"({80e3 / ref.average_power_W:.3f})"
+
+
 def test_the_table_shows_the_event_that_ended_the_run_after_many_others(capsys):
     """A run cut short by a terminal event past the table's first five events shows that
     event and a line saying the run ended early (only ``--json`` had it before)."""

@@ -285,16 +285,23 @@ def test_the_reference_speed_margin_backs_the_tracking_reference_off_the_rope_sp
     """``build_stack(..., reference_speed_margin=0.4)`` optimizes the turbulent-10 tracking
     reference 0.4 m/s inside both rope-speed limits (the default 0.1 m/s), and the tighter
     cycle harvests less (measured: 84.3 against 89.6 kW); a bad margin names the argument."""
+    stacks = {}
+
     def speed_range_and_power(margin):
-        c = build_stack("mpc", "truth", get_scenario("turbulent-10"),
-                        reference_speed_margin=margin).reference
-        x = np.asarray(c.x)
+        stacks[margin] = st = build_stack("mpc", "truth", get_scenario("turbulent-10"),
+                                          reference_speed_margin=margin)
+        x = np.asarray(st.reference.x)
         v_r = (x[:, 0] * x[:, 2] + x[:, 1] * x[:, 3]) / np.hypot(x[:, 0], x[:, 1])
-        return v_r.min(), v_r.max(), c.average_power_W
+        return v_r.min(), v_r.max(), st.reference.average_power_W
 
     lim = Limits()
     lo, hi, p = speed_range_and_power(0.4)
     lo0, hi0, p0 = speed_range_and_power(None)
+    # the default reference rides along to judge the run by (the summary's nominal keys)
+    assert stacks[None].nominal_reference is None
+    assert stacks[0.4].nominal_reference.average_power_W == p0
+    assert build_stack("mpc", "truth", get_scenario("turbulent-10"),
+                       reference_speed_margin=0.1).nominal_reference is None  # the default
     assert lim.v_r_min + 0.4 - 1e-3 <= lo and hi <= lim.v_r_max - 0.4 + 1e-3
     assert hi0 > lim.v_r_max - 0.1 - 1e-3 and lo0 < lim.v_r_min + 0.1 + 1e-3  # the default
     assert hi > lim.v_r_max - 0.4 - 0.05  # the cycle still reels out at its (new) limit

@@ -138,6 +138,11 @@ def summary_table(s: dict[str, Any]) -> str:
         ratio = s.get("power_ratio_to_reference")
         rows.append(("reference cycle power", _fmt(s["reference_average_power_W"], "kW", 1e3)))
         rows.append(("ratio to reference", "n/a" if ratio is None else f"{ratio:.3f}"))
+        if s.get("nominal_reference_average_power_W") is not None:
+            r0 = s.get("power_ratio_to_nominal_reference")
+            rows.append(("default reference's power (ratio)",
+                         _fmt(s["nominal_reference_average_power_W"], "kW", 1e3)
+                         + ("" if r0 is None else f" ({r0:.3f})")))
         ms = s.get("mpc_step_ms") or {}
         if ms:
             rows.append(("MPC solve (median / p99 / max)",
@@ -216,6 +221,11 @@ def stack_summary(run: Any, stack: Any) -> dict[str, Any]:
         p = run.metrics.average_power_W
         out["reference_average_power_W"] = ref
         out["power_ratio_to_reference"] = p / ref if math.isfinite(p) else None
+        nominal = getattr(stack, "nominal_reference", None)
+        if nominal is not None:  # a reference with another rope-speed margin: judge by both
+            ref0 = float(nominal.average_power_W)
+            out["nominal_reference_average_power_W"] = ref0
+            out["power_ratio_to_nominal_reference"] = p / ref0 if math.isfinite(p) else None
         out["mpc_step_ms"] = _percentiles_ms(run.control.get("solve_ms", []))
         out["fallbacks"] = {"shifted": ctrl.counts["shifted"],
                             "baseline": ctrl.counts["baseline"],

@@ -71,12 +71,18 @@ class Stack:
         Initial state for the run (m, m, m/s, m/s).
     reference
         The MPC's reference ``Cycle`` (``None`` for the heuristics).
+    nominal_reference
+        The reference the stack builds by default (``ReferenceBackoff``'s margins) where
+        ``reference`` was optimized with another rope-speed margin
+        (``build_stack(reference_speed_margin=...)``), else ``None``: the power to judge a
+        run against, since a reference further inside the limits harvests less itself.
     """
 
     controller: Any
     estimator: Any
     x0: np.ndarray
     reference: Any = None
+    nominal_reference: Any = None
 
 
 def _profile_of(scenario: Any) -> WindProfile:
@@ -284,7 +290,9 @@ def build_stack(
         (drum within [-6.07, 4.46] m/s, rope force <= 50.2 kN) at 92.1 % of its own
         reference's power and 86.7 % of the default reference's; the default 0.1
         harvests 2.5 kW more per seed and breaks the drum-speed and rope-force limits on
-        one of the five seeds.
+        one of the five seeds. With ``MPCConfig(linearize_along="prediction")``, 0.3 gave
+        90.2 % of the default reference's power over those seeds with every limit held
+        (README.md); ``Stack.nominal_reference`` is then the default reference.
     mpc_config
         MPC settings (defaults when ``None``). The MPC's cylinder-drive model is taken
         from the scenario's plant unless ``mpc_config`` sets one (see ``_with_actuators``).
@@ -322,7 +330,7 @@ def build_stack(
                          "through wind, not both")
     profile = _profile_of(scenario) if wind is None else wind
     x0 = np.asarray(scenario.x0 if scenario is not None else (40.0, 40.0, 0.0, 0.0), float)
-    reference = None
+    reference = nominal = None
     backoff = None
     if cycle is not None and controller != "mpc":
         raise ValueError(f"build_stack: cycle needs the mpc controller (the {controller} "
@@ -353,6 +361,9 @@ def build_stack(
                     cfg, progress, sigma_u, backoff))
                     for k in REFERENCE_FAMILY_SCALES]
         reference = cycle
+        if backoff is not None and backoff != ReferenceBackoff():
+            nominal = _drive_feasible_reference(model.params, limits, profile, cfg, progress,
+                                                sigma_u, None)
         ctrl: Any = MPCController(cycle, model, limits, cfg, wind_profile=profile,
                                   family=family)
         x0 = np.asarray(cycle.at(0.0)[0], float).ravel()  # start on the reference
@@ -380,4 +391,4 @@ def build_stack(
 
         cfg_ukf = site_ukf_config(scenario) if ukf_config is None else ukf_config
         est = UnscentedKalmanEstimator(model, cfg_ukf, profile=profile)
-    return Stack(ctrl, est, x0, reference)
+    return Stack(ctrl, est, x0, reference, nominal)
