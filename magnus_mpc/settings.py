@@ -1,4 +1,5 @@
-"""Controller-stack settings as one document: tables ``mpc``, ``ukf`` and ``envelope``.
+"""Controller-stack settings as one document: tables ``mpc``, ``ukf``, ``envelope`` and
+``reference``.
 
 The same document is ``magnus-mpc simulate --config FILE.toml`` and one entry of a
 campaign grid's ``[settings.NAME]`` tables (``sim.campaign``)::
@@ -9,6 +10,8 @@ campaign grid's ``[settings.NAME]`` tables (``sim.campaign``)::
     accel_psd_m2_s3 = 0.3             # UKFConfig fields
     [envelope]
     cut_out_m_s = 24.0                # EnvelopeConfig fields
+    [reference]
+    speed_margin = 0.3                # m/s: build_stack's reference_speed_margin
 
 Each config's ``from_toml(path)`` reads its own table of such a file
 (``MPCConfig.from_toml``, ``UKFConfig.from_toml``, ``EnvelopeConfig.from_toml``), and
@@ -31,12 +34,15 @@ import tomli_w
 from magnus_mpc.control.mpc import MPCConfig
 from magnus_mpc.control.supervisor import EnvelopeConfig
 from magnus_mpc.estimation.ukf import UKFConfig
-from magnus_mpc.params import load_toml_section, toml_table
+from magnus_mpc.params import check_range, load_toml_section, toml_table
 
-__all__ = ["SETTINGS_TABLES", "StackSettings"]
+__all__ = ["REFERENCE_KEYS", "SETTINGS_TABLES", "StackSettings"]
 
 #: The tables a settings document may hold.
-SETTINGS_TABLES: tuple[str, ...] = ("mpc", "ukf", "envelope")
+SETTINGS_TABLES: tuple[str, ...] = ("mpc", "ukf", "envelope", "reference")
+
+#: The ``[reference]`` table's keys: how the stack builds the MPC's tracking reference.
+REFERENCE_KEYS: tuple[str, ...] = ("speed_margin",)
 
 
 def _key(k: str) -> str:
@@ -57,11 +63,20 @@ class StackSettings:
         The UKF's settings (``None``: the defaults, widened to the site's turbulence).
     envelope : EnvelopeConfig
         The operating envelope's supervisor settings.
+    reference_speed_margin : float or None
+        How far inside the rope-speed limits the MPC's tracking reference is optimized,
+        m/s, in [0, 2] (``[reference] speed_margin``; ``None``: the default, 0.1 m/s;
+        ``build_stack(reference_speed_margin=...)``). Used by the MPC only.
     """
 
     mpc: MPCConfig | None = None
     ukf: UKFConfig | None = None
     envelope: EnvelopeConfig = field(default_factory=EnvelopeConfig)
+    reference_speed_margin: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.reference_speed_margin is not None:
+            check_range("reference", "speed_margin", self.reference_speed_margin, 0.0, 2.0)
 
     @classmethod
     def from_dict(cls, doc: dict[str, Any], where: str = "settings") -> StackSettings:
@@ -78,17 +93,23 @@ class StackSettings:
             given = ", ".join(f"{_key(k)} = {doc[k]!r}" for k in loose)
             hint = (" (this looks like a campaign grid: magnus-mpc campaign --grid)"
                     if "controllers" in doc else "")
-            raise ValueError(f"{where}: {given} must sit in a table ([mpc], [ukf] or "
-                             f"[envelope]), not at the top level{hint}")
+            raise ValueError(f"{where}: {given} must sit in a table ([mpc], [ukf], "
+                             f"[envelope] or [reference]), not at the top level{hint}")
         unknown = sorted(set(doc) - set(SETTINGS_TABLES))
         if unknown:
             raise ValueError(f"{where}: unknown table(s) {', '.join(map(_key, unknown))}; allowed: "
                              f"{', '.join(SETTINGS_TABLES)}")
+        ref = doc.get("reference", {})
+        bad = sorted(set(ref) - set(REFERENCE_KEYS))
+        if bad:
+            raise ValueError(f"{where}: unknown key(s) {', '.join(map(_key, bad))} in "
+                             f"[reference]; allowed: {', '.join(REFERENCE_KEYS)}")
         try:
             return cls(mpc=MPCConfig.from_dict(doc["mpc"]) if "mpc" in doc else None,
                        ukf=UKFConfig.from_dict(doc["ukf"]) if "ukf" in doc else None,
                        envelope=(EnvelopeConfig.from_dict(doc["envelope"])
-                                 if "envelope" in doc else EnvelopeConfig()))
+                                 if "envelope" in doc else EnvelopeConfig()),
+                       reference_speed_margin=ref.get("speed_margin"))
         except ValueError as exc:
             raise ValueError(f"{where}: {exc}") from None
 
@@ -99,10 +120,14 @@ class StackSettings:
 
     def to_dict(self) -> dict[str, dict[str, Any]]:
         """The document's tables: ``mpc`` and ``ukf`` where given (``None`` leaves the table
-        out: the stack's defaults), ``envelope`` always. A ``None`` field is left out of
-        its table and reads back as its default, ``None`` (``params.toml_table``)."""
+        out: the stack's defaults), ``envelope`` always, ``reference`` where its margin is
+        set. A ``None`` field is left out of its table and reads back as its default,
+        ``None`` (``params.toml_table``)."""
         tables = {"mpc": self.mpc, "ukf": self.ukf, "envelope": self.envelope}
-        return {k: toml_table(v) for k, v in tables.items() if v is not None}
+        out = {k: toml_table(v) for k, v in tables.items() if v is not None}
+        if self.reference_speed_margin is not None:
+            out["reference"] = {"speed_margin": float(self.reference_speed_margin)}
+        return out
 
     def to_toml(self, path: str | Path | None = None) -> str:
         """The settings as a ``simulate --config`` file (TOML text), written to ``path`` if

@@ -645,7 +645,11 @@ def execute_run(rs: RunSpec, stack_factory: Callable[..., Any],
         m = r.metrics
         row["status"] = "terminated" if r.terminated_early else "ok"
         row["average_power_W"] = m.average_power_W
-        ref = getattr(stack.reference, "average_power_W", None)
+        # judged against the default reference where the stack tracks another (a
+        # settings' [reference] speed_margin: a reference further inside the limits
+        # harvests less itself)
+        ref = getattr(getattr(stack, "nominal_reference", None) or stack.reference,
+                      "average_power_W", None)
         if ref is not None:
             row["reference_average_power_W"] = float(ref)
             row["power_ratio"] = m.average_power_W / float(ref)

@@ -216,3 +216,52 @@ def test_a_factory_without_settings_is_refused_before_any_run(tmp_path: Path) ->
     with pytest.raises(ValueError, match="takes no keyword settings"):
         run_campaign(spec, tmp_path / "out", build_stack)
     assert not (tmp_path / "out").exists()
+
+
+def test_the_reference_table_sets_the_tracking_references_speed_margin(tmp_path: Path,
+                                                                       capsys) -> None:
+    """``[reference] speed_margin`` in a settings document builds the MPC's reference that
+    far inside the rope-speed limits, in a campaign as with ``simulate --config``; the
+    campaign row's ratio is to the default reference (the tracked one harvests less)."""
+    from magnus_mpc.control.reference_cache import ReferenceBackoff
+    from sim.scenarios import get_scenario
+
+    s = StackSettings.from_dict({"reference": {"speed_margin": 0.3}})
+    assert s.reference_speed_margin == 0.3
+    cfg = tmp_path / "ref.toml"
+    s.to_toml(cfg)
+    assert StackSettings.from_toml(cfg) == s
+    sc = get_scenario("turbulent-10")
+    st = campaign_stack("mpc", "truth", sc, settings=s)
+    own = build_stack("mpc", "truth", sc, reference_speed_margin=0.3)
+    assert st.reference.average_power_W == own.reference.average_power_W
+    assert st.nominal_reference.average_power_W == build_stack(
+        "mpc", "truth", sc).reference.average_power_W
+    assert ReferenceBackoff().v_r != 0.3
+    assert campaign_stack("baseline", "truth", sc, settings=s).reference is None
+    for doc, words in (({"reference": {"speed_margin": 3.0}}, ["reference.speed_margin", "3.0",
+                                                               "[0, 2]"]),
+                       ({"reference": {"margin": 0.3}}, ["margin", "speed_margin"])):
+        with pytest.raises(ValueError) as e:
+            StackSettings.from_dict(doc, "x.toml")
+        assert all(w in str(e.value) for w in words), str(e.value)
+    # a campaign run: tracks the 0.3 m/s reference, its ratio is to the default one
+    from sim.campaign import execute_run
+
+    g = tmp_path / "grid.toml"
+    g.write_text('entropy = 7\ncontrollers = ["mpc"]\nestimators = ["truth"]\n'
+                 'scenarios = ["turbulent-10"]\nseeds = 1\nduration_s = 2.0\n'
+                 '[settings.m.reference]\nspeed_margin = 0.3\n')
+    row = execute_run(CampaignSpec.from_toml(g).runs()[0], campaign_stack)
+    assert row["status"] == "ok", row.get("error")
+    assert row["reference_average_power_W"] == st.nominal_reference.average_power_W
+    # simulate --config: the file's margin is the flag's; a disagreeing flag is refused
+    assert main(["simulate", "--controller", "mpc", "--estimator", "truth", "--scenario",
+                 "turbulent-10", "--duration", "2", "--config", str(cfg), "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["reference_average_power_W"] == own.reference.average_power_W
+    assert out["nominal_reference_average_power_W"] == st.nominal_reference.average_power_W
+    assert main(["simulate", "--controller", "mpc", "--estimator", "truth", "--scenario",
+                 "turbulent-10", "--duration", "2", "--config", str(cfg),
+                 "--reference-speed-margin", "0.4"]) == 2
+    assert "disagree" in capsys.readouterr().err

@@ -82,9 +82,10 @@ def campaign_stack(controller: str, estimator: str, scenario: Any,
 
     if settings is None:
         return build_stack(controller, estimator, scenario, progress=progress)
+    margin = settings.reference_speed_margin if controller == "mpc" else None
     return build_stack(controller, estimator, scenario, mpc_config=settings.mpc,
                        ukf_config=settings.ukf, envelope=settings.envelope,
-                       progress=progress)
+                       reference_speed_margin=margin, progress=progress)
 
 
 def campaign_row_extras(run: Any, stack: Any) -> dict[str, Any]:

@@ -271,15 +271,16 @@ def stack_summary(run: Any, stack: Any) -> dict[str, Any]:
     return out
 
 
-def _load_configs(path: str | None) -> tuple[Any, Any, Any]:
+def _load_configs(path: str | None) -> tuple[Any, Any, Any, float | None]:
+    """``--config``'s MPC, UKF and envelope settings and its reference speed margin (m/s)."""
     from magnus_mpc.cli.stack import DEFAULT_ENVELOPE
 
     if path is None:
-        return None, None, DEFAULT_ENVELOPE
+        return None, None, DEFAULT_ENVELOPE, None
     from magnus_mpc.settings import StackSettings
 
     s = StackSettings.from_toml(path)
-    return s.mpc, s.ukf, s.envelope
+    return s.mpc, s.ukf, s.envelope, s.reference_speed_margin
 
 
 def _progress(msg: str) -> None:
@@ -297,7 +298,14 @@ def _main(args: argparse.Namespace) -> int:
     for flag, path in (("--out", args.out), ("--rerun", parse_rerun_mode(args.rerun).path)):
         check_output(flag, path)  # before the run, not after it
     check_figure("--plot", args.plot)
-    mpc_cfg, ukf_cfg, env_cfg = _load_configs(args.config)
+    mpc_cfg, ukf_cfg, env_cfg, margin = _load_configs(args.config)
+    if margin is not None:
+        if args.reference_speed_margin is not None and args.reference_speed_margin != margin:
+            raise ValueError(f"--reference-speed-margin = {args.reference_speed_margin:g} and "
+                             f"--config {args.config}'s [reference] speed_margin = {margin:g} "
+                             "disagree: give one")
+        if args.controller == "mpc" and args.cycle is None:
+            args.reference_speed_margin = margin
     if args.no_envelope:
         env_cfg = None
     cycle = None
@@ -331,7 +339,9 @@ def _main(args: argparse.Namespace) -> int:
             raise ValueError("--estimator ukf needs --scenario (the sensors are part of the "
                              "world)")
     unused = [f"[{k}]" for k, cfg, used in (("mpc", mpc_cfg, args.controller == "mpc"),
-                                             ("ukf", ukf_cfg, estimator == "ukf"))
+                                             ("ukf", ukf_cfg, estimator == "ukf"),
+                                             ("reference", margin, args.controller == "mpc"
+                                              and args.cycle is None))
               if cfg is not None and not used]
     if unused:  # said, not refused: one settings file serves several runs
         print(f"note: --config {args.config}: {' and '.join(unused)} not used by "
