@@ -109,7 +109,7 @@ def test_run_figure_has_estimator_panels_when_an_estimator_flew(tmp_path):
 
 @pytest.mark.parametrize("text, needle", [
     ("horizon_s = 8.0\n",
-     "horizon_s = 8.0 must sit in a table ([mpc], [ukf] or [envelope])"),
+     "horizon_s = 8.0 must sit in a table ([mpc], [ukf], [envelope] or [reference])"),
     ("[mcp]\nhorizon_s = 8.0\n", "unknown table(s) mcp; allowed: mpc, ukf, envelope"),
 ])
 def test_a_misplaced_config_setting_exits_2_naming_it(text, needle, tmp_path, capsys):
