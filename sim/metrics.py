@@ -102,24 +102,38 @@ class Metrics:
 
 
 def cycle_starts(
-    t: np.ndarray, v_r: np.ndarray, threshold: float = 0.5, min_phase_s: float = 2.0
+    t: np.ndarray, v_r: np.ndarray, threshold: float = 0.5, min_phase_s: float = 2.0,
+    min_retract_fraction: float = 0.5,
 ) -> np.ndarray:
     """Sample indices where reel-out phases begin.
 
     A phase is reel-out once ``v_r > threshold`` and reel-in once
     ``v_r < -threshold`` (m/s, hysteresis); a phase shorter than
     ``min_phase_s`` (s) is absorbed into its neighbour, so turbulence around
-    zero rope speed does not count as cycles. The start of a reel-out phase is
-    the last sample before it where ``v_r`` crossed zero upward.
+    zero rope speed does not count as cycles. So is a reel-in that takes back
+    less than ``min_retract_fraction`` of the rope paid out since the cycle
+    began (the integral of ``v_r``): a stop-and-back in mid reel-out, e.g. while
+    a fault holds the machine, is no pumping cycle (counted as one, a faulted
+    run's 47 s "cycle" of mostly reel-out read 137 % of the reference's power).
+    The start of a reel-out phase is the last sample before it where ``v_r``
+    crossed zero upward.
     """
+    v_r = np.asarray(v_r, float)
+    paid = np.concatenate([[0.0], np.cumsum(0.5 * (v_r[1:] + v_r[:-1]) * np.diff(t))])
     phase = 0  # 0 unknown, +1 reel-out, -1 reel-in
     starts: list[int] = []
+    first_out: int | None = None  # where the first reel-out began (before any start)
     last_switch_t = -math.inf
     appended = False  # whether the current reel-out phase opened a cycle
     for i in range(len(v_r)):
         if phase <= 0 and v_r[i] > threshold:
             short_reel_in = phase == -1 and t[i] - last_switch_t < min_phase_s
-            if phase == -1 and not short_reel_in:
+            base = starts[-1] if starts else first_out
+            shallow = False
+            if phase == -1 and base is not None:
+                top = float(paid[base:i + 1].max())
+                shallow = top - paid[i] < min_retract_fraction * (top - paid[base])
+            if phase == -1 and not short_reel_in and not shallow:
                 j = i
                 while j > 0 and v_r[j - 1] > 0.0:
                     j -= 1
@@ -127,6 +141,7 @@ def cycle_starts(
                 appended = True
             elif phase == 0:
                 appended = False
+                first_out = i
             phase, last_switch_t = 1, t[i]
         elif phase >= 0 and v_r[i] < -threshold:
             if phase == 1 and t[i] - last_switch_t < min_phase_s and appended:

@@ -34,6 +34,23 @@ def test_short_blips_are_not_cycles():
                                atol=0.011)
 
 
+def test_a_stop_and_back_in_mid_reel_out_is_not_a_cycle():
+    """A reel-in of 5 s that takes back 30 m of the 120 m paid out (a fault holding the
+    machine, then reel-out again) is not a cycle boundary: counted as one, the fault
+    matrix's dead-spin-drive run had a 47 s "cycle" at 137 % of the reference's power.
+    One that takes back more than half of it is (``min_retract_fraction``)."""
+    t, v_r = _square_cycle()  # reel-out over 100-160 s at 4 m/s, reel-in to 200 s
+    v_r = v_r.copy()
+    back = (t > 130.0) & (t < 135.0)
+    v_r[back] = -6.0
+    np.testing.assert_allclose(t[cycle_starts(t, v_r)], [100.0, 200.0, 300.0, 400.0],
+                               atol=0.011)
+    deep = (t > 130.0) & (t < 145.0)  # 90 m back of 120 m: a (short) cycle
+    v_r[deep] = -6.0
+    np.testing.assert_allclose(t[cycle_starts(t, v_r)], [100.0, 145.0, 200.0, 300.0, 400.0],
+                               atol=0.011)
+
+
 def test_average_power_over_whole_cycles_only():
     t, v_r = _square_cycle()
     F = np.where(v_r > 0, 20000.0, 5000.0)
