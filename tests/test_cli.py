@@ -247,6 +247,32 @@ def test_a_reference_with_another_speed_margin_is_judged_by_the_default_one_too(
     assert line.split()[-1] == f"({80e3 / ref.average_power_W:.3f})"
 
 
+def test_the_summary_says_whether_the_turbulent_band_held(capsys):
+    """The README's turbulent claims are judged on the band (each limit plus a tolerance:
+    ``sim.campaign.TURBULENT_BAND``); simulate's JSON and table say it, where only Python's
+    ``band_violations`` did: a limit is past the band where its worst excess passes the
+    tolerance."""
+    from magnus_mpc.cli.simulate import summary_table
+    from sim.campaign import TURBULENT_BAND
+
+    assert main(["simulate", "--controller", "baseline", "--scenario", "turbulent-10",
+                 "--duration", "60", "--seed", "1", "--json"]) == 0
+    s = json.loads(capsys.readouterr().out)
+    want = {k: v["worst_excess"] for k, v in s["violations"].items()
+            if k in TURBULENT_BAND and v["worst_excess"] > TURBULENT_BAND[k]}
+    assert s["band_violations"] == want
+    s["violations"] = {"rope_speed_max": {"seconds_beyond": 2.0, "worst_excess": 0.7285,
+                                          "limit": 4.0},
+                       "rope_force_abm_max": {"seconds_beyond": 0.5, "worst_excess": 900.0,
+                                              "limit": 50e3}}
+    s["band_violations"] = {"rope_speed_max": 0.7285}
+    row = next(ln for ln in summary_table(s).splitlines() if "turbulent band" in ln)
+    assert row.split(None, 2)[2] == "PASSED: rope_speed_max 0.7285 m/s past (tolerance 0.5 m/s)"
+    s["band_violations"] = {}
+    row = next(ln for ln in summary_table(s).splitlines() if "turbulent band" in ln)
+    assert "held" in row
+
+
 def test_the_table_shows_the_event_that_ended_the_run_after_many_others(capsys):
     """A run cut short by a terminal event past the table's first five events shows that
     event and a line saying the run ended early (only ``--json`` had it before)."""

@@ -83,7 +83,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run_summary(run: Any) -> dict[str, Any]:
-    """The JSON summary of a ``sim.closed_loop.Run`` (stable key names, SI units)."""
+    """The JSON summary of a ``sim.closed_loop.Run`` (stable key names, SI units).
+
+    ``band_violations``: the limits passed by more than ``sim.campaign.TURBULENT_BAND``'s
+    tolerance, ``{limit: worst excess}`` (``{}``: within the band).
+    """
+    from sim.campaign import band_violations
     m = run.metrics.to_dict()
     out = {
         "average_power_W": m["average_power_W"],
@@ -105,6 +110,7 @@ def run_summary(run: Any) -> dict[str, Any]:
         "events": [{"t": e.t, "kind": e.kind, "detail": e.detail, "terminal": e.terminal}
                    for e in run.events],
         "terminated_early": run.terminated_early,
+        "band_violations": band_violations(run),
     }
     out.update({k: v for k, v in run.meta.items() if isinstance(v, (str, int, float, bool))})
     return out
@@ -182,6 +188,18 @@ def summary_table(s: dict[str, Any]) -> str:
             rows.append((f"LIMIT {k}", f"{v['seconds_beyond']:.2f} s beyond, worst "
                                        f"{v['worst_excess'] / scale:.4g}{unit} past "
                                        f"{v['limit'] / scale:g}{unit}"))
+        if "band_violations" in s:  # the turbulent band: the limits plus a tolerance
+            from sim.campaign import TURBULENT_BAND
+
+            def kn(k: str, v: float) -> str:  # forces in kN, as in the rows above
+                unit = LIMIT_UNITS.get(k, "")
+                return f"{v / 1e3:.4g} kN" if unit == "N" else f"{v:.4g} {unit}".strip()
+
+            past = s["band_violations"]
+            rows.append(("turbulent band", "held (each limit passed by less than its "
+                         "tolerance)" if not past else "PASSED: " + ", ".join(
+                             f"{k} {kn(k, a)} past (tolerance {kn(k, TURBULENT_BAND[k])})"
+                             for k, a in past.items())))
     else:
         rows.append(("limits", "all held at the plant rate"))
     # the first events, and always the one that ended the run
