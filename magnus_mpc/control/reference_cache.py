@@ -146,8 +146,10 @@ def tracking_reference(
             progress(f"reference cycle: cached {path}")
         return Cycle.load(path, expected_params=params)
     if progress:
+        shape = {"uniform": "uniform", "power": "power-law", "log": "logarithmic"}.get(
+            wind.kind, wind.kind)
         progress(f"reference cycle: optimizing formulation 4-3 for {wind.speed_m_s:g} m/s "
-                 f"({wind.kind}) under backed-off limits")
+                 f"({shape} wind profile) under backed-off limits")
     form = formulation(4, 3, limits=tight, wind=wind)
     if backoff.F_rate_max is not None:
         form = replace(form, rate_limits=(backoff.F_rate_max, backoff.spin_rate_max))
