@@ -167,16 +167,26 @@ def check_types(obj: Any, values: Mapping[str, Any] | None = None,
                 raise ValueError(f"{o}.{name} = {values[name]!r} {problem}")
 
 
+def unknown_keys_message(where: str, unknown: list[str], known: Any) -> str:
+    """``"WHERE: unknown key(s) a, b (did you mean c?); allowed keys: ..."``: each unknown
+    key with its nearest known one where there is a close one (a typo among many keys)."""
+    import difflib
+
+    known = sorted(known)
+    shown = []
+    for k in unknown:
+        near = difflib.get_close_matches(k, known, n=1, cutoff=0.75)
+        shown.append(f"{k} (did you mean {near[0]}?)" if near else k)
+    return f"{where}: unknown key(s) {', '.join(shown)}; allowed keys: {', '.join(known)}"
+
+
 def from_mapping(cls: type[T], data: dict[str, Any]) -> T:
     """``cls(**data)`` for a dataclass ``cls``; an unknown key is an error naming it and
     the allowed keys."""
     known = {f.name for f in fields(cls)}  # type: ignore[arg-type]
     unknown = sorted(set(data) - known)
     if unknown:
-        raise ValueError(
-            f"{cls.__name__}: unknown key(s) {', '.join(unknown)}; "
-            f"allowed keys: {', '.join(sorted(known))}"
-        )
+        raise ValueError(unknown_keys_message(cls.__name__, unknown, known))
     return cls(**data)
 
 

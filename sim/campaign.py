@@ -72,7 +72,13 @@ from typing import Any
 import numpy as np
 
 from magnus_mpc.files import mkstemp_shared
-from magnus_mpc.params import Limits, check_range, load_toml_section, toml_source_path
+from magnus_mpc.params import (
+    Limits,
+    check_range,
+    load_toml_section,
+    toml_source_path,
+    unknown_keys_message,
+)
 from magnus_mpc.settings import StackSettings
 from sim.faults import Fault
 from sim.metrics import Metrics
@@ -381,8 +387,7 @@ class CampaignSpec:
         allowed = {f.name for f in fields(cls)}
         bad = sorted(set(data) - allowed)
         if bad:
-            raise ValueError(f"grid: unknown key(s) {', '.join(bad)}; allowed keys: "
-                             f"{', '.join(sorted(allowed))}")
+            raise ValueError(unknown_keys_message("grid", bad, allowed))
         if "controllers" not in data:
             raise ValueError("grid: missing key controllers")
         for k in ("seeds", "entropy"):
@@ -400,7 +405,13 @@ class CampaignSpec:
     def from_toml(cls, source: str | Path) -> CampaignSpec:
         """Load a grid TOML file (path) or TOML text (settings files: see ``from_dict``)."""
         path = toml_source_path(source)
-        return cls.from_dict(load_toml_section(source), None if path is None else path.parent)
+        try:
+            return cls.from_dict(load_toml_section(source),
+                                 None if path is None else path.parent)
+        except ValueError as exc:  # a file's errors name the file (simulate --config's do)
+            if path is None or str(exc).startswith(str(path)):
+                raise
+            raise ValueError(f"{path}: {exc}") from None
 
     def to_dict(self) -> dict[str, Any]:
         """JSON/TOML-ready mapping that ``from_dict`` reads back to an equal spec."""

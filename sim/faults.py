@@ -25,7 +25,7 @@ import math
 from dataclasses import dataclass
 
 from magnus_mpc.measurements import CHANNELS
-from magnus_mpc.params import check_range, check_types
+from magnus_mpc.params import check_range, check_types, unknown_keys_message
 
 __all__ = ["ACTUATOR_FAULTS", "FAULT_KINDS", "SENSOR_FAULT_KINDS", "Fault", "FaultSchedule"]
 
@@ -95,8 +95,7 @@ class Fault:
         allowed = ("component", "kind", "start_s", "end_s", "magnitude")
         bad = sorted(set(data) - set(allowed))
         if bad:
-            raise ValueError(f"fault: unknown key(s) {', '.join(bad)}; allowed keys: "
-                             f"{', '.join(allowed)}")
+            raise ValueError(unknown_keys_message("fault", bad, allowed))
         missing = [k for k in ("component", "kind", "start_s") if k not in data]
         if missing:
             raise ValueError(f"fault: missing key(s) {', '.join(missing)}")

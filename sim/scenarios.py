@@ -50,7 +50,7 @@ from typing import Any
 
 import numpy as np
 
-from magnus_mpc.params import check_range, check_types, load_toml_section
+from magnus_mpc.params import check_range, check_types, load_toml_section, unknown_keys_message
 from magnus_mpc.site import WindProfile
 from sim.faults import Fault, FaultSchedule
 from sim.sensors import SensorConfig, SensorSuite
@@ -270,8 +270,7 @@ def _table(where: str, v: Any) -> dict[str, Any]:
 def _check_keys(where: str, data: dict[str, Any], allowed: tuple[str, ...] | set[str]) -> None:
     bad = sorted(set(data) - set(allowed))
     if bad:
-        raise ValueError(f"{where}: unknown key(s) {', '.join(bad)}; allowed keys: "
-                         f"{', '.join(sorted(allowed))}")
+        raise ValueError(unknown_keys_message(where, bad, allowed))
 
 
 def _wind_from(data: dict[str, Any]) -> WindConfig:

@@ -102,6 +102,24 @@ def test_an_error_in_a_settings_file_names_the_file(tmp_path: Path) -> None:
     assert "w_econ" in str(e.value)
 
 
+def test_an_error_in_a_grid_file_names_the_file_and_the_nearest_key(tmp_path: Path) -> None:
+    """A bad value or a typo'd key in a grid names the grid file (as simulate --config's
+    errors name theirs), and a typo'd key its nearest known one, among the many allowed."""
+    g = tmp_path / "g.toml"
+    g.write_text("controllers = ['mpc']\nsedes = 3\n")
+    with pytest.raises(ValueError) as e:
+        CampaignSpec.from_toml(g)
+    assert str(e.value).startswith(f"{g}: grid: unknown key(s) sedes (did you mean seeds?);")
+    g.write_text("controllers = ['mpc']\nseeds = -1\n")
+    with pytest.raises(ValueError) as e:
+        CampaignSpec.from_toml(g)
+    assert str(e.value).startswith(f"{g}: ") and "seeds" in str(e.value) and "-1" in str(e.value)
+    with pytest.raises(ValueError, match=r"guard_gian \(did you mean guard_gain\?\)"):
+        StackSettings.from_dict({"mpc": {"guard_gian": 5.0}})
+    with pytest.raises(ValueError, match=r"unknown key\(s\) zzz; allowed"):  # no near key
+        StackSettings.from_dict({"mpc": {"zzz": 5.0}})
+
+
 @pytest.fixture(scope="module")
 def flown(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, list[dict]]:
     tmp = tmp_path_factory.mktemp("settings")

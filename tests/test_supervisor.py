@@ -193,7 +193,8 @@ def test_cli_envelope_table(tmp_path) -> None:
             "--config", str(bad))
     assert p.returncode != 0
     err = [ln for ln in p.stderr.splitlines() if ln.strip()]
-    assert len(err) == 1 and "EnvelopeConfig: unknown key(s) cut_out;" in err[0]
+    assert len(err) == 1 and ("EnvelopeConfig: unknown key(s) cut_out (did you mean "
+                              "cut_out_m_s?);" in err[0]), err
 
 
 def test_every_builtin_scenario_builds_a_supervised_mpc_stack() -> None:
