@@ -151,6 +151,48 @@ def test_the_spin_gap_switch_linearizes_along_the_plan_only_while_it_lasts(refer
     assert np.array_equal(out_a[1:], ref_c[1:]) and np.array_equal(out_b[1:], ref_d[1:])
 
 
+def test_a_spin_near_zero_is_linearized_where_the_model_gives_it_lift(reference):
+    """The smooth spin sign (``tanh(w / 0.1)``) makes the lift go as ``w tanh^2``: at zero
+    spin its Jacobian gives the spin no lift, where the exact model's lift grows linearly
+    (on sheared the QP then flipped the spin every 1.5 s in the reel-in). With
+    ``spin_linearization_min`` the solves linearize such a spin at that magnitude instead,
+    where the smooth slope is the exact one; off by default."""
+    model = Model()
+    x = np.array([300.0, 200.0, -2.0, -8.0])  # a reel-in dive
+    wind, p = np.array([10.0, 0.0]), model.params.vector()
+
+    def az(smooth, w):  # vertical acceleration, m/s^2, at 5 kN and spin w
+        return float(np.asarray(model.dynamics(smooth)(x, [5e3, w], wind, p))[3, 0])
+
+    def slope(smooth, w, h=1e-4):  # m/s^2 per rad/s
+        return (az(smooth, w + h) - az(smooth, w - h)) / (2 * h)
+
+    exact = slope(False, 0.0)  # the exact model's lift slope at zero spin
+    assert abs(exact) > 1.0
+    assert abs(slope(True, 0.0)) < 1e-3 * abs(exact)  # the smooth model's: none
+    # within the tanh tail at 5 eps: 1 - tanh(5)^2 and its slope, about 0.2 %
+    assert slope(True, 0.5) == pytest.approx(slope(False, 0.5), rel=5e-3)
+    # the solves' linearization points: the reference's spin near zero, or lifted off it
+    taus = np.linspace(0.0, reference.cycle_time_s, 400, endpoint=False)
+    tau = float(taus[np.argmin(np.abs(reference.at(taus)[1][:, 1]))])
+    x0 = reference.at(tau)[0]
+    for w_min, lowest in ((0.0, None), (0.5, 0.5)):
+        mpc = MPCController(reference, config=MPCConfig(spin_linearization_min=w_min))
+        seen: list[np.ndarray] = []
+
+        def record(x0, xl, ul, *args, seen=seen):  # records the linearization only
+            seen.append(ul.copy())
+
+        mpc.qp.solve = record
+        mpc._u_prev = np.array([5e3, 0.0])
+        mpc.solve(0.0, x0, reference.wind.velocity(float(x0[1])))
+        spins = np.abs(seen[0][:, 1])
+        if lowest is None:
+            assert spins.min() < 0.05
+        else:
+            assert spins.min() == pytest.approx(lowest)
+
+
 def test_non_finite_estimate_is_bridged_without_a_crash(reference):
     mpc = MPCController(reference)
     x0 = reference.at(0.0)[0]

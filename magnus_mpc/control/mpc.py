@@ -304,6 +304,22 @@ class MPCConfig(_TomlMixin):
         every solve for 190 s and flew the baseline law down to 58 m (0.664 of the
         reference's power); bounded, it flies the MPC again 25 s after the first
         rejection (0.888, lowest point 184 m).
+    spin_linearization_min : float
+        Spin magnitude the solves linearize at where the linearization point's spin is
+        nearer zero, rad/s, keeping its sign (0, the default: off). The model's smooth
+        spin sign (``magnus_mpc.model``, ``tanh(w / 0.1 rad/s)``) makes the lift go as
+        ``w tanh(w / eps)^2``, so at a reference's zero spin the Jacobian gives the spin no
+        lift at all, where the exact model's lift grows linearly with it. On ``sheared``
+        (MPC + UKF, 300 s, seeds 0, 1, 3) the QP then flipped the spin's sign every
+        1.5 s in the reel-in below 300 m, with the UKF's vertical wind swinging +-3 m/s
+        (its error 1.7-2.3 m/s RMS over 180-230 s); at 0.5 rad/s it does not (0.41-0.42
+        m/s), and the runs make 86.1-86.7 kW against 84.3-85.1 kW, but seeds 0 and 1 pass
+        the band's drum speed by 3 and 37 mm/s (seed 3 by 3 mm/s with or without it).
+        Turbulent-10 (600 s, seeds 0-19): 0.896 of the reference as without it, 7 runs
+        past the band against 4; calm, full plant, true state, 280 s: 0.922 against 0.928
+        (model plant 1.002 either way). Hence off by default, and the option for a
+        sheared site (``linearize_along = "prediction"`` fixes it too: its points are the
+        plan's spins).
     max_iter : int
         OSQP iteration cap: bounds the solve time; a capped solve is used only if its
         primal residual is below ``degraded_residual_max``, else the shifted plan takes over.
@@ -496,6 +512,7 @@ class MPCConfig(_TomlMixin):
     linearize_along: str = "reference"
     linearize_spin_gap: float = 15.0
     linearize_spin_gap_exit: float = 5.0
+    spin_linearization_min: float = 0.0
     max_iter: int = 1000
     degraded_residual_max: float = 1e-2
     eps_abs: float = 1e-3
@@ -585,6 +602,7 @@ class MPCConfig(_TomlMixin):
         check_range(o, "spin_drive_margin", self.spin_drive_margin, 0.0, 1.0, lo_open=True)
         check_range(o, "spin_reading_gain", self.spin_reading_gain, 0.0, 1.0, lo_open=True)
         check_range(o, "spin_innovation_std", self.spin_innovation_std, 0.0, 100.0)
+        check_range(o, "spin_linearization_min", self.spin_linearization_min, 0.0, 10.0)
         check_range(o, "linearize_spin_gap_exit", self.linearize_spin_gap_exit, 0.0,
                     math.inf, allow_inf=True)
         check_range(o, "linearize_spin_gap", self.linearize_spin_gap,
@@ -966,6 +984,12 @@ class MPCController:
         xl[0] = x0
         ul[0] = u_prev
         ul[N] = ul[N - 1]  # the last point, there for its constraints, holds the last input
+        w_min = c.spin_linearization_min
+        if w_min > 0.0:  # no zero spin: the smooth sign's Jacobian has no lift there
+            w_l = ul[:, 1]
+            near = np.abs(w_l) < w_min
+            if near.any():
+                ul[near, 1] = np.where(w_l[near] < 0.0, -w_min, w_min)
         ws = self._wind_along(np.asarray(wind, float), float(x0[1]), xl[:, 1])
         if self._terminal is not None:
             taus_t, Ps = self._terminal
