@@ -151,7 +151,8 @@ class Plant:
         over = F_r > self.limits.F_r_max
         if over and not self._overload_active:
             events.append(Event(self.t, "rope_overload",
-                                f"ABM-side rope force {F_r:.0f} N > {self.limits.F_r_max:.0f} N"))
+                                f"ABM-side rope force {F_r:.0f} N > {self.limits.F_r_max:.0f} N "
+                                f"(by {F_r - self.limits.F_r_max:.3g} N)"))
         self._overload_active = over
         if self.config.terminate_on_overload and F_r > (
             self.config.overload_factor * self.limits.F_r_max
