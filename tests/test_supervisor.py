@@ -206,3 +206,16 @@ def test_every_builtin_scenario_builds_a_supervised_mpc_stack() -> None:
         st = build_stack("mpc", "ukf", get_scenario(name))
         xs = np.asarray(st.reference.x)
         assert st.controller.l_resume_m == pytest.approx(np.hypot(xs[:, 0], xs[:, 1]).min())
+
+
+def test_a_cut_out_below_the_default_resume_speed_says_to_lower_that_too() -> None:
+    """``cut_out_m_s = 10`` alone fails on ``resume_m_s``'s default (20 m/s): the error says
+    that the user did not set it and should lower it too."""
+    from magnus_mpc.control.supervisor import EnvelopeConfig
+
+    with pytest.raises(ValueError, match=r"resume_m_s = 20\.0 .* cut_out_m_s = 10 m/s; "
+                                         r"resume_m_s is at its default, set it below"):
+        EnvelopeConfig(cut_out_m_s=10.0)
+    with pytest.raises(ValueError) as e:
+        EnvelopeConfig(cut_out_m_s=10.0, resume_m_s=12.0)
+    assert "default" not in str(e.value)

@@ -139,8 +139,10 @@ class EnvelopeConfig(_TomlMixin):
         o = "EnvelopeConfig"
         check_types(self)
         check_range(o, "cut_out_m_s", self.cut_out_m_s, 0.0, 100.0, lo_open=True)
+        default = ("; resume_m_s is at its default, set it below that too"
+                   if self.resume_m_s == EnvelopeConfig.resume_m_s else "")
         check_range(o, "resume_m_s", self.resume_m_s, 0.0, self.cut_out_m_s, lo_open=True,
-                    hi_open=True, bound=f"cut_out_m_s = {self.cut_out_m_s:g} m/s")
+                    hi_open=True, bound=f"cut_out_m_s = {self.cut_out_m_s:g} m/s{default}")
         check_range(o, "window_s", self.window_s, 0.0, 3600.0, lo_open=True)
         check_range(o, "resume_hold_s", self.resume_hold_s, 0.0, 86400.0)
         check_range(o, "v_reel_in", self.v_reel_in, -50.0, 0.0, hi_open=True)
