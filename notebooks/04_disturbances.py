@@ -6,7 +6,7 @@
 #       extension: .py
 #       format_name: percent
 #       format_version: '1.3'
-#       jupytext_version: 1.19.7
+#       jupytext_version: 1.19.8
 #   kernelspec:
 #     display_name: Python 3
 #     language: python
@@ -138,7 +138,9 @@ def ctrl_index(r):
 
 # %%
 gusty = load_scenario("gusty")
-GUST_SHIFT = 240.0 if FAST_MODE else 0.0
+# fast mode: the extreme operating gust at 30 s, in the first reel-out (moved 240 s, to
+# 60 s, it met the turnaround: 94.37 against 94.45 kW and the same peaks as without it)
+GUST_SHIFT = 270.0 if FAST_MODE else 0.0
 GUST_S = 85.0 if FAST_MODE else 520.0
 sc_gust = window(gusty, GUST_S, GUST_SHIFT)
 events = sc_gust.wind.events
