@@ -6,7 +6,7 @@
 #       extension: .py
 #       format_name: percent
 #       format_version: '1.3'
-#       jupytext_version: 1.19.7
+#       jupytext_version: 1.19.8
 #   kernelspec:
 #     display_name: Python 3
 #     language: python
@@ -183,7 +183,9 @@ tradeoff_plot(h_rows, HORIZONS, "horizon [s]", "sweep_horizon")
 # Rule: no limit exceeded by more than a small tolerance (`TOLERANCE`: 1 N of rope
 # force, 1 mm/s of rope speed, 1 cm of altitude or rope length), a 95th-percentile solve
 # time within the QP period `dt_fine` (the solve must end before the next one starts),
-# then the highest whole-cycle average power. The tracking and horizon sweeps varied one
+# then the highest whole-cycle average power, if it beats the default's by more than
+# `MIN_GAIN` (0.5 % of the reference's power: a longer horizon once won 0.1 kW in calm air
+# at twice the solve time; the default is kept for less). The tracking and horizon sweeps varied one
 # knob around the defaults, so the chosen setting is the best single change among them;
 # the default is a candidate too (it is in the sweeps where a swept value equals it, and
 # is evaluated here otherwise). The economic sweep is left out (see above).
@@ -197,7 +199,15 @@ if default_row is None:
 budget_ms = 1e3 * BASE.dt_fine
 ok = [w for w in all_rows if not w["significant"] and w["solve_p95_ms"] <= budget_ms
       and math.isfinite(w["Pavg_kW"])]
-chosen = max(ok, key=lambda w: w["Pavg_kW"]) if ok else default_row
+MIN_GAIN = 0.005  # of the reference's power
+best = max(ok, key=lambda w: w["Pavg_kW"]) if ok else default_row
+gain = best["Pavg_kW"] - default_row["Pavg_kW"]
+# (a default that does not qualify itself gives way to the best that does)
+keep = default_row in ok and gain <= MIN_GAIN * default_row["ref_kW"]
+chosen = default_row if keep else best
+if chosen is not best:
+    print(f"best: {best['label']}, {gain:+.2f} kW over the default: within MIN_GAIN "
+          f"({MIN_GAIN * default_row['ref_kW']:.2f} kW), so the default is kept")
 print(f"{len(ok)} of {len(all_rows)} settings qualify (p95 solve <= {budget_ms:g} ms, "
       "no limit exceeded beyond its tolerance)")
 print(f"chosen: {chosen['label']} -> Pavg {chosen['Pavg_kW']:.2f} kW "
