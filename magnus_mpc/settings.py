@@ -34,7 +34,7 @@ import tomli_w
 from magnus_mpc.control.mpc import MPCConfig
 from magnus_mpc.control.supervisor import EnvelopeConfig
 from magnus_mpc.estimation.ukf import UKFConfig
-from magnus_mpc.params import check_range, load_toml_section, toml_table
+from magnus_mpc.params import check_range, load_toml_section, toml_table, unknown_keys_message
 
 __all__ = ["REFERENCE_KEYS", "SETTINGS_TABLES", "StackSettings"]
 
@@ -102,8 +102,7 @@ class StackSettings:
         ref = doc.get("reference", {})
         bad = sorted(set(ref) - set(REFERENCE_KEYS))
         if bad:
-            raise ValueError(f"{where}: unknown key(s) {', '.join(map(_key, bad))} in "
-                             f"[reference]; allowed: {', '.join(REFERENCE_KEYS)}")
+            raise ValueError(unknown_keys_message(f"{where}: [reference]", bad, REFERENCE_KEYS))
         try:
             return cls(mpc=MPCConfig.from_dict(doc["mpc"]) if "mpc" in doc else None,
                        ukf=UKFConfig.from_dict(doc["ukf"]) if "ukf" in doc else None,
