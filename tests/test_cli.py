@@ -273,6 +273,24 @@ def test_the_summary_says_whether_the_turbulent_band_held(capsys):
     assert "held" in row
 
 
+def test_a_run_with_a_settings_file_says_what_the_file_set(tmp_path, capsys):
+    """``--config`` took effect without a word of it in the output: the JSON now carries
+    the file and its tables as written, and the table a line naming the keys it set."""
+    cfg = tmp_path / "gain.toml"
+    cfg.write_text("[mpc]\nguard_gain = 10.0\n[ukf]\n")
+    assert main(["simulate", "--controller", "mpc", "--estimator", "truth", "--scenario",
+                 "turbulent-10", "--duration", "2", "--config", str(cfg), "--json"]) == 0
+    s = json.loads(capsys.readouterr().out)
+    assert s["config"] == {"file": str(cfg), "tables": {"mpc": {"guard_gain": 10.0}, "ukf": {}}}
+    from magnus_mpc.cli.simulate import summary_table
+
+    row = next(ln for ln in summary_table(s).splitlines() if "settings file" in ln)
+    assert row.split(None, 2)[2] == f"{cfg}: [mpc] guard_gain = 10.0"
+    assert main(["simulate", "--controller", "mpc", "--estimator", "truth", "--scenario",
+                 "turbulent-10", "--duration", "2", "--json"]) == 0
+    assert "config" not in json.loads(capsys.readouterr().out)
+
+
 def test_the_table_shows_the_event_that_ended_the_run_after_many_others(capsys):
     """A run cut short by a terminal event past the table's first five events shows that
     event and a line saying the run ended early (only ``--json`` had it before)."""

@@ -140,6 +140,12 @@ def summary_table(s: dict[str, Any]) -> str:
         ("max speed ratio", _fmt(s["max_omega"])),
         ("real-time factor", _fmt(s["realtime_factor"], "x", digits=0)),
     ]
+    if s.get("config"):  # the settings file and the keys it set
+        given = "; ".join(f"[{t}] " + ", ".join(f"{k} = {v!r}" for k, v in keys.items())
+                          for t, keys in s["config"]["tables"].items()
+                          if isinstance(keys, dict) and keys)
+        rows.append(("settings file", f"{s['config']['file']}" + (f": {given}" if given
+                                                                   else " (no keys)")))
     if s.get("reference_average_power_W") is not None:
         ratio = s.get("power_ratio_to_reference")
         rows.append(("reference cycle power", _fmt(s["reference_average_power_W"], "kW", 1e3)))
@@ -414,6 +420,13 @@ def _main(args: argparse.Namespace) -> int:
                       "wind_speed_m_s": wind_speed})
         label = f"{duration:g} s, wind {wind_speed:g} m/s uniform"
     summary = _clean(run_summary(r) | stack_summary(r, stack))
+    if args.config is not None:  # what the run was told, as written (its tables and keys)
+        from pathlib import Path
+
+        from magnus_mpc.params import load_toml_section
+
+        summary["config"] = {"file": str(args.config),
+                             "tables": load_toml_section(Path(args.config))}
     if args.out:
         write_json_atomic(args.out, summary)
     if args.plot:
