@@ -659,8 +659,8 @@ def execute_run(rs: RunSpec, stack_factory: Callable[..., Any],
         # judged against the default reference where the stack tracks another (a
         # settings' [reference] speed_margin: a reference further inside the limits
         # harvests less itself)
-        ref = getattr(getattr(stack, "nominal_reference", None) or stack.reference,
-                      "average_power_W", None)
+        judge = getattr(stack, "nominal_reference", None)
+        ref = getattr(stack.reference if judge is None else judge, "average_power_W", None)
         if ref is not None:
             row["reference_average_power_W"] = float(ref)
             row["power_ratio"] = m.average_power_W / float(ref)

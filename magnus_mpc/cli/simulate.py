@@ -6,6 +6,7 @@ import argparse
 import json
 import math
 import sys
+from pathlib import Path
 from typing import Any
 
 from magnus_mpc.cli.common import (
@@ -295,16 +296,19 @@ def stack_summary(run: Any, stack: Any) -> dict[str, Any]:
     return out
 
 
-def _load_configs(path: str | None) -> tuple[Any, Any, Any, float | None]:
-    """``--config``'s MPC, UKF and envelope settings and its reference speed margin (m/s)."""
+def _load_configs(path: str | None) -> tuple[Any, Any, Any, float | None, dict | None]:
+    """``--config``'s MPC, UKF and envelope settings, its reference speed margin (m/s) and
+    its tables as written (read once: the summary echoes what the run was given)."""
     from magnus_mpc.cli.stack import DEFAULT_ENVELOPE
 
     if path is None:
-        return None, None, DEFAULT_ENVELOPE, None
+        return None, None, DEFAULT_ENVELOPE, None, None
+    from magnus_mpc.params import load_toml_section
     from magnus_mpc.settings import StackSettings
 
-    s = StackSettings.from_toml(path)
-    return s.mpc, s.ukf, s.envelope, s.reference_speed_margin
+    doc = load_toml_section(Path(path))
+    s = StackSettings.from_dict(doc, str(path))
+    return s.mpc, s.ukf, s.envelope, s.reference_speed_margin, doc
 
 
 def _progress(msg: str) -> None:
@@ -322,14 +326,15 @@ def _main(args: argparse.Namespace) -> int:
     for flag, path in (("--out", args.out), ("--rerun", parse_rerun_mode(args.rerun).path)):
         check_output(flag, path)  # before the run, not after it
     check_figure("--plot", args.plot)
-    mpc_cfg, ukf_cfg, env_cfg, margin = _load_configs(args.config)
+    mpc_cfg, ukf_cfg, env_cfg, margin, config_doc = _load_configs(args.config)
+    speed_margin = args.reference_speed_margin
     if margin is not None:
-        if args.reference_speed_margin is not None and args.reference_speed_margin != margin:
-            raise ValueError(f"--reference-speed-margin = {args.reference_speed_margin:g} and "
+        if speed_margin is not None and speed_margin != margin:
+            raise ValueError(f"--reference-speed-margin = {speed_margin:g} and "
                              f"--config {args.config}'s [reference] speed_margin = {margin:g} "
                              "disagree: give one")
         if args.controller == "mpc" and args.cycle is None:
-            args.reference_speed_margin = margin
+            speed_margin = margin
     if args.no_envelope:
         env_cfg = None
     cycle = None
@@ -376,8 +381,8 @@ def _main(args: argparse.Namespace) -> int:
                          "cycle)")
     if args.reference_family and (args.controller != "mpc" or cycle is not None):
         raise ValueError("--reference-family needs --controller mpc and no --cycle")
-    if args.reference_speed_margin is not None:
-        m = args.reference_speed_margin
+    if speed_margin is not None:
+        m = speed_margin
         if not (0.0 <= m <= 2.0):  # NaN fails too
             raise ValueError(f"--reference-speed-margin = {m} is outside the allowed range "
                              "[0, 2] m/s")
@@ -395,7 +400,7 @@ def _main(args: argparse.Namespace) -> int:
     try:
         stack = build_stack(args.controller, estimator, sc, cycle=cycle, mpc_config=mpc_cfg,
                             reference_family=args.reference_family, envelope=env_cfg,
-                            reference_speed_margin=args.reference_speed_margin,
+                            reference_speed_margin=speed_margin,
                             ukf_config=ukf_cfg, progress=None if args.json else _progress,
                             wind=wind)
     except CycleOptimizationError as exc:  # a status the user can act on, not a traceback
@@ -420,13 +425,8 @@ def _main(args: argparse.Namespace) -> int:
                       "wind_speed_m_s": wind_speed})
         label = f"{duration:g} s, wind {wind_speed:g} m/s uniform"
     summary = _clean(run_summary(r) | stack_summary(r, stack))
-    if args.config is not None:  # what the run was told, as written (its tables and keys)
-        from pathlib import Path
-
-        from magnus_mpc.params import load_toml_section
-
-        summary["config"] = {"file": str(args.config),
-                             "tables": load_toml_section(Path(args.config))}
+    if config_doc is not None:  # what the run was told, as written (its tables and keys)
+        summary["config"] = {"file": str(args.config), "tables": config_doc}
     if args.out:
         write_json_atomic(args.out, summary)
     if args.plot:

@@ -348,6 +348,8 @@ def build_stack(
         check_range("build_stack", "reference_speed_margin", reference_speed_margin, 0.0,
                     V_R_MARGIN_MAX_M_S)
         backoff = ReferenceBackoff(v_r=reference_speed_margin)
+        if backoff == ReferenceBackoff():  # the default's margin: the default reference
+            backoff = None
     if controller == "mpc":
         family: list[tuple[float, Any]] = []
         cfg = _with_actuators(mpc_config, scenario)
@@ -361,7 +363,7 @@ def build_stack(
                     cfg, progress, sigma_u, backoff))
                     for k in REFERENCE_FAMILY_SCALES]
         reference = cycle
-        if backoff is not None and backoff != ReferenceBackoff():
+        if backoff is not None:  # another margin: the default reference to judge by
             nominal = _drive_feasible_reference(model.params, limits, profile, cfg, progress,
                                                 sigma_u, None)
         ctrl: Any = MPCController(cycle, model, limits, cfg, wind_profile=profile,
