@@ -398,3 +398,41 @@ def test_linearized_along_the_prediction_the_mpc_keeps_its_cycle_after_a_rejecte
         duration_s=120.0)
     n = st.controller.counts
     assert n["solves"] == 1200 and n["rejected"] < 60 and n["baseline"] == 0
+
+
+def test_auto_linearizes_along_the_plan_only_in_turbulence(reference):
+    """``linearize_along = "auto"``: in steady wind (perfect state: no estimated
+    turbulence) the run is the reference mode's bit for bit; in turbulence every solve
+    with a fresh plan and the turbulence estimate above ``econ_sigma_lo`` is linearized
+    along the plan, and no solve below it."""
+    runs = {}
+    for along in ("auto", "reference", "prediction"):
+        mpc = MPCController(reference, config=MPCConfig(linearize_along=along))
+        runs[along] = run(mpc, duration_s=40.0, x0=reference.at(0.0)[0])
+    np.testing.assert_array_equal(runs["auto"].u, runs["reference"].u)
+    assert not np.array_equal(runs["prediction"].u, runs["reference"].u)  # the premise
+
+    sc = get_scenario("turbulent-10")
+    cfg = MPCConfig(linearize_along="auto", linearize_spin_gap=math.inf)
+    st = build_stack("mpc", "truth", sc, mpc_config=cfg, envelope=None)
+    mpc = st.controller
+    seen: list[tuple[float, bool, bool]] = []  # (turbulence, fresh plan, along the plan)
+    shifted = mpc._shifted_plan
+    solve = mpc.solve
+
+    def spy_shifted(t):
+        seen[-1] = (seen[-1][0], seen[-1][1], True)
+        return shifted(t)
+
+    def spy_solve(t, x0, wind, *a, **k):
+        fresh = mpc._plan_x is not None and mpc._shifted_in_row == 0
+        seen.append((mpc.turbulence_m_s, fresh, False))
+        return solve(t, x0, wind, *a, **k)
+
+    mpc._shifted_plan, mpc.solve = spy_shifted, spy_solve
+    run(mpc, scenario=sc.build(0), x0=st.x0, duration_s=60.0)
+    lo = cfg.econ_sigma_lo
+    above = [s for s in seen if s[0] > lo and s[1]]
+    assert len(seen) == 600 and len(above) > 300
+    assert all(s[2] for s in above)
+    assert not any(s[2] for s in seen if s[0] <= lo)

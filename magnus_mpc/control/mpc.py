@@ -10,7 +10,8 @@ where the input is applied, coarse further out), a QP in scaled variables:
   model (smooth spin sign, ``magnus_mpc.model``) over the stage with the input
   held, and its Jacobians by CasADi's AD -- no second copy of the equations.
   The linearization point is either the reference (``linearize_along =
-  "reference"``) or the previous plan shifted by one solve (``"prediction"``);
+  "reference"``) or the previous plan shifted by one solve (``"prediction"``; or
+  ``"auto"``: the plan in turbulence, the reference in steady wind);
   the current estimate is always the first point. The solves switch to the plan
   while the actual spin is far from the reference's (``MPCConfig.linearize_spin_gap``:
   after a spin-drive failure, say).
@@ -104,6 +105,7 @@ from magnus_mpc.site import WindProfile
 __all__ = [
     "ACCEPTED",
     "DEGRADED",
+    "LINEARIZE_ALONG",
     "OSQP_STATUS_ACTION",
     "MPCConfig",
     "MPCController",
@@ -125,6 +127,9 @@ OSQP_STATUS_ACTION: dict[int, str] = {
     int(osqp.SolverStatus.OSQP_SIGINT): REJECTED,
     int(osqp.SolverStatus.OSQP_UNSOLVED): REJECTED,
 }
+
+#: ``MPCConfig.linearize_along``'s values.
+LINEARIZE_ALONG: tuple[str, ...] = ("auto", "reference", "prediction")
 
 #: The drum damper's gain where ``MPCConfig.drum_damping`` is automatic, N s/m.
 DRUM_DAMPING_N_S_M: float = 4500.0
@@ -275,14 +280,23 @@ class MPCConfig(_TomlMixin):
     speed_gain : float
         Gain of that rope-speed tracking, 1/s.
     linearize_along : str
-        ``"reference"`` or ``"prediction"`` (see module doc). Along the prediction the plan
-        is used only while it is fresh (the last solve accepted), else the reference: a
-        stale plan, shifted again after each rejection, fed one rejected solve the next
-        (turbulent-10, seed 0: 745 of 1200 solves rejected). Measured (full plant, UKF,
-        turbulent-10, 600 s, seeds 0-9): 0.913 of the reference's power against 0.895,
-        every seed better, but 3 of 10 runs past 4.5 m/s or 51 kN (by <= 0.08 m/s,
-        0.12 kN) against 1 (by 0.23 m/s, 0.67 kN); seeds 0-19: 0.917 against 0.896, 7 of
-        20 past (by <= 0.11 m/s, 0.12 kN) against 4; hence the reference by default.
+        ``"reference"``, ``"prediction"`` or ``"auto"`` (see module doc). Along the
+        prediction the plan is used only while it is fresh (the last solve accepted), else
+        the reference: a stale plan, shifted again after each rejection, fed one rejected
+        solve the next (turbulent-10, seed 0: 745 of 1200 solves rejected). Measured (full
+        plant, UKF, turbulent-10, 600 s, seeds 0-9): 0.913 of the reference's power
+        against 0.895, every seed better, but 3 of 10 runs past 4.5 m/s or 51 kN (by <=
+        0.08 m/s, 0.12 kN) against 1 (by 0.23 m/s, 0.67 kN); seeds 0-19: 0.917 against
+        0.896, 7 of 20 past (by <= 0.11 m/s, 0.12 kN) against 4; hence the reference by
+        default. In steady wind the prediction can cost: calm at 12 m/s (full plant, true
+        state, 600 s) 84.3 kW against 89.8 kW: in the cycle traced the plan shed its spin
+        ~4 s before the reference's turnaround, stopped at 773 m and reeled out again to
+        795 m before it reeled in (cycles of 118-120 s against 116 s). ``"auto"`` linearizes
+        along the prediction while the estimated turbulence (``turbulence_m_s``) exceeds
+        ``econ_sigma_lo``, where the economic term starts to pull the plan off the
+        reference, and along the reference below it: the same 89.8 kW there, bit for bit
+        the reference's run with the true state in steady wind, and on turbulent-10
+        (seeds 0-19) 0.916 with 9 of 20 past the band (up to 4.77 m/s, 51.66 kN).
     linearize_spin_gap, linearize_spin_gap_exit : float
         Once the actual spin is more than ``linearize_spin_gap`` from the reference's
         (rad/s), and the winch is not watched as delivering less than asked
@@ -607,9 +621,9 @@ class MPCConfig(_TomlMixin):
                     math.inf, allow_inf=True)
         check_range(o, "linearize_spin_gap", self.linearize_spin_gap,
                     self.linearize_spin_gap_exit, math.inf, allow_inf=True)
-        if self.linearize_along not in ("reference", "prediction"):
+        if self.linearize_along not in LINEARIZE_ALONG:
             raise ValueError(f"MPCConfig.linearize_along = {self.linearize_along!r} must be "
-                             "'reference' or 'prediction'")
+                             "'auto', 'reference' or 'prediction'")
 
     @property
     def effective_drum_damping(self) -> float:
@@ -972,8 +986,11 @@ class MPCController:
             self._along_plan = gap > c.linearize_spin_gap_exit
         elif gap > c.linearize_spin_gap and self.guard.F_avail is None:
             self._along_plan = True
+        along = c.linearize_along
+        if along == "auto":  # the plan in turbulence, the reference in steady wind
+            along = "prediction" if self.turbulence_m_s > c.econ_sigma_lo else "reference"
         if self._plan_x is not None and (
-                (c.linearize_along == "prediction" and self._shifted_in_row == 0)
+                (along == "prediction" and self._shifted_in_row == 0)
                 or (self._along_plan and t - self._plan_t < self._edges[-1])):
             xl, ul = self._shifted_plan(t)
         else:
