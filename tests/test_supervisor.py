@@ -219,3 +219,31 @@ def test_a_cut_out_below_the_default_resume_speed_says_to_lower_that_too() -> No
     with pytest.raises(ValueError) as e:
         EnvelopeConfig(cut_out_m_s=10.0, resume_m_s=12.0)
     assert "default" not in str(e.value)
+
+
+@pytest.mark.parametrize("storm_force_fraction", [EnvelopeConfig().storm_force_fraction, 0.6])
+def test_in_a_40_m_s_storm_the_safe_law_keeps_lift_instead_of_sinking(storm_force_fraction):
+    """Calm 10 m/s ramped to 40 m/s over 5-25 s; MPC, true state, full plant, 300 s.
+    The cylinder's drag alone takes most of the 60 % force bound there: with the bound
+    held at 60 % as the rope sinks (``storm_force_fraction = force_fraction``) the spin is
+    cut to zero and the ABM is blown down to the ground (measured: contact at ~70 s). The
+    default bound rises toward 90 % below 30 deg of elevation: lowest point 139.9 m,
+    the rope force within its strength."""
+    base = get_scenario("calm")
+    sc = base.with_(duration_s=300.0, wind=replace(base.wind, events=(
+        WindEvent("ramp", 5.0, 20.0, 30.0),)))
+    env = EnvelopeConfig(storm_force_fraction=storm_force_fraction)
+    st = build_stack("mpc", "truth", sc, envelope=env)
+    r = run(st.controller, scenario=sc, x0=st.x0)
+    safe = np.char.startswith(np.array(r.modes).astype(str), "safe")
+    assert st.controller.trips == 1 and safe[-1]
+    kinds = [e.kind for e in r.events]
+    if storm_force_fraction == 0.6:
+        assert "ground_contact" in kinds  # the premise: without the lift it sinks
+        return
+    assert "ground_contact" not in kinds and r.metrics.min_altitude_m > 100.0
+    t_trip = float(np.asarray(r.control["t"])[int(np.argmax(safe))])
+    after = r.t >= t_trip + 5.0
+    assert r.outputs["F_r_abm"][: len(r.t)][after].max() <= Limits().F_r_max
+    elev = np.degrees(np.arctan2(r.x[after, 1], r.x[after, 0]))
+    assert elev.min() < EnvelopeConfig().storm_elevation_deg  # the bound did rise

@@ -14,9 +14,12 @@ synchronization are stale; its counters are kept). Wind rising past the cut-out 
 during the return starts a new safe reel-in.
 
 The safe law holds a low speed ratio (at most ``omega_safe``, and less where the pull
-would pass ``force_fraction`` of the rope's strength: the cylinder's lift and drag both
-scale with the relative wind squared; in 26 m/s the force bound settles the speed ratio
-near 0.35 and the rope's elevation near 50 degrees), reels in at ``v_reel_in`` down to
+would pass ``force_fraction`` of the rope's strength, a bound that rises toward
+``storm_force_fraction`` as the rope's elevation falls below ``storm_elevation_deg``: the
+cylinder's lift and drag both scale with the relative wind squared; in 26 m/s the force
+bound settles the speed ratio near 0.35 and the rope's elevation near 50 degrees, while in
+a 40 m/s storm the drag alone takes most of the 60 % and only the higher bound leaves
+lift), reels in at ``v_reel_in`` down to
 ``l_park_m`` and then holds the rope still. The winch force is the model's pull along the
 rope (the same inversion as the heuristic's winch loop, ``magnus_mpc.control.winch``) plus
 a stiff proportional-integral rope-speed loop in force units on the drum's measured speed
@@ -86,6 +89,23 @@ class EnvelopeConfig(_TomlMixin):
         dimensionless (its reserve for gusts). In the storm test (26 m/s) the ABM-side
         force of the steady reel-in stayed at or below 30.4 kN, 61 % of the strength;
         reversing the drum at the trip (it was reeling out at 2.5 m/s) peaked at 43.1 kN.
+    storm_elevation_deg, storm_elevation_ramp_deg : float
+        Below ``storm_elevation_deg`` of rope elevation (deg) the spin's force bound rises
+        from ``force_fraction`` toward ``storm_force_fraction``, reached
+        ``storm_elevation_ramp_deg`` (deg, > 0) lower: in a storm the cylinder's drag alone
+        comes near the 60 % bound (about 35-39 kN at 40 m/s), the spin was cut to zero and
+        with no lift the rope's elevation fell until the ABM hit the ground. Measured (calm
+        10 m/s ramped over 5-25 s to the peak, full plant, MPC, true state, 300 s; lowest
+        altitude): peak 35 m/s 49.4 -> 174.5 m; 40 m/s ground contact at ~70 s -> 139.9 m
+        (140.5 m with the UKF);
+        45 m/s ground contact -> 48.3 m (the rope at ~5 deg, 44-50 kN); 50 m/s ground
+        contact either way (the drag alone passes the rope's strength); 26 and 30 m/s
+        unchanged (the elevation stays above 35 deg). With ``storm_force_fraction`` 0.85
+        the 45 m/s run hit the ground; 0.95 gave 48.9 m.
+    storm_force_fraction : float
+        The force bound's fraction of the rope-strength cap at and below
+        ``storm_elevation_deg - storm_elevation_ramp_deg``, dimensionless, in
+        [``force_fraction``, 1].
     v_return : float
         Rope-speed command of the return to flight, m/s (> 0).
     omega_return : float
@@ -124,6 +144,9 @@ class EnvelopeConfig(_TomlMixin):
     l_park_m: float = 400.0
     omega_safe: float = 0.5
     force_fraction: float = 0.6
+    storm_elevation_deg: float = 30.0
+    storm_elevation_ramp_deg: float = 10.0
+    storm_force_fraction: float = 0.9
     v_return: float = 2.0
     omega_return: float = 2.0
     l_resume_m: float | None = None
@@ -149,6 +172,11 @@ class EnvelopeConfig(_TomlMixin):
         check_range(o, "l_park_m", self.l_park_m, 0.0, 1e5, lo_open=True)
         check_range(o, "omega_safe", self.omega_safe, 0.0, 7.0)
         check_range(o, "force_fraction", self.force_fraction, 0.0, 1.0, lo_open=True)
+        check_range(o, "storm_elevation_deg", self.storm_elevation_deg, 0.0, 90.0)
+        check_range(o, "storm_elevation_ramp_deg", self.storm_elevation_ramp_deg, 0.0, 90.0,
+                    lo_open=True)
+        check_range(o, "storm_force_fraction", self.storm_force_fraction, self.force_fraction,
+                    1.0, bound=f"force_fraction = {self.force_fraction:g}")
         check_range(o, "v_return", self.v_return, 0.0, 50.0, lo_open=True)
         check_range(o, "omega_return", self.omega_return, 0.0, 7.0)
         check_range(o, "elevation_gain", self.elevation_gain, 0.0, 10.0)
@@ -310,8 +338,13 @@ class EnvelopeSupervisor:
         vrel = math.hypot(wind[0] - x[2], wind[1] - x[3])
         w_cmd = min(omega * vrel / self.model.params.r_cyl, lim.w_cyl_max)
         F_cap = self._winch.force_cap(x, lim.F_r_max, lim.F_rw_max, self.dt)
-        if self._winch.force(x, w_cmd, wind, 0.0) > c.force_fraction * F_cap:
-            w_cmd = self._winch.spin_cut(x, w_cmd, wind, 0.0, c.force_fraction * F_cap)[0]
+        # the force bound of the spin: the reserve gives way to lift as the rope sinks
+        low = (c.storm_elevation_deg - math.degrees(math.atan2(x[1], x[0]))
+               ) / c.storm_elevation_ramp_deg
+        frac = c.force_fraction + (c.storm_force_fraction - c.force_fraction) * min(
+            max(low, 0.0), 1.0)
+        if self._winch.force(x, w_cmd, wind, 0.0) > frac * F_cap:
+            w_cmd = self._winch.spin_cut(x, w_cmd, wind, 0.0, frac * F_cap)[0]
         # the spin over this interval: the drive's rate-limited response to the command,
         # from the measured spin when the estimator passes one
         w_meas = estimate.reading("w_cyl")
