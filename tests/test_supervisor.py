@@ -9,6 +9,7 @@ import pytest
 
 from magnus_mpc.cli.stack import build_stack
 from magnus_mpc.control.baseline import BaselineController
+from magnus_mpc.control.mpc import MPCConfig
 from magnus_mpc.control.supervisor import EnvelopeConfig, EnvelopeSupervisor
 from magnus_mpc.estimation.base import Estimate
 from magnus_mpc.model import Model
@@ -247,3 +248,19 @@ def test_in_a_40_m_s_storm_the_safe_law_keeps_lift_instead_of_sinking(storm_forc
     assert r.outputs["F_r_abm"][: len(r.t)][after].max() <= Limits().F_r_max
     elev = np.degrees(np.arctan2(r.x[after, 1], r.x[after, 0]))
     assert elev.min() < EnvelopeConfig().storm_elevation_deg  # the bound did rise
+
+
+def test_after_the_hand_back_the_first_solve_does_not_start_from_the_stale_iterate():
+    """The storm of ``storm`` along the prediction: on the hand-back OSQP's own iterate was
+    still the last answer from before the trip, 290 s earlier, and the first solve from it
+    came back outside the input bounds, so the baseline law flew the first step.
+    ``MPCController.restart`` now zeroes it: the MPC flies from the hand-back on."""
+    base = get_scenario("calm")
+    sc = base.with_(duration_s=340.0, wind=replace(base.wind, events=(
+        WindEvent("ramp", 5.0, 20.0, 16.0), WindEvent("ramp", 150.0, 20.0, -16.0))))
+    st = build_stack("mpc", "truth", sc, mpc_config=MPCConfig(linearize_along="prediction"))
+    r = run(st.controller, scenario=sc, x0=st.x0)
+    modes = [str(m) for m in r.modes]
+    back = max(i for i, m in enumerate(modes) if m.startswith("safe")) + 1
+    assert back < len(modes) and modes[back] == "mpc"
+    assert st.controller.inner.counts["baseline"] == 0

@@ -914,6 +914,7 @@ class MPCController:
         self._last: MpcSolution | None = None
         self._fallback.reset()
         self.guard.reset()
+        self.qp.cold_start()  # OSQP's own iterate is the last answer before the pause
         if u_last is not None:
             self._u_prev = np.asarray(u_last, dtype=float).copy()
         if w_actual is not None:

@@ -440,6 +440,11 @@ class TrackingQP:
                            check_termination=5,
                            **({"time_limit": c.time_limit_s} if c.time_limit_s > 0 else {}))
 
+    def cold_start(self) -> None:
+        """Zero OSQP's iterate (primal and dual): the next solve starts from nothing, not
+        from the last answer (a restart after another law flew meanwhile)."""
+        self._solver.warm_start(x=np.zeros(self.n), y=np.zeros(self._m))
+
     def periodic_riccati(self, table: ReferenceTable, profile: WindProfile
                           ) -> tuple[np.ndarray, np.ndarray]:
         """Terminal cost matrices along ``table``'s cycle (scaled state) in the mean wind
