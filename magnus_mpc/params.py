@@ -288,9 +288,12 @@ def load_toml_section(source: str | Path, section: str | None = None, *,
     if path is not None:
         where = f"TOML file {str(path)!r}"
         try:
-            text = path.read_text()
+            text = path.read_text(encoding="utf-8")
         except OSError as exc:
             raise ValueError(f"cannot read {where}: {exc.strerror}") from None
+        except UnicodeDecodeError as exc:
+            raise ValueError(f"{where} is not UTF-8 text (TOML): byte {exc.start} is "
+                             f"{exc.object[exc.start:exc.start + 1]!r}") from None
     else:
         text = str(source)
     try:

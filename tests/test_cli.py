@@ -267,7 +267,7 @@ def test_the_summary_says_whether_the_turbulent_band_held(capsys):
                                               "limit": 50e3}}
     s["band_violations"] = {"rope_speed_max": 0.7285}
     row = next(ln for ln in summary_table(s).splitlines() if "turbulent band" in ln)
-    assert row.split(None, 2)[2] == "PASSED: rope_speed_max 0.7285 m/s past (tolerance 0.5 m/s)"
+    assert row.split(None, 2)[2] == "EXCEEDED: rope_speed_max 0.7285 m/s past (tolerance 0.5 m/s)"
     s["band_violations"] = {}
     row = next(ln for ln in summary_table(s).splitlines() if "turbulent band" in ln)
     assert "held" in row

@@ -134,6 +134,29 @@ def test_an_error_inside_a_scenario_file_names_the_file(tmp_path, capsys):
     _one_line_error(capsys, f"{f}: TurbulenceConfig.intensity = -0.1", "[0, 1]")
 
 
+def test_a_settings_table_a_flag_sets_aside_is_said_with_the_flag(tmp_path, capsys):
+    """``[envelope]`` under ``--no-envelope`` was ignored without a word, and ``[reference]``
+    with ``--cycle`` was said unused "by --controller mpc", which does use it."""
+    from magnus_mpc.control.reference_cache import tracking_reference
+
+    cyc = tmp_path / "cycle.npz"
+    tracking_reference().save(cyc)
+    f = tmp_path / "site.toml"
+    f.write_text("[envelope]\ncut_out_m_s = 24.0\n[reference]\nspeed_margin = 0.3\n")
+    assert main(["simulate", "--controller", "mpc", "--duration", "1", "--config", str(f),
+                 "--no-envelope", "--cycle", str(cyc)]) == 0
+    err = capsys.readouterr().err
+    assert (f"note: --config {f}: [reference] not used with --cycle (the cycle is the "
+            "reference); [envelope] not used with --no-envelope") in err
+
+
+def test_a_settings_file_that_is_not_text_is_named(tmp_path, capsys):
+    f = tmp_path / "bin.toml"
+    f.write_bytes(b"\xff\xfe[mpc]\n")
+    assert _exit_code(["simulate", "--duration", "1", "--config", str(f)]) == 2
+    _one_line_error(capsys, str(f), "is not UTF-8 text")
+
+
 def test_a_settings_table_the_run_does_not_use_is_said(tmp_path, capsys):
     """``--config`` with an ``[mpc]`` table and the baseline rule: the run flies, and a
     note on stderr says the table was not used (it was silently ignored)."""

@@ -300,8 +300,9 @@ def test_the_reference_speed_margin_backs_the_tracking_reference_off_the_rope_sp
     # the default reference rides along to judge the run by (the summary's nominal keys)
     assert stacks[None].nominal_reference is None
     assert stacks[0.4].nominal_reference.average_power_W == p0
-    assert build_stack("mpc", "truth", get_scenario("turbulent-10"),
-                       reference_speed_margin=0.1).nominal_reference is None  # the default
+    at_default = build_stack("mpc", "truth", get_scenario("turbulent-10"),
+                             reference_speed_margin=0.1)  # the default's margin, given:
+    assert at_default.nominal_reference is at_default.reference  # judged by itself
     assert lim.v_r_min + 0.4 - 1e-3 <= lo and hi <= lim.v_r_max - 0.4 + 1e-3
     assert hi0 > lim.v_r_max - 0.1 - 1e-3 and lo0 < lim.v_r_min + 0.1 + 1e-3  # the default
     assert hi > lim.v_r_max - 0.4 - 0.05  # the cycle still reels out at its (new) limit

@@ -271,7 +271,8 @@ def test_off_logs_nothing(tmp_path):
     assert lg.rec is None and lg.path is None
 
 
-@pytest.mark.parametrize("bad", ["", "save:", "serve:x", "serve:0", "serve:1:2:3", "show"])
+@pytest.mark.parametrize("bad", ["", "save:", "save:run.txt", "serve:x", "serve:0",
+                                 "serve:1:2:3", "show"])
 def test_bad_modes_are_rejected(bad):
     with pytest.raises(ValueError, match="rerun mode"):
         parse_rerun_mode(bad)

@@ -54,8 +54,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="fly the bare controller, without the operating-envelope supervisor "
                    "(safe reel-in beyond the cut-out wind)")
     p.add_argument("--config", metavar="FILE.toml",
-                   help="controller and estimator settings: tables [mpc], [ukf] and "
-                        "[envelope]")
+                   help="controller and estimator settings: tables [mpc], [ukf], "
+                        "[envelope] and [reference]")
     p.add_argument("--plant", choices=("scenario", "model"), default="scenario",
                    help="with --scenario: the scenario's truth plant, or the bare model "
                    "(every plant effect off); default scenario")
@@ -65,8 +65,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="uniform horizontal wind speed in m/s, in (0, 60] (default 10, "
                    "the study's); the MPC's reference is optimized for it; past the "
                    "envelope's 25 m/s cut-out the supervisor takes over and reels in (see "
-                   "--no-envelope; tested to 26 m/s: at 45 m/s the machine is blown to "
-                   "the ground); not with --scenario")
+                   "--no-envelope; started in the air at 45 m/s its lowest point is 34 m, "
+                   "at 50 m/s the drag alone passes the rope's strength and the machine is "
+                   "blown to the ground); not with --scenario")
     p.add_argument("--scenario", metavar="NAME|PATH", default=None,
                    help="fly a world scenario: a built-in name (see 'magnus-mpc scenarios') "
                    "or a scenario TOML file; full truth plant, wind field, sensors, faults")
@@ -203,8 +204,8 @@ def summary_table(s: dict[str, Any]) -> str:
                 return f"{v / 1e3:.4g} kN" if unit == "N" else f"{v:.4g} {unit}".strip()
 
             past = s["band_violations"]
-            rows.append(("turbulent band", "held (each limit passed by less than its "
-                         "tolerance)" if not past else "PASSED: " + ", ".join(
+            rows.append(("turbulent band", "held (no limit exceeded by more than its "
+                         "tolerance)" if not past else "EXCEEDED: " + ", ".join(
                              f"{k} {kn(k, a)} past (tolerance {kn(k, TURBULENT_BAND[k])})"
                              for k, a in past.items())))
     else:
@@ -367,15 +368,20 @@ def _main(args: argparse.Namespace) -> int:
         if estimator == "ukf":
             raise ValueError("--estimator ukf needs --scenario (the sensors are part of the "
                              "world)")
-    unused = [f"[{k}]" for k, cfg, used in (("mpc", mpc_cfg, args.controller == "mpc"),
-                                             ("ukf", ukf_cfg, estimator == "ukf"),
-                                             ("reference", margin, args.controller == "mpc"
-                                              and args.cycle is None))
-              if cfg is not None and not used]
+    by = f"by --controller {args.controller} --estimator {estimator}"
+    unused = [(f"[{k}]", why) for k, given, why in (
+        ("mpc", mpc_cfg is not None and args.controller != "mpc", by),
+        ("ukf", ukf_cfg is not None and estimator != "ukf", by),
+        ("reference", margin is not None and args.controller != "mpc", by),
+        ("reference", margin is not None and args.controller == "mpc"
+         and args.cycle is not None, "with --cycle (the cycle is the reference)"),
+        ("envelope", args.no_envelope and "envelope" in (config_doc or {}),
+         "with --no-envelope")) if given]
     if unused:  # said, not refused: one settings file serves several runs
-        print(f"note: --config {args.config}: {' and '.join(unused)} not used by "
-              f"--controller {args.controller} --estimator {estimator}",
-              file=sys.stderr)
+        whys = dict.fromkeys(w for _, w in unused)
+        print(f"note: --config {args.config}: " + "; ".join(
+            " and ".join(k for k, w in unused if w == why) + f" not used {why}"
+            for why in whys), file=sys.stderr)
     if cycle is not None and args.controller != "mpc":
         raise ValueError("--cycle needs --controller mpc (the heuristic rules track no "
                          "cycle)")

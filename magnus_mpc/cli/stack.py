@@ -72,10 +72,10 @@ class Stack:
     reference
         The MPC's reference ``Cycle`` (``None`` for the heuristics).
     nominal_reference
-        The reference the stack builds by default (``ReferenceBackoff``'s margins) where
-        ``reference`` was optimized with another rope-speed margin
-        (``build_stack(reference_speed_margin=...)``), else ``None``: the power to judge a
-        run against, since a reference further inside the limits harvests less itself.
+        The reference the stack builds by default (``ReferenceBackoff``'s margins) where a
+        rope-speed margin was given (``build_stack(reference_speed_margin=...)``; at the
+        default's margin ``reference`` itself), else ``None``: the power to judge a run
+        against, since a reference further inside the limits harvests less itself.
     """
 
     controller: Any
@@ -366,6 +366,8 @@ def build_stack(
         if backoff is not None:  # another margin: the default reference to judge by
             nominal = _drive_feasible_reference(model.params, limits, profile, cfg, progress,
                                                 sigma_u, None)
+        elif reference_speed_margin is not None:  # the default's margin, given: itself
+            nominal = cycle
         ctrl: Any = MPCController(cycle, model, limits, cfg, wind_profile=profile,
                                   family=family)
         x0 = np.asarray(cycle.at(0.0)[0], float).ravel()  # start on the reference

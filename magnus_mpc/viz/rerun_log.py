@@ -177,6 +177,9 @@ def parse_rerun_mode(text: str) -> RerunMode:
         path = s[len("save:"):]
         if not path:
             raise ValueError(f"rerun mode: save needs a path (save:PATH.rrd), got {text!r}")
+        if Path(path).suffix != ".rrd":  # the viewer and `magnus-mpc view` open .rrd only
+            raise ValueError(f"rerun mode: save writes a .rrd recording; the path must end "
+                             f"in .rrd (save:PATH.rrd), got {text!r}")
         return RerunMode("save", path=Path(path))
     if s.startswith("serve:"):
         parts = s[len("serve:"):].split(":")
