@@ -374,3 +374,24 @@ def test_help_names_ranges_defaults_presets_and_bind_address(capsys):
 def test_the_sweep_names_the_flags_it_does_not_use(extra, flags, capsys):
     assert main(["optimize", "--sweep", "spin-limit", *extra]) == 2
     _one_line_error(capsys, f"{flags}: not used by --sweep spin-limit")
+
+
+def test_printed_commands_name_the_program_as_it_was_called(tmp_path, monkeypatch):
+    """``demo`` and a saved recording print ``magnus-mpc view ...``: as the program was
+    called (``.venv/bin/magnus-mpc`` without an activated environment), else the name."""
+    import shutil
+    import sys
+
+    from magnus_mpc.cli.common import program_name
+
+    exe = tmp_path / "bin" / "magnus-mpc"
+    exe.parent.mkdir()
+    exe.write_text("")
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(shutil, "which", lambda name: None)
+    monkeypatch.setattr(sys, "argv", [str(exe), "simulate"])
+    assert program_name() == "bin/magnus-mpc"
+    monkeypatch.setattr(shutil, "which", lambda name: str(exe))  # on PATH: the name
+    assert program_name() == "magnus-mpc"
+    monkeypatch.setattr(sys, "argv", ["-c"])  # not the console script
+    assert program_name() == "magnus-mpc"

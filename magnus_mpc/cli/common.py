@@ -6,15 +6,29 @@ import argparse
 import json
 import math
 import os
+import shutil
+import sys
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 from magnus_mpc.files import mkstemp_shared
 
-__all__ = ["check_flag", "check_output", "int_at_least", "non_negative_float",
-           "non_negative_int", "number", "port_number", "positive_float", "positive_int",
-           "whole_number", "write_json_atomic", "write_text_atomic"]
+__all__ = [
+    "check_flag",
+    "check_output",
+    "int_at_least",
+    "non_negative_float",
+    "non_negative_int",
+    "number",
+    "port_number",
+    "positive_float",
+    "positive_int",
+    "program_name",
+    "whole_number",
+    "write_json_atomic",
+    "write_text_atomic",
+]
 
 
 def number(text: str) -> float:
@@ -172,3 +186,16 @@ def write_text_atomic(path: str | Path, text: str) -> Path:
 def write_json_atomic(path: str | Path, data: Any) -> Path:
     """Write ``data`` as JSON to ``path`` atomically."""
     return write_text_atomic(path, json.dumps(data, indent=2) + "\n")
+
+
+def program_name() -> str:
+    """How this command was called (``.venv/bin/magnus-mpc`` after ``make demo``; else
+    ``magnus-mpc``), for the commands it prints: those then work as shown without an
+    activated environment."""
+    argv0 = sys.argv[0] if sys.argv else ""
+    on_path = shutil.which("magnus-mpc")
+    if os.path.basename(argv0) != "magnus-mpc" or (
+            on_path is not None and os.path.samefile(on_path, argv0)):
+        return "magnus-mpc"
+    rel = os.path.relpath(argv0)
+    return rel if not rel.startswith("..") else os.path.abspath(argv0)

@@ -4,8 +4,6 @@ from __future__ import annotations
 
 import argparse
 import io
-import os
-import shutil
 import sys
 from pathlib import Path
 
@@ -13,6 +11,7 @@ from magnus_mpc.cli.common import (
     check_output,
     non_negative_int,
     positive_float,
+    program_name,
     write_json_atomic,
 )
 
@@ -43,7 +42,6 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def _main(args: argparse.Namespace) -> int:
-    import sys
 
     from magnus_mpc.cli.simulate import run_summary, stack_summary, summary_table
     from magnus_mpc.cli.stack import build_stack
@@ -87,22 +85,10 @@ def _main(args: argparse.Namespace) -> int:
     write_json_atomic(out / "summary.json", _clean(summary))
     plot_run(r, out / "run.png", title=f"MPC + UKF, {sc.name}, seed {args.seed}",
              reference=stack.reference)
-    prog = _program()
+    prog = program_name()
     print(f"the same run: {prog} simulate --controller mpc --scenario {sc.name} "
           f"--duration {args.duration!r} --seed {args.seed}")
     print(f"summary: {out / 'summary.json'}")
     print(f"figure:  {out / 'run.png'}")
     print(f"rerun:   {rrd}  (open it with `{prog} view {rrd}` or `rerun {rrd}`)")
     return 1 if r.terminated_early else 0
-
-
-def _program() -> str:
-    """How this command was called (``.venv/bin/magnus-mpc`` after ``make demo``), for
-    the commands it prints: those then work as shown without an activated environment."""
-    argv0 = sys.argv[0] if sys.argv else ""
-    on_path = shutil.which("magnus-mpc")
-    if os.path.basename(argv0) != "magnus-mpc" or (
-            on_path is not None and os.path.samefile(on_path, argv0)):
-        return "magnus-mpc"
-    rel = os.path.relpath(argv0)
-    return rel if not rel.startswith("..") else os.path.abspath(argv0)

@@ -576,8 +576,10 @@ class RerunLogger:
             self.rec = None  # a further run opens a new recording
             os.replace(self._tmp, self.path)
             self._tmp = None
+            from magnus_mpc.cli.common import program_name
+
             self._say(f"recording saved to {self.path}; open it with "
-                      f"`magnus-mpc view {self.path}` or `rerun {self.path}`")
+                      f"`{program_name()} view {self.path}` or `rerun {self.path}`")
 
     def keep_alive(self) -> None:
         """``serve``: block until Ctrl+C so the viewer keeps its data; otherwise return."""
