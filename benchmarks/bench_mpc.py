@@ -6,8 +6,8 @@ case, e.g. ``max_iter=200``). Last line: one JSON object.
 
 For each scenario (its wind, the truth plant reduced to the model:
 ``TruthConfig.model_only()``, perfect state and the true wind at the ABM) and each
-``MPCConfig.linearize_along`` (``"reference"`` and ``"prediction"``, in the same
-run of this script), the default MPC flies from the start of the tracking
+``MPCConfig.linearize_along`` (``"reference"``, ``"prediction"`` and ``"auto"``, in
+the same run of this script), the default MPC flies from the start of the tracking
 reference. Reported per case:
 
 - QP solve time (``run.control["solve_ms"]``: one whole ``MPCController.solve``)
@@ -206,7 +206,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     cycle = tracking_reference(model.params, limits)
     cases = []
     for sc in a.scenarios:
-        for along in ("reference", "prediction"):
+        for along in ("reference", "prediction", "auto"):
             res = one(sc, along, a.duration, cycle, model, limits, overrides)
             cases.append(res)
             s, bd, cpu = res["solve_ms"], res["time_per_solve"], res["solve_cpu_ms"]
@@ -225,19 +225,13 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
                 flush=True)
     comparison = {}
     for sc in a.scenarios:
-        ref, pred = (next(c for c in cases if c["scenario"] == sc and c["linearize_along"] == x)
-                     for x in ("reference", "prediction"))
-        pr, pp = ref["power_ratio_to_reference"], pred["power_ratio_to_reference"]
+        by = {c["linearize_along"]: c for c in cases if c["scenario"] == sc}
         comparison[sc] = {
-            "power_ratio": {"reference": pr, "prediction": pp},
-            "solve_median_ms": {"reference": ref["solve_ms"]["median"],
-                                "prediction": pred["solve_ms"]["median"]},
-            "solve_p99_ms": {"reference": ref["solve_ms"]["p99"],
-                             "prediction": pred["solve_ms"]["p99"]},
-            "solve_cpu_p99_ms": {"reference": ref["solve_cpu_ms"]["p99"],
-                                 "prediction": pred["solve_cpu_ms"]["p99"]},
-            "rejected": {"reference": ref["counts"]["rejected"],
-                         "prediction": pred["counts"]["rejected"]},
+            "power_ratio": {m: c["power_ratio_to_reference"] for m, c in by.items()},
+            "solve_median_ms": {m: c["solve_ms"]["median"] for m, c in by.items()},
+            "solve_p99_ms": {m: c["solve_ms"]["p99"] for m, c in by.items()},
+            "solve_cpu_p99_ms": {m: c["solve_cpu_ms"]["p99"] for m, c in by.items()},
+            "rejected": {m: c["counts"]["rejected"] for m, c in by.items()},
         }
     out = {"bench": "mpc", "duration_s": a.duration,
            "reference_average_power_W": cycle.average_power_W,
