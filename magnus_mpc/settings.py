@@ -32,6 +32,7 @@ from typing import Any
 import tomli_w
 
 from magnus_mpc.control.mpc import MPCConfig
+from magnus_mpc.control.reference_cache import V_R_MARGIN_MAX_M_S
 from magnus_mpc.control.supervisor import EnvelopeConfig
 from magnus_mpc.estimation.ukf import UKFConfig
 from magnus_mpc.params import check_range, load_toml_section, toml_table, unknown_keys_message
@@ -76,7 +77,8 @@ class StackSettings:
 
     def __post_init__(self) -> None:
         if self.reference_speed_margin is not None:
-            check_range("reference", "speed_margin", self.reference_speed_margin, 0.0, 2.0)
+            check_range("reference", "speed_margin", self.reference_speed_margin, 0.0,
+                        V_R_MARGIN_MAX_M_S)
 
     @classmethod
     def from_dict(cls, doc: dict[str, Any], where: str = "settings") -> StackSettings:

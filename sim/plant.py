@@ -69,6 +69,13 @@ class Event:
     detail: str
     terminal: bool = False
 
+    @classmethod
+    def rope_overload(cls, t: float, F_r: float, F_r_max: float) -> Event:
+        """The ABM-side rope force ``F_r`` (N) passing the strength ``F_r_max`` (N) at
+        ``t`` (s), with its excess (a rounded ``50000 N > 50000 N`` read as none)."""
+        return cls(t, "rope_overload", f"ABM-side rope force {F_r:.0f} N > {F_r_max:.0f} N "
+                                       f"(by {F_r - F_r_max:.3g} N)")
+
 
 class Plant:
     """The model flown at a fixed rate (first version: constant or sampled wind).
@@ -150,9 +157,7 @@ class Plant:
         F_r = self.rope_force_abm(self.x, F)
         over = F_r > self.limits.F_r_max
         if over and not self._overload_active:
-            events.append(Event(self.t, "rope_overload",
-                                f"ABM-side rope force {F_r:.0f} N > {self.limits.F_r_max:.0f} N "
-                                f"(by {F_r - self.limits.F_r_max:.3g} N)"))
+            events.append(Event.rope_overload(self.t, F_r, self.limits.F_r_max))
         self._overload_active = over
         if self.config.terminate_on_overload and F_r > (
             self.config.overload_factor * self.limits.F_r_max

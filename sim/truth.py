@@ -544,9 +544,7 @@ class TruthPlant:
         F_r_max = self.limits.F_r_max
         over = F_r > F_r_max
         if over and not self._overload_active:
-            events.append(Event(self.t, "rope_overload",
-                                f"ABM-side rope force {F_r:.0f} N > {F_r_max:.0f} N "
-                                f"(by {F_r - F_r_max:.3g} N)"))
+            events.append(Event.rope_overload(self.t, F_r, F_r_max))
         self._overload_active = over
         pc = self.config.plant
         if pc.terminate_on_overload and F_r > pc.overload_factor * F_r_max:

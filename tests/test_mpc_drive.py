@@ -434,6 +434,7 @@ def test_auto_linearizes_along_the_plan_only_in_turbulence(reference):
     run(mpc, scenario=sc.build(0), x0=st.x0, duration_s=60.0)
     lo = cfg.econ_sigma_lo
     above = [s for s in seen if s[0] > lo and s[1]]
-    assert len(seen) == 600 and len(above) > 300
+    below = [s for s in seen if s[0] <= lo and s[1]]  # the first seconds' estimate
+    assert len(seen) == 600 and len(above) > 500 and len(below) > 20  # measured 552, 33
     assert all(s[2] for s in above)
-    assert not any(s[2] for s in seen if s[0] <= lo)
+    assert not any(s[2] for s in below)

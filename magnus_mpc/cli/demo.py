@@ -42,7 +42,6 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def _main(args: argparse.Namespace) -> int:
-
     from magnus_mpc.cli.simulate import run_summary, stack_summary, summary_table
     from magnus_mpc.cli.stack import build_stack
     from magnus_mpc.viz.rerun_log import RerunLogger

@@ -188,26 +188,23 @@ def summary_table(s: dict[str, Any]) -> str:
     if broken:
         from sim.metrics import LIMIT_UNITS
 
+        def in_units(k: str, v: float, spec: str = ".4g") -> str:
+            """Limit ``k``'s value ``v`` with its unit, forces in kN as in the rows above."""
+            unit = LIMIT_UNITS.get(k, "")
+            return f"{v / 1e3:{spec}} kN" if unit == "N" else f"{v:{spec}} {unit}".strip()
+
         for k, v in broken.items():
-            unit, scale = LIMIT_UNITS.get(k, ""), 1.0
-            if unit == "N":  # forces read in kN, as in the rows above
-                unit, scale = "kN", 1e3
-            unit = f" {unit}" if unit else ""
             rows.append((f"LIMIT {k}", f"{v['seconds_beyond']:.2f} s beyond, worst "
-                                       f"{v['worst_excess'] / scale:.4g}{unit} past "
-                                       f"{v['limit'] / scale:g}{unit}"))
+                                       f"{in_units(k, v['worst_excess'])} past "
+                                       f"{in_units(k, v['limit'], 'g')}"))
         if "band_violations" in s:  # the turbulent band: the limits plus a tolerance
             from sim.campaign import TURBULENT_BAND
-
-            def kn(k: str, v: float) -> str:  # forces in kN, as in the rows above
-                unit = LIMIT_UNITS.get(k, "")
-                return f"{v / 1e3:.4g} kN" if unit == "N" else f"{v:.4g} {unit}".strip()
 
             past = s["band_violations"]
             rows.append(("turbulent band", "held (no limit exceeded by more than its "
                          "tolerance)" if not past else "EXCEEDED: " + ", ".join(
-                             f"{k} {kn(k, a)} past (tolerance {kn(k, TURBULENT_BAND[k])})"
-                             for k, a in past.items())))
+                             f"{k} {in_units(k, a)} past (tolerance "
+                             f"{in_units(k, TURBULENT_BAND[k])})" for k, a in past.items())))
     else:
         rows.append(("limits", "all held at the plant rate"))
     # the first events, and always the one that ended the run
@@ -388,10 +385,12 @@ def _main(args: argparse.Namespace) -> int:
     if args.reference_family and (args.controller != "mpc" or cycle is not None):
         raise ValueError("--reference-family needs --controller mpc and no --cycle")
     if speed_margin is not None:
+        from magnus_mpc.control.reference_cache import V_R_MARGIN_MAX_M_S
+
         m = speed_margin
-        if not (0.0 <= m <= 2.0):  # NaN fails too
+        if not (0.0 <= m <= V_R_MARGIN_MAX_M_S):  # NaN fails too
             raise ValueError(f"--reference-speed-margin = {m} is outside the allowed range "
-                             "[0, 2] m/s")
+                             f"[0, {V_R_MARGIN_MAX_M_S:g}] m/s")
         if args.controller != "mpc" or cycle is not None:
             raise ValueError("--reference-speed-margin needs --controller mpc and no --cycle")
     wind = None
