@@ -16,8 +16,9 @@
 # %% [markdown]
 # # 02 — Tune the MPC
 #
-# Weight and horizon sweeps of `MPCConfig` on the `calm` scenario with the bare model as
-# plant and perfect state (no estimator): what each setting buys in cycle-average power,
+# Weight and horizon sweeps of `MPCConfig`, by default on the `calm` scenario with the bare
+# model as plant and perfect state (no estimator; `SCENARIO, PLANT, ESTIMATOR` in the next
+# code cell set where they fly): what each setting buys in cycle-average power,
 # what it costs in limit violations and in QP solve time. The notebook ends by writing the
 # chosen tuning to a TOML file with an `[mpc]` table and checks that
 # `magnus-mpc simulate --config` accepts it and reproduces the notebook's run.
@@ -54,6 +55,7 @@ import magnus_mpc.cli
 from magnus_mpc.cli.stack import build_stack
 from magnus_mpc.control.mpc import MPCConfig
 from magnus_mpc.viz.run_plot import plot_run
+from sim.campaign import band_violations
 from sim.closed_loop import run
 from sim.scenarios import load_scenario
 from sim.truth import TruthConfig
@@ -61,22 +63,38 @@ from sim.truth import TruthConfig
 out = Path(OUT_DIR) / "02_tune_mpc"
 out.mkdir(parents=True, exist_ok=True)
 DURATION_S = 100.0 if FAST_MODE else 300.0
-scenario = load_scenario("calm").with_(duration_s=DURATION_S, plant=TruthConfig.model_only())
+#: Where every run of this notebook flies, its CLI check included: a scenario's name, the
+#: plant ("model": the bare model; "scenario": the scenario's full plant) and the estimator
+#: ("truth": perfect state; "ukf"). E.g. "turbulent-10", "scenario", "ukf" to tune in
+#: turbulence (set DURATION_S to whole cycles of about 95 s there, e.g. 600 s).
+SCENARIO, PLANT, ESTIMATOR = "calm", "model", "truth"
+scenario = load_scenario(SCENARIO).with_(duration_s=DURATION_S)
+if PLANT == "model":
+    scenario = scenario.with_(plant=TruthConfig.model_only())
+SEED = scenario.seed  # the scenario's own seed, passed to the CLI check as well
+turb = scenario.wind.turbulence
+TURBULENT = turb is not None and turb.intensity > 0.0
 BASE = MPCConfig()
-print(f"FAST_MODE={FAST_MODE}: {DURATION_S:g} s per run on {scenario.name} (model plant, "
-      "perfect state)")
+print(f"FAST_MODE={FAST_MODE}: {DURATION_S:g} s per run on {scenario.name}, seed {SEED} "
+      f"({'the bare model' if PLANT == 'model' else 'the full plant'}, "
+      f"{'perfect state' if ESTIMATOR == 'truth' else 'the UKF'})")
 
 # %% [markdown]
 # One closed-loop run per setting. Figures: the whole-cycle average power, the mean power
 # over the run (it includes a partial cycle, so it can sit above the reference), the time
 # spent beyond any limit (summed over the limits), and the QP solve time per MPC step
-# (median and 95th percentile, ms). The runs are deterministic (steady wind, perfect
-# state): power differences are real, however small; solve times are wall times on a
-# shared machine, so differences of a millisecond or less in the 95th percentile are noise.
+# (median and 95th percentile, ms). Every run is deterministic (a seeded world): in steady
+# wind with perfect state its power differences are real, however small; in turbulence
+# one seed's differences of 2-3 % are chance (see the end). Solve times are wall times on
+# a shared machine: under load the 95th percentile of one and the same setting was seen at
+# 0.8 ms in one row and 4.8 ms in another of the same sweep, so read the solve-time panels
+# across repeated runs of the notebook, not point by point.
 
 # %%
-#: Unit of each limit's excess, and the excess below which the choice rule ignores it
-#: (a plan riding a limit exceeds it by solver tolerance, e.g. 0.003 N on 50 kN).
+#: Unit of each limit's excess, and the excess below which the choice rule ignores it in
+#: steady wind (a plan riding a limit exceeds it by solver tolerance, e.g. 0.003 N on
+#: 50 kN). In turbulence the rule judges the turbulent band instead
+#: (``sim.campaign.TURBULENT_BAND``: e.g. 0.5 m/s of drum speed, 1 kN of rope force).
 UNITS = {"altitude_min": "m", "rope_speed_min": "m/s", "rope_speed_max": "m/s",
          "rope_force_abm_max": "N", "winch_force_min": "N", "omega_max": "",
          "rope_length_max": "m"}
@@ -86,14 +104,16 @@ TOLERANCE = {"altitude_min": 0.01, "rope_speed_min": 0.001, "rope_speed_max": 0.
 
 
 def evaluate(cfg: MPCConfig, label: str) -> dict:
-    stack = build_stack("mpc", "truth", scenario, mpc_config=cfg)
-    r = run(stack.controller, scenario=scenario, estimator=None, x0=stack.x0)
+    stack = build_stack("mpc", ESTIMATOR, scenario, mpc_config=cfg)
+    r = run(stack.controller, scenario=scenario, estimator=stack.estimator, x0=stack.x0,
+            seed=SEED)
     m = r.metrics
     solve = np.asarray(r.control["solve_ms"], float)
     solve = solve[np.isfinite(solve)]
     viol_s = sum(v.seconds_beyond for v in m.violations.values())
     worst = {k: v.worst_excess for k, v in m.violations.items() if v.seconds_beyond > 0}
-    significant = {k: e for k, e in worst.items() if e > TOLERANCE.get(k, 0.0)}
+    significant = (band_violations(m) if TURBULENT else
+                   {k: e for k, e in worst.items() if e > TOLERANCE.get(k, 0.0)})
     row = {"label": label, "cfg": cfg, "run": r, "Pavg_kW": m.average_power_W / 1e3,
            "Pmean_kW": m.energy_J / m.duration_s / 1e3, "cycles": m.cycles,
            "ref_kW": stack.reference.average_power_W / 1e3, "violation_s": viol_s,
@@ -148,9 +168,13 @@ def tradeoff_plot(rows: list[dict], x: list[float], xlabel: str, name: str) -> N
 # 80) from 0.75 m/s of turbulence. This sweep switches the schedule off (`econ_sigma_hi =
 # 0`: the weight always on) to show what small weights do in steady wind. It is an
 # illustration, not a tuning: these settings do not enter the choice below, because a
-# weight that suits calm air says nothing of gusts (the calm winner, 1 always on, flew
-# turbulent-10 at 0.72 of the reference against 0.87 with the defaults, 120 s, seed 0).
-# Tune the economic term in turbulence (e.g. `turbulent-10` with the UKF).
+# weight that suits calm air says nothing of gusts: the calm sweep's best, 2 always on
+# (1 in the fast mode's shorter sweep), flew turbulent-10 at 0.764 of the reference, and 1
+# always on at 0.749, against 0.859 with the defaults (full plant, UKF, 120 s, seed 0:
+# `magnus-mpc simulate --controller mpc --scenario turbulent-10 --duration 120 --seed 0
+# --config F` with `[mpc] w_econ = 2.0, econ_sigma_hi = 0.0` in F). Tune the economic
+# term in turbulence (`SCENARIO, PLANT, ESTIMATOR = "turbulent-10", "scenario", "ukf"`
+# above, with the sweep's values your own).
 
 # %%
 W_ECON = [0.0, 1.0] if FAST_MODE else [0.0, 0.25, 0.5, 1.0, 2.0]
@@ -180,8 +204,9 @@ tradeoff_plot(h_rows, HORIZONS, "horizon [s]", "sweep_horizon")
 # %% [markdown]
 # ## Choice
 #
-# Rule: no limit exceeded by more than a small tolerance (`TOLERANCE`: 1 N of rope
-# force, 1 mm/s of rope speed, 1 cm of altitude or rope length), a 95th-percentile solve
+# Rule: no limit exceeded by more than a small tolerance (in steady wind `TOLERANCE`: 1 N
+# of rope force, 1 mm/s of rope speed, 1 cm of altitude or rope length; in turbulence the
+# turbulent band, as the campaigns judge a run), a 95th-percentile solve
 # time within the QP period `dt_fine` (the solve must end before the next one starts),
 # then the highest whole-cycle average power, if it beats the default's by more than
 # `MIN_GAIN` (0.5 % of the reference's power: a longer horizon once won 0.1 kW in calm air
@@ -205,13 +230,20 @@ gain = best["Pavg_kW"] - default_row["Pavg_kW"]
 # (a default that does not qualify itself gives way to the best that does)
 keep = default_row in ok and gain <= MIN_GAIN * default_row["ref_kW"]
 chosen = default_row if keep else best
-if chosen is not best:
+print(f"{len(ok)} of {len(all_rows)} settings qualify (p95 solve <= {budget_ms:g} ms, "
+      f"no limit exceeded beyond {'the turbulent band' if TURBULENT else 'its tolerance'})")
+if not ok:
+    print("no setting qualifies, the default's run neither: the default is kept, and the "
+          "rule has nothing to choose from (see each row's worst excess above)")
+elif chosen is not best:
     print(f"best: {best['label']}, {gain:+.2f} kW over the default: within MIN_GAIN "
           f"({MIN_GAIN * default_row['ref_kW']:.2f} kW), so the default is kept")
-print(f"{len(ok)} of {len(all_rows)} settings qualify (p95 solve <= {budget_ms:g} ms, "
-      "no limit exceeded beyond its tolerance)")
-print(f"chosen: {chosen['label']} -> Pavg {chosen['Pavg_kW']:.2f} kW "
+KEPT_DEFAULT = chosen["cfg"] == BASE
+print(f"chosen: {'the default' if KEPT_DEFAULT else chosen['label']} -> Pavg "
+      f"{chosen['Pavg_kW']:.2f} kW "
       f"({100 * chosen['Pavg_kW'] / chosen['ref_kW']:.1f} % of the reference cycle)")
+if TURBULENT:
+    print("(one seed in turbulence: a candidate, not a verdict; fly the grid at the end)")
 fig = plot_run(chosen["run"], title=f"chosen tuning: {chosen['label']}")
 fig.savefig(out / "chosen_run.png", dpi=110)
 plt.show()
@@ -228,7 +260,9 @@ cfg = chosen["cfg"]
 toml_path = out / "mpc_tuned.toml"
 doc = {"mpc": {k: getattr(cfg, k) for k in TUNED_KEYS}}
 tmp = toml_path.with_suffix(".toml.tmp")
-tmp.write_text(f"# MPC tuning chosen by notebooks/02_tune_mpc ({chosen['label']})\n"
+tmp.write_text("# MPC tuning chosen by notebooks/02_tune_mpc ("
+               + ("the defaults kept: no swept setting beat them" if KEPT_DEFAULT
+                  else chosen["label"]) + f"; {scenario.name}, {PLANT} plant, {ESTIMATOR})\n"
                + tomli_w.dumps(doc))
 os.replace(tmp, toml_path)
 print(toml_path.read_text())
@@ -241,9 +275,9 @@ if loaded != cfg:
 summary_path = out / "cli_summary.json"
 with contextlib.redirect_stdout(io.StringIO()):  # the JSON is read from --out below
     code = magnus_mpc.cli.main([
-        "simulate", "--controller", "mpc", "--estimator", "truth", "--scenario", "calm",
-        "--plant", "model", "--duration", f"{DURATION_S:g}", "--config", str(toml_path),
-        "--json", "--out", str(summary_path),
+        "simulate", "--controller", "mpc", "--estimator", ESTIMATOR, "--scenario", SCENARIO,
+        "--plant", PLANT, "--duration", f"{DURATION_S:g}", "--seed", str(SEED),
+        "--config", str(toml_path), "--json", "--out", str(summary_path),
     ])
 cli = json.loads(summary_path.read_text())
 print(f"magnus-mpc simulate --config {toml_path.name}: exit code {code}")
@@ -258,8 +292,9 @@ if not math.isclose(cli_kw, chosen["Pavg_kW"], rel_tol=1e-3):
 # %% [markdown]
 # ## Before adopting the tuning
 #
-# It was chosen in steady wind with the bare model and perfect state. Fly it where the
-# machine will fly, against the defaults in the same seeded wind, e.g.
+# With the notebook's defaults it was chosen in steady wind with the bare model and perfect
+# state. Fly it where the machine will fly, against the defaults in the same seeded wind,
+# e.g.
 #
 # ```sh
 # .venv/bin/magnus-mpc simulate --controller mpc --scenario turbulent-10 --duration 600 \
@@ -306,5 +341,8 @@ os.replace(tmp, grid_path)
 spec = CampaignSpec.from_toml(grid_path)
 print(grid_path.read_text())
 print(f"{spec.n_runs} runs; settings {list(spec.settings)}; tuned = {spec.settings['tuned']}")
+if KEPT_DEFAULT:
+    print("note: the tuning is the defaults, so the grid's two entries fly the same settings "
+          "(a difference of exactly 0); sweep other values before spending its runs")
 if spec.settings["tuned"] != {"mpc": doc["mpc"]}:
     raise RuntimeError("the grid's tuned settings are not the saved tuning")

@@ -39,7 +39,7 @@ import contextlib
 import io
 import json
 from collections import defaultdict
-from dataclasses import replace
+from dataclasses import fields, replace
 from pathlib import Path
 
 import matplotlib
@@ -52,7 +52,7 @@ import tomli_w
 from scipy.stats import chi2
 
 import magnus_mpc.cli
-from magnus_mpc.cli.stack import build_stack
+from magnus_mpc.cli.stack import build_stack, site_ukf_config
 from magnus_mpc.estimation.ukf import UKFConfig
 from sim.closed_loop import run
 from sim.scenarios import load_scenario
@@ -62,7 +62,9 @@ out.mkdir(parents=True, exist_ok=True)
 DURATION_S = 40.0 if FAST_MODE else 240.0
 WARM_S = 10.0  # the filter's start-up is left out of the statistics
 scenario = load_scenario("turbulent-10").with_(duration_s=DURATION_S)
-BASE = UKFConfig()
+# the settings a run on this site gets by default (the wind model sized by the site's
+# turbulence: on turbulent-10 the plain defaults, UKFConfig())
+BASE = site_ukf_config(scenario)
 NEES_DOF = 6
 print(f"FAST_MODE={FAST_MODE}: {DURATION_S:g} s per run on {scenario.name} "
       f"(seed {scenario.seed})")
@@ -277,10 +279,14 @@ print(f"chosen: {chosen['label']} (accel_psd_m2_s3 = {chosen['cfg'].accel_psd_m2
 
 toml_path = out / "ukf_tuned.toml"
 tmp = toml_path.with_suffix(".toml.tmp")
+# the swept knobs, and any field the site's sizing moved off the defaults (the file is
+# used as written: without them a run would lose that sizing)
+keys = ["accel_psd_m2_s3", "wind_std_m_s"] + [
+    f.name for f in fields(UKFConfig) if f.name not in ("accel_psd_m2_s3", "wind_std_m_s")
+    and getattr(chosen["cfg"], f.name) != getattr(UKFConfig(), f.name)]
 tmp.write_text(f"# UKF tuning chosen by notebooks/03_tune_ukf ({chosen['label']}, "
                f"{DURATION_S:g} s of {scenario.name})\n" + tomli_w.dumps(
-                   {"ukf": {"accel_psd_m2_s3": chosen["cfg"].accel_psd_m2_s3,
-                            "wind_std_m_s": chosen["cfg"].wind_std_m_s}}))
+                   {"ukf": {k: getattr(chosen["cfg"], k) for k in keys}}))
 os.replace(tmp, toml_path)
 print(toml_path.read_text())
 if UKFConfig.from_toml(toml_path, section="ukf") != chosen["cfg"]:
@@ -295,3 +301,19 @@ print(f"magnus-mpc simulate --config {toml_path.name} (20 s): exit code {code}, 
       f"NIS in the 95 % band for {cli['nis_in_band_fraction']:.1%} of the updates")
 if code != 0:
     raise RuntimeError(f"magnus-mpc simulate --config returned {code}")
+
+# %% [markdown]
+# ## Before adopting the tuning
+#
+# - **One seed, one run.** The choice above rests on one seed's wind over
+#   `DURATION_S`. Check it on many seeds: a campaign grid with `[settings.default]` and
+#   `[settings.tuned]` (`file = "ukf_tuned.toml"`) flies both on the same seeds and pairs
+#   them (`comparison.csv`, `docs/campaign.md`); judge position and wind RMSE and the
+#   power as well as NEES.
+# - **This site only.** An `[ukf]` table is used as written: a run given this file gets
+#   these values on any scenario, without the sizing of the wind model to the site's
+#   turbulence that a run without the file gets (`site_ukf_config`: on turbulent-18
+#   `wind_std_m_s` 2.286 and `anemometer_std_m_s` 2.743 m/s; `simulate` prints a note when
+#   a table leaves a sized field to the plain defaults). For another site, set the
+#   scenario above and run the notebook there: `BASE` starts from that site's sizing, and
+#   the file gets every field the sizing moved.

@@ -173,6 +173,39 @@ def test_a_settings_table_the_run_does_not_use_is_said(tmp_path, capsys):
     assert f"note: --config {f}: [ukf] not used by --controller mpc --estimator truth" in err
 
 
+def test_a_ukf_table_that_drops_the_site_sizing_is_said(tmp_path, capsys):
+    """An explicit ``[ukf]`` table is used as written: on turbulent-18 the sized fields it
+    does not set take the plain defaults, not the site's sizing (``site_ukf_config``); the
+    note names them with the site's values. A field the table sets is the user's choice
+    (not named), and a site that sizes nothing gets no note."""
+    from magnus_mpc.cli.stack import site_ukf_config
+    from sim.scenarios import load_scenario
+
+    site = site_ukf_config(load_scenario("turbulent-18"))
+    assert (site.wind_std_m_s, site.anemometer_std_m_s) == pytest.approx((2.286, 2.7432))
+    f = tmp_path / "ukf.toml"
+    f.write_text("[ukf]\naccel_psd_m2_s3 = 0.3\n")
+    flags = ["simulate", "--controller", "baseline", "--estimator", "ukf", "--duration", "1",
+             "--config", str(f)]
+    assert main([*flags, "--scenario", "turbulent-18"]) == 0
+    err = capsys.readouterr().err
+    assert (f"note: --config {f}: [ukf] is used as written, without scenario turbulent-18's "
+            "sizing of the wind model to its turbulence (wind_std_m_s = 2.286 m/s, "
+            "anemometer_std_m_s = 2.743 m/s without a table; this run, from the defaults: "
+            "1, 1.2 m/s)") in err
+    assert main([*flags, "--scenario", "turbulent-10"]) == 0
+    assert "used as written" not in capsys.readouterr().err
+    f.write_text("[ukf]\nwind_std_m_s = 1.5\n")
+    assert main([*flags, "--scenario", "turbulent-18"]) == 0
+    err = capsys.readouterr().err
+    assert ("(anemometer_std_m_s = 2.743 m/s without a table; this run, from the defaults: "
+            "1.2 m/s)") in err
+    f.write_text(f"[ukf]\nwind_std_m_s = {site.wind_std_m_s!r}\n"
+                 f"anemometer_std_m_s = {site.anemometer_std_m_s!r}\n")
+    assert main([*flags, "--scenario", "turbulent-18"]) == 0
+    assert "used as written" not in capsys.readouterr().err
+
+
 def test_a_folder_given_as_an_output_file_is_refused(tmp_path, capsys):
     assert _exit_code(["simulate", "--controller", "baseline", "--duration", "1",
                        "--out", str(tmp_path)]) == 2

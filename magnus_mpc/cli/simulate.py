@@ -294,6 +294,26 @@ def stack_summary(run: Any, stack: Any) -> dict[str, Any]:
     return out
 
 
+def _dropped_site_sizing(ukf_cfg: Any, scenario: Any, written: Any) -> str:
+    """What a given ``[ukf]`` table (its keys as ``written``) leaves out of the site's
+    sizing of the wind model (``site_ukf_config``: used without a table, not with one):
+    the sized fields the table does not set, so the run takes the plain defaults for
+    them; ``""`` where there are none or the site sizes nothing."""
+    from magnus_mpc.cli.stack import site_ukf_config
+    from magnus_mpc.estimation.ukf import UKFConfig
+
+    site, plain = site_ukf_config(scenario), UKFConfig()
+    moved = [k for k in ("wind_std_m_s", "anemometer_std_m_s")
+             if getattr(site, k) != getattr(plain, k) and k not in written]
+    if not moved:
+        return ""
+    vals = ", ".join(f"{k} = {getattr(site, k):.4g} m/s" for k in moved)
+    return (f"[ukf] is used as written, without scenario {scenario.name}'s sizing of the "
+            f"wind model to its turbulence ({vals} without a table; this run, from the "
+            "defaults: " + ", ".join(f"{getattr(ukf_cfg, k):.4g}" for k in moved)
+            + " m/s); write those values in [ukf] to keep the sizing")
+
+
 def _load_configs(path: str | None) -> tuple[Any, Any, Any, float | None, dict | None]:
     """``--config``'s MPC, UKF and envelope settings, its reference speed margin (m/s) and
     its tables as written (read once: the summary echoes what the run was given)."""
@@ -379,6 +399,10 @@ def _main(args: argparse.Namespace) -> int:
         print(f"note: --config {args.config}: " + "; ".join(
             " and ".join(k for k, w in unused if w == why) + f" not used {why}"
             for why in whys), file=sys.stderr)
+    if ukf_cfg is not None and estimator == "ukf" and sc is not None:
+        note = _dropped_site_sizing(ukf_cfg, sc, (config_doc or {}).get("ukf", {}))
+        if note:
+            print(f"note: --config {args.config}: {note}", file=sys.stderr)
     if cycle is not None and args.controller != "mpc":
         raise ValueError("--cycle needs --controller mpc (the heuristic rules track no "
                          "cycle)")
