@@ -206,6 +206,39 @@ def test_a_ukf_table_that_drops_the_site_sizing_is_said(tmp_path, capsys):
     assert "used as written" not in capsys.readouterr().err
 
 
+def test_a_cycle_made_for_other_conditions_is_said(tmp_path, capsys):
+    """A ``--cycle`` made for another wind flew without a word (its ratio to the reference
+    then compares with a cycle for another wind); so did one optimized on the limits
+    themselves or under looser ones. Each is said on stderr; the MPC's own reference in
+    its own wind is not."""
+    import copy
+    from dataclasses import replace
+
+    from magnus_mpc.control.reference_cache import tracking_reference
+
+    ref = tracking_reference()
+    own = tmp_path / "own.npz"
+    ref.save(own)
+    flags = ["simulate", "--controller", "mpc", "--duration", "1", "--cycle"]
+    assert main([*flags, str(own), "--scenario", "calm"]) == 0
+    assert "note: --cycle" not in capsys.readouterr().err
+    assert main([*flags, str(own), "--scenario", "turbulent-18"]) == 0
+    assert (f"note: --cycle {own}: it was optimized for 10 m/s, scenario turbulent-18's mean "
+            "wind is 18 m/s: power_ratio_to_reference compares with a cycle made for another "
+            "wind") in capsys.readouterr().err
+    for name, limits, said in (
+            ("on_limits", {"v_r_max": 4.0, "F_r_max": 50000.0}, "it rides the limits "
+             "themselves (no back-off)"),
+            ("looser", {"F_r_max": 60000.0}, "it was optimized (formulation 4-3) under limits "
+             "looser than the controller holds: F_r_max 60000 against 50000")):
+        meta = copy.deepcopy(ref.metadata)
+        meta["formulation"]["limits"].update(limits)
+        f = tmp_path / f"{name}.npz"
+        replace(ref, metadata=meta).save(f)
+        assert main([*flags, str(f)]) == 0
+        assert f"note: --cycle {f}: {said}" in capsys.readouterr().err
+
+
 def test_a_folder_given_as_an_output_file_is_refused(tmp_path, capsys):
     assert _exit_code(["simulate", "--controller", "baseline", "--duration", "1",
                        "--out", str(tmp_path)]) == 2

@@ -294,6 +294,49 @@ def stack_summary(run: Any, stack: Any) -> dict[str, Any]:
     return out
 
 
+def _describe_wind(w: Any) -> str:
+    """A wind profile in words: speed (m/s), where it is not uniform its law and reference
+    height, and a slope (deg) where there is one."""
+    text = f"{w.speed_m_s:g} m/s"
+    if w.kind != "uniform":
+        text += f" at {w.z_ref_m:g} m ({w.kind} law)"
+    return text + (f", slope {w.slope_deg:g} deg" if w.slope_deg else "")
+
+
+def _cycle_notes(cycle: Any, world: Any, where: str) -> list[str]:
+    """What a ``--cycle`` file was not made for: another wind than ``world`` (the run's
+    mean ``WindProfile``, described as ``where``), or limits looser than those the
+    controller holds (``Limits()``). Said, not refused: flying a cycle in another wind is
+    a legitimate test, but its ratio to the reference is then to a cycle for other
+    conditions."""
+    from magnus_mpc.params import Limits
+
+    notes = []
+    cw = cycle.wind
+    if cw != world:
+        notes.append(f"it was optimized for {_describe_wind(cw)}, {where} is "
+                     f"{_describe_wind(world)}: power_ratio_to_reference compares with a "
+                     "cycle made for another wind")
+    held, made = Limits(), cycle.limits
+    looser = [(k, getattr(made, k), getattr(held, k)) for k in (
+        "z_min", "v_r_min", "F_rw_min", "v_r_max", "F_rw_max", "F_r_max", "omega_max",
+        "l_r_max", "w_cyl_max")
+        if (getattr(made, k) < getattr(held, k) if k.endswith("_min")
+            else getattr(made, k) > getattr(held, k))]
+    if looser:
+        notes.append(f"it was optimized (formulation {cycle.formulation_name}) under limits "
+                     "looser than the controller holds: " + ", ".join(
+                         f"{k} {m:g} against {h:g}" for k, m, h in looser)
+                     + " (SI units); the controller holds its own, so it cannot track it "
+                     "where the cycle goes past them")
+    elif made.v_r_max >= held.v_r_max and made.F_r_max >= held.F_r_max:
+        notes.append("it rides the limits themselves (no back-off): the reference the MPC "
+                     "makes for itself is optimized inside them (ReferenceBackoff: 0.1 m/s of "
+                     "rope speed, 500 N of rope force, ...) to hold them between samples "
+                     "and in gusts")
+    return notes
+
+
 def _dropped_site_sizing(ukf_cfg: Any, scenario: Any, written: Any) -> str:
     """What a given ``[ukf]`` table (its keys as ``written``) leaves out of the site's
     sizing of the wind model (``site_ukf_config``: used without a table, not with one):
@@ -403,6 +446,14 @@ def _main(args: argparse.Namespace) -> int:
         note = _dropped_site_sizing(ukf_cfg, sc, (config_doc or {}).get("ukf", {}))
         if note:
             print(f"note: --config {args.config}: {note}", file=sys.stderr)
+    if cycle is not None and args.controller == "mpc":
+        from magnus_mpc.site import WindProfile
+
+        world = sc.wind.profile if sc is not None else WindProfile(
+            **({} if args.wind_speed is None else {"speed_m_s": args.wind_speed}))
+        for note in _cycle_notes(cycle, world, f"scenario {sc.name}'s mean wind"
+                                 if sc is not None else "the run's wind"):
+            print(f"note: --cycle {args.cycle}: {note}", file=sys.stderr)
     if cycle is not None and args.controller != "mpc":
         raise ValueError("--cycle needs --controller mpc (the heuristic rules track no "
                          "cycle)")
