@@ -291,6 +291,33 @@ def test_simulate_cli_saves_a_recording(tmp_path, capsys):
     assert len(z) == 301 and t[-1] == pytest.approx(3.0)
 
 
+@pytest.mark.parametrize("command", ["simulate", "demo"])
+def test_an_interrupted_run_leaves_no_temporary_recording(tmp_path, monkeypatch, command):
+    """Ctrl-C during a run being saved left its hidden ``.NAME.rrd.*.tmp`` behind (the
+    rename happens only at the end); the CLI now drops it. The run is interrupted from
+    inside the closed loop, once the recording is open."""
+    import sim.closed_loop
+    from magnus_mpc.cli import main
+
+    real = sim.closed_loop.run
+
+    def interrupted(*args, logger=None, **kw):
+        class Stop:
+            def start(self, meta):
+                logger.start(meta)
+                assert list(tmp_path.rglob(".*.tmp")), "the recording was not opened"
+                raise KeyboardInterrupt
+
+        return real(*args, logger=Stop(), **kw)
+
+    monkeypatch.setattr(sim.closed_loop, "run", interrupted)
+    argv = (["simulate", "--controller", "baseline", "--duration", "5", "--rerun",
+             f"save:{tmp_path / 'run.rrd'}"] if command == "simulate"
+            else ["demo", "--duration", "5", "--out", str(tmp_path / "demo")])
+    assert main(argv) == 130
+    assert not list(tmp_path.rglob("*.tmp")) and not list(tmp_path.rglob("*.rrd"))
+
+
 def test_view_rejects_a_missing_file(tmp_path, capsys):
     from magnus_mpc.cli import main
 

@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
 import shutil
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -17,6 +18,7 @@ from magnus_mpc.files import mkstemp_shared
 __all__ = [
     "check_flag",
     "check_output",
+    "closed_on_error",
     "int_at_least",
     "non_negative_float",
     "non_negative_int",
@@ -199,3 +201,16 @@ def program_name() -> str:
         return "magnus-mpc"
     rel = os.path.relpath(argv0)
     return rel if not rel.startswith("..") else os.path.abspath(argv0)
+
+
+@contextlib.contextmanager
+def closed_on_error(logger: Any) -> Iterator[None]:
+    """Close ``logger`` (a ``RerunLogger`` or ``None``) when the run inside stops with an
+    error or Ctrl-C: a recording being saved leaves no temporary file behind. A run that
+    ends normally keeps its logger open (``serve`` keeps the viewer's data after it)."""
+    try:
+        yield
+    except BaseException:
+        if logger is not None:
+            logger.close()
+        raise

@@ -9,6 +9,7 @@ from pathlib import Path
 
 from magnus_mpc.cli.common import (
     check_output,
+    closed_on_error,
     non_negative_int,
     positive_float,
     program_name,
@@ -61,8 +62,9 @@ def _main(args: argparse.Namespace) -> int:
                         progress=lambda m: print(f"  {m}", file=sys.stderr, flush=True))
     rrd = out / "run.rrd"
     logger = RerunLogger(f"save:{rrd}", out=io.StringIO())
-    r = run(stack.controller, scenario=sc, seed=args.seed, estimator=stack.estimator,
-            x0=stack.x0, logger=logger, meta={"controller": "mpc", "estimator": "ukf"})
+    with closed_on_error(logger):
+        r = run(stack.controller, scenario=sc, seed=args.seed, estimator=stack.estimator,
+                x0=stack.x0, logger=logger, meta={"controller": "mpc", "estimator": "ukf"})
     summary = run_summary(r) | stack_summary(r, stack)
     print(summary_table(summary))
     base = build_stack("baseline", "ukf", sc)

@@ -13,6 +13,7 @@ from magnus_mpc.cli.common import (
     check_figure,
     check_flag,
     check_output,
+    closed_on_error,
     non_negative_int,
     number,
     positive_float,
@@ -490,19 +491,21 @@ def _main(args: argparse.Namespace) -> int:
                        f"({exc}); give a cycle with --cycle") from None
     if sc is not None:
         logger = rerun_logger_from_arg(args.rerun)
-        r = run(stack.controller, scenario=sc, seed=args.seed,
-                logger=TeeLogger(logger, ProgressLogger(sc.duration_s)),
-                estimator=stack.estimator, x0=stack.x0,
-                meta={"controller": args.controller, "estimator": estimator})
+        with closed_on_error(logger):
+            r = run(stack.controller, scenario=sc, seed=args.seed,
+                    logger=TeeLogger(logger, ProgressLogger(sc.duration_s)),
+                    estimator=stack.estimator, x0=stack.x0,
+                    meta={"controller": args.controller, "estimator": estimator})
         label = f"scenario {sc.name} (seed {r.meta['seed']}), {r.duration_s:g} s"
     else:
         duration = 600.0 if args.duration is None else args.duration
         wind_speed = 10.0 if args.wind_speed is None else args.wind_speed
         logger = rerun_logger_from_arg(args.rerun, wind=(wind_speed, 0.0))
-        r = run(stack.controller, duration_s=duration, wind=(wind_speed, 0.0), x0=stack.x0,
-                logger=TeeLogger(logger, ProgressLogger(duration)),
-                meta={"controller": args.controller, "estimator": estimator,
-                      "wind_speed_m_s": wind_speed})
+        with closed_on_error(logger):
+            r = run(stack.controller, duration_s=duration, wind=(wind_speed, 0.0),
+                    x0=stack.x0, logger=TeeLogger(logger, ProgressLogger(duration)),
+                    meta={"controller": args.controller, "estimator": estimator,
+                          "wind_speed_m_s": wind_speed})
         label = f"{duration:g} s, wind {wind_speed:g} m/s uniform"
     summary = _clean(run_summary(r) | stack_summary(r, stack))
     if config_doc is not None:  # what the run was told, as written (its tables and keys)
