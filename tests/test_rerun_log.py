@@ -318,6 +318,35 @@ def test_an_interrupted_run_leaves_no_temporary_recording(tmp_path, monkeypatch,
     assert not list(tmp_path.rglob("*.tmp")) and not list(tmp_path.rglob("*.rrd"))
 
 
+def test_a_terminated_run_stops_as_an_interrupted_one(tmp_path, monkeypatch, capsys):
+    """SIGTERM (``timeout``, ``kill``) killed the process without the clean stop Ctrl-C
+    gets: now it is taken as Ctrl-C is, said as 'terminated', exit code 143, and the
+    recording being saved leaves nothing behind."""
+    import os
+    import signal
+
+    import sim.closed_loop
+    from magnus_mpc.cli import main
+
+    real = sim.closed_loop.run
+
+    def killed(*args, logger=None, **kw):
+        class Kill:
+            def start(self, meta):
+                logger.start(meta)
+                os.kill(os.getpid(), signal.SIGTERM)
+
+        return real(*args, logger=Kill(), **kw)
+
+    monkeypatch.setattr(sim.closed_loop, "run", killed)
+    before = signal.getsignal(signal.SIGTERM)
+    assert main(["simulate", "--controller", "baseline", "--duration", "5", "--rerun",
+                 f"save:{tmp_path / 'run.rrd'}"]) == 143
+    assert capsys.readouterr().err.strip().endswith("magnus-mpc simulate: terminated")
+    assert not list(tmp_path.rglob("*.tmp")) and not list(tmp_path.rglob("*.rrd"))
+    assert signal.getsignal(signal.SIGTERM) is before  # restored after the command
+
+
 def test_view_rejects_a_missing_file(tmp_path, capsys):
     from magnus_mpc.cli import main
 

@@ -4,7 +4,8 @@ Each command lives in its own module exposing ``add_parser(subparsers)``
 (which registers the sub-parser and sets ``func``) and is listed in
 ``COMMANDS``. Exit codes: 0 success, 1 a job that ran but failed (a solver
 that did not converge, a run that crashed), 2 bad input (usage errors, invalid
-values or files). Errors are printed as one line on stderr.
+values or files), 130 interrupted (Ctrl-C), 143 terminated (SIGTERM, handled as Ctrl-C
+is). Errors are printed as one line on stderr.
 """
 
 from __future__ import annotations
@@ -13,7 +14,9 @@ import argparse
 import importlib
 import os
 import re
+import signal
 import sys
+import threading
 from collections.abc import Sequence
 from typing import Any
 
@@ -52,7 +55,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(
         prog="magnus-mpc",
         description="Control stack for a Magnus-effect airborne wind energy system.",
-        epilog="Exit codes: 0 success, 1 the job failed, 2 bad input.",
+        epilog="Exit codes: 0 success, 1 the job failed, 2 bad input, 130 interrupted "
+               "(Ctrl-C), 143 terminated (SIGTERM).",
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
     sub.required = True
@@ -61,10 +65,31 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM (``kill``, ``timeout``, a batch system's stop), taken as Ctrl-C is: the job
+    stops cleanly (a campaign keeps its finished runs, a recording drops its temporary
+    file) and exits with 143."""
+
+
+def _on_sigterm(signum: int, frame: Any) -> None:
+    raise Terminated
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``magnus-mpc`` console script; returns the exit code."""
     parser = build_parser()
     args = parser.parse_args(argv)
+    main_thread = threading.current_thread() is threading.main_thread()
+    prev = signal.signal(signal.SIGTERM, _on_sigterm) if main_thread else None
+    try:
+        return _run(args)
+    finally:
+        if prev is not None:
+            signal.signal(signal.SIGTERM, prev)
+
+
+def _run(args: argparse.Namespace) -> int:
+    """Run the parsed command; its exit code, its errors said in one line."""
     try:
         code = int(args.func(args) or EXIT_OK)
         sys.stdout.flush()  # here, where a closed pipe is caught, not at the exit
@@ -75,9 +100,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ValueError as exc:
         print(f"magnus-mpc {args.command}: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
-    except KeyboardInterrupt:
-        print(f"magnus-mpc {args.command}: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:
+        term = isinstance(exc, Terminated)
+        print(f"magnus-mpc {args.command}: {'terminated' if term else 'interrupted'}",
+              file=sys.stderr)
+        return 143 if term else 130
     except BrokenPipeError:  # the reader of stdout went away (``| head``): nothing to say
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return EXIT_FAILED
