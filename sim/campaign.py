@@ -1122,9 +1122,10 @@ def _twin_key(r: dict[str, Any]) -> tuple:
 
 
 def summarize(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
-    """One row per grid point over seeds: count, power mean/std/min/max (W), failures, the
-    longest recovery (s), and the faulted runs that did not recover or that a fault took
-    past a hard limit beyond their twin's (``added_violations``)."""
+    """One row per grid point over seeds: count, power mean/std/min/max (W) over the
+    ``power_runs`` runs with a whole cycle, failures, the longest recovery (s), and the
+    faulted runs that did not recover or that a fault took past a hard limit beyond their
+    twin's (``added_violations``)."""
     groups: dict[tuple, list[dict[str, Any]]] = {}
     for r in rows:
         key = group_key(r)
@@ -1163,6 +1164,8 @@ def summarize(rows: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
             # runs past the turbulent band (see band_violations)
             "band_violation_runs": sum(r["status"] != "error" and bool(band_violations(r))
                                        for r in rs),
+            # the runs behind the power figures: those with a whole cycle
+            "power_runs": int(fin.size),
             "settings": rs[0]["settings"],  # last: older tables' columns keep their place
         })
     return out

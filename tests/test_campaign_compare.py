@@ -64,3 +64,27 @@ def test_the_campaign_command_prints_the_note(tmp_path: Path,
     assert line.endswith(": no pairs, so no figures; seeds left out: 3 without a whole cycle "
                          "in a run of 30 s (average_power_W is NaN: a run shorter than one "
                          "cycle holds none; fly longer runs)"), line
+
+
+def test_the_summary_counts_the_runs_behind_its_power(short_rows: list[dict]) -> None:
+    """The table said ``n=2 P=79.8 kW (sd -)`` where one of the two runs held a whole
+    cycle: the power's mean, spread and extremes are over ``power_runs``, and the table
+    says how many where not all."""
+    from magnus_mpc.cli.campaign import _power_text
+    from sim.campaign import summarize
+
+    rows = [dict(r) for r in short_rows if r["settings"] == "default"]
+    rows[0]["average_power_W"] = 50e3  # as if only the first run had held a whole cycle
+    (s,) = summarize(rows)
+    assert (s["runs"], s["power_runs"], s["power_mean_W"]) == (3, 1, 50e3)
+    assert _power_text(s, math.nan) == "P=50 kW (1 with a whole cycle; one run, no sd)"
+    rows[1]["average_power_W"] = 52e3
+    (s,) = summarize(rows)
+    assert s["power_runs"] == 2
+    assert _power_text(s, math.nan) == "P=51 kW (2 with a whole cycle; sd 1.41)"
+    rows[2]["average_power_W"] = 54e3
+    (s,) = summarize(rows)
+    assert _power_text(s, math.nan) == "P=52 kW (sd 2)"
+    (s,) = summarize([dict(r) for r in short_rows if r["settings"] == "default"])
+    assert s["power_runs"] == 0
+    assert _power_text(s, 41e3) == "P=- kW (no whole cycle; energy/time 41 kW)"

@@ -254,12 +254,7 @@ def _main(args: argparse.Namespace) -> int:
         several = len({s["settings"] for s in summ}) > 1
         run_mean = _run_mean_power(res.rows, res.spec.duration_s)
         for s in summ:
-            p = s["power_mean_W"]
-            e_t = run_mean.get(cp.group_key(s), math.nan)
-            if math.isfinite(p) or not math.isfinite(e_t):
-                power = f"P={_g(p / 1e3)} kW (sd {_g(s['power_std_W'] / 1e3)})"
-            else:  # no whole cycle in these runs: their energy over the run's time
-                power = f"P=- kW (no whole cycle; energy/time {_g(e_t / 1e3)} kW)"
+            power = _power_text(s, run_mean.get(cp.group_key(s), math.nan))
             print(f"  {s['controller']:>15} + {s['estimator']:<5} "
                   + (f"[{s['settings']}] " if several else "") + f"{s['scenario']:<14} "
                   f"v={_g(s['wind_speed_m_s']):<3} ti={_g(s['turbulence_intensity']):<4} "
@@ -279,9 +274,10 @@ def _main(args: argparse.Namespace) -> int:
             verdict = ("the same runs" if d == 0.0 and c["power_diff_std_W"] == 0.0 else
                        "not told apart by these seeds" if not math.isfinite(ci) or abs(d) <= ci
                        else ("more" if d > 0 else "less") + " power")
-            print(head + f"{d / 1e3:+.2f} kW ({100 * c['power_diff_rel']:+.2f} %), 95 % CI "
-                  f"+-{_g(ci / 1e3)} kW (+-{_g(100 * c['power_diff_ci95_rel'])} %) over "
-                  f"{c['pairs']} seeds, better on {c['wins']}: "
+            ci_text = (f"95 % CI +-{_g(ci / 1e3)} kW (+-{_g(100 * c['power_diff_ci95_rel'])} "
+                       "%)" if math.isfinite(ci) else "no 95 % CI (it needs two pairs)")
+            print(head + f"{d / 1e3:+.2f} kW ({100 * c['power_diff_rel']:+.2f} %), {ci_text} "
+                  f"over {c['pairs']} seeds, better on {c['wins']}: "
                   f"{verdict}; hard-limit runs {c['hard_violation_runs']} "
                   f"(base {c['base_hard_violation_runs']}); mean worst excess: rope force "
                   f"{_g(c['rope_force_abm_max_excess_mean'] / 1e3)} kN (base "
@@ -371,6 +367,20 @@ def _run_mean_power(rows: list[dict[str, Any]], duration_s: float) -> dict[tuple
         if isinstance(e, (int, float)) and math.isfinite(e) and duration_s > 0:
             got.setdefault(group_key(r), []).append(float(e) / duration_s)
     return {k: sum(v) / len(v) for k, v in got.items()}
+
+
+def _power_text(s: dict[str, Any], energy_per_time_W: float) -> str:
+    """A summary row's power for the table: the mean over its runs with a whole cycle (how
+    many, where not all), with its spread; without any, the runs' energy over their time
+    (``energy_per_time_W``, W) where known."""
+    p = s["power_mean_W"]
+    if math.isfinite(p) or not math.isfinite(energy_per_time_W):
+        few = s["power_runs"] < s["runs"]
+        return (f"P={_g(p / 1e3)} kW ("
+                + (f"{s['power_runs']} with a whole cycle; " if few and s["power_runs"] else "")
+                + ("one run, no sd" if s["power_runs"] == 1
+                   else f"sd {_g(s['power_std_W'] / 1e3)}") + ")")
+    return f"P=- kW (no whole cycle; energy/time {_g(energy_per_time_W / 1e3)} kW)"
 
 
 def _g(v: Any) -> str:
