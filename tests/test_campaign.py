@@ -476,3 +476,35 @@ def test_a_second_pass_reuses_the_folder_s_optimal_cycles(tmp_path: Path,
     assert out == {8.0: {"optimal_average_power_W": 123.0}}
     assert asked == [10.0]
 
+
+def test_the_optimal_cycles_are_said_and_kept_as_they_are_found(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The power curve's optimal cycles took about 100 s after its runs with nothing said,
+    and were written only once all were done: each is now said as it starts and ends, and
+    added to ``optimal_cycles.json`` when found, so a pass stopped in the middle keeps
+    them."""
+    from types import SimpleNamespace
+
+    import magnus_mpc.cycle as cyc
+    from magnus_mpc.cli.campaign import _optimal_cycles
+
+    path = tmp_path / "optimal_cycles.json"
+    path.write_text(json.dumps({"8": {"optimal_average_power_W": 123.0}}))
+
+    def fake_optimize(problem: object) -> object:
+        v = problem.wind.speed_m_s
+        if v == 12.0:  # the pass is stopped here: what was found before stays on disk
+            assert set(json.loads(path.read_text())) == {"8", "10"}
+            raise KeyboardInterrupt
+        return SimpleNamespace(average_power_W=1e3 * v)
+
+    monkeypatch.setattr(cyc, "optimize", fake_optimize)
+    said: list[str] = []
+    with pytest.raises(KeyboardInterrupt):
+        _optimal_cycles([8.0, 10.0, 12.0], path, said.append)
+    assert said[0] == "optimal cycle at 10 m/s (1/2) ..."
+    assert said[1].startswith("optimal cycle at 10 m/s: 10.00 kW, ")
+    assert said[2] == "optimal cycle at 12 m/s (2/2) ..."
+    assert json.loads(path.read_text()) == {"8": {"optimal_average_power_W": 123.0},
+                                            "10": {"optimal_average_power_W": 10e3}}
+

@@ -6,6 +6,8 @@ import argparse
 import json
 import math
 import sys
+import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -152,13 +154,17 @@ def _load_spec(args: argparse.Namespace) -> Any:
     return spec
 
 
-def _optimal_cycles(speeds: list[float], path: Path | None = None
+def _optimal_cycles(speeds: list[float], path: Path | None = None,
+                    progress: Callable[[str], None] | None = None
                     ) -> dict[float, dict[str, float]]:
     """Optimal 4-3 cycle Pavg at the true limits per wind speed (W); failures left out.
 
     Speeds already in ``path`` (the ``optimal_cycles.json`` of an earlier pass over the
-    same campaign folder) are taken from it, not optimized again.
+    same campaign folder) are taken from it, not optimized again; each new one is added to
+    ``path`` (atomically) as it is found, so an interrupted pass keeps what it had. Each
+    optimization is said to ``progress`` (with its wall time, s) as it starts and ends.
     """
+    from magnus_mpc.cli.simulate import _clean
     from magnus_mpc.cycle import formulation, optimize
     from magnus_mpc.site import WindProfile
 
@@ -169,11 +175,15 @@ def _optimal_cycles(speeds: list[float], path: Path | None = None
             known = json.loads(path.read_text())
         except (OSError, ValueError):
             known = {}
+    todo = [v for v in speeds if not (isinstance(known.get(f"{v:g}"), dict)
+                                      and "optimal_average_power_W" in known[f"{v:g}"])]
     for v in speeds:
-        row = known.get(f"{v:g}")
-        if isinstance(row, dict) and "optimal_average_power_W" in row:
-            out[v] = row
+        if v not in todo:
+            out[v] = known[f"{v:g}"]
             continue
+        if progress is not None:
+            progress(f"optimal cycle at {v:g} m/s ({todo.index(v) + 1}/{len(todo)}) ...")
+        tic = time.perf_counter()
         try:
             c = optimize(formulation(4, 3, wind=WindProfile(speed_m_s=v)))
         except Exception as exc:  # a failed optimization is reported, not fatal
@@ -181,6 +191,11 @@ def _optimal_cycles(speeds: list[float], path: Path | None = None
             continue
         out[v] = {"optimal_average_power_W": float(c.average_power_W),
                   **_reference_binding(c)}
+        if progress is not None:
+            progress(f"optimal cycle at {v:g} m/s: {c.average_power_W / 1e3:.2f} kW, "
+                     f"{time.perf_counter() - tic:.1f} s")
+        if path is not None:
+            write_json_atomic(path, _clean(known | {f"{k:g}": r for k, r in out.items()}))
     return out
 
 
@@ -217,9 +232,12 @@ def _main(args: argparse.Namespace) -> int:
         cp._write_table(out / cp.COMPARISON_FILE, comparison)
     figures: list[str] = []
     optimal: dict[float, dict[str, float]] = {}
+    optimal_s = None  # wall time of the optimal cycles (power curve), s
     if args.preset == "power-curve" or spec.name == "power-curve":
+        tic = time.perf_counter()
         optimal = _optimal_cycles(sorted(set(spec.wind_speeds_m_s or ())),
-                                  out / "optimal_cycles.json")
+                                  out / "optimal_cycles.json", prog)
+        optimal_s = time.perf_counter() - tic
         write_json_atomic(out / "optimal_cycles.json",
                           _clean({f"{k:g}": v for k, v in optimal.items()}))
         _write_power_curve(out, res.rows, optimal)
@@ -239,6 +257,8 @@ def _main(args: argparse.Namespace) -> int:
                "runs_per_min": 60.0 * res.ran / res.wall_s if res.wall_s > 0 else None,
                "results": str(out / cp.RESULTS_FILE), "summary": str(out / cp.SUMMARY_FILE),
                "figures": figures, "groups": summ}
+    if optimal_s is not None:
+        summary["optimal_cycles_wall_s"] = optimal_s
     if comparison:
         summary["comparison"] = str(out / cp.COMPARISON_FILE)
         summary["settings_comparison"] = comparison
@@ -250,7 +270,8 @@ def _main(args: argparse.Namespace) -> int:
         print(f"campaign {res.spec.name}: {len(res.rows)}/{spec.n_runs} runs finished "
               f"({res.ran} now, {res.skipped} before), {errors} errors, "
               f"{summary['hard_violation_runs']} with a hard-limit violation, "
-              f"{res.wall_s:.1f} s")
+              f"{res.wall_s:.1f} s" + ("" if optimal_s is None else
+                                       f", then the optimal cycles {optimal_s:.1f} s"))
         several = len({s["settings"] for s in summ}) > 1
         run_mean = _run_mean_power(res.rows, res.spec.duration_s)
         for s in summ:
