@@ -221,7 +221,7 @@ def _settings_docs(v: Any) -> dict[str, dict[str, Any]]:
     """Checked settings documents by name (each one a ``StackSettings`` document)."""
     if not isinstance(v, dict) or not v:
         raise ValueError(f"CampaignSpec.settings must be a non-empty table of named settings "
-                         f"([settings.NAME] with tables mpc, ukf, envelope), got {v!r}")
+                         f"([settings.NAME] with tables mpc, ukf, envelope, reference), got {v!r}")
     out: dict[str, dict[str, Any]] = {}
     for lab, doc in v.items():
         _check_label(lab)

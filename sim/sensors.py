@@ -171,7 +171,10 @@ class SensorConfig:
                 if k in kw and not isinstance(kw[k], (list, tuple)):
                     kw[k] = (kw[k],) * CHANNELS[name].dim
             check_types(SensorSpec, kw, owner=f"sensors.{name}")
-            specs[name] = replace(DEFAULT_SPECS[name], **kw)
+            try:
+                specs[name] = replace(DEFAULT_SPECS[name], **kw)
+            except ValueError as exc:  # a range error names the field, this the channel
+                raise ValueError(f"sensors.{name}: {exc}") from None
         return cls(specs, **{k: data[k] for k in top if k in data})
 
 

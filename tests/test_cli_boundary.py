@@ -6,6 +6,7 @@ import math
 import os
 import socket
 import stat
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -132,6 +133,32 @@ def test_an_error_inside_a_scenario_file_names_the_file(tmp_path, capsys):
     f.write_text('name = "mine"\n[wind.turbulence]\nintensity = -0.1\n')
     assert _exit_code(["simulate", "--scenario", str(f), "--duration", "1"]) == 2
     _one_line_error(capsys, f"{f}: TurbulenceConfig.intensity = -0.1", "[0, 1]")
+
+
+def test_an_error_in_a_sensor_s_fields_names_the_sensor(tmp_path, capsys):
+    f = tmp_path / "mine.toml"
+    f.write_text('name = "mine"\n[sensors.gnss_pos]\nnoise_std = -0.02\n')
+    assert _exit_code(["simulate", "--scenario", str(f), "--duration", "1"]) == 2
+    _one_line_error(capsys, f"{f}: sensors.gnss_pos: SensorSpec.noise_std = -0.02", "[0, 1e+06]")
+
+
+def test_a_grid_s_unknown_controller_names_the_file(tmp_path, capsys):
+    f = tmp_path / "g.toml"
+    f.write_text('name = "g"\ncontrollers = ["mcp"]\nscenarios = ["calm"]\nseeds = 1\n'
+                 'duration_s = 10.0\n')
+    assert _exit_code(["campaign", "--grid", str(f), "--out", str(tmp_path / "o")]) == 2
+    _one_line_error(capsys, f"{f}: grid controllers: 'mcp' not one of mpc, baseline")
+
+
+@pytest.mark.skipif(not Path("/proc/self").is_dir(), reason="needs /proc")
+def test_a_campaign_folder_that_cannot_be_made_is_bad_input(tmp_path, capsys):
+    """/proc passes the permission test and refuses the folder: exit 1 with the bare OS
+    message, not naming --out; now bad input naming it."""
+    f = tmp_path / "g.toml"
+    f.write_text('name = "g"\ncontrollers = ["baseline"]\nscenarios = ["calm"]\n'
+                 'seeds = 1\nduration_s = 10.0\n')
+    assert _exit_code(["campaign", "--grid", str(f), "--out", "/proc/no-such-folder"]) == 2
+    _one_line_error(capsys, "--out '/proc/no-such-folder' cannot be created")
 
 
 def test_a_settings_table_a_flag_sets_aside_is_said_with_the_flag(tmp_path, capsys):

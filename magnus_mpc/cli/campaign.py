@@ -142,14 +142,14 @@ def _load_spec(args: argparse.Namespace) -> Any:
         path = Path(args.grid)
         if not path.is_file():
             raise ValueError(f"--grid: no such file {args.grid!r}")
-        spec = CampaignSpec.from_toml(path)
     else:
-        spec = CampaignSpec.from_toml(preset_path(args.preset))
+        path = preset_path(args.preset)
+    spec = CampaignSpec.from_toml(path)
     for field, names, known in (("controllers", spec.controllers, CONTROLLERS),
                                 ("estimators", spec.estimators, ESTIMATORS)):
         bad = [n for n in names if n not in known]
         if bad:
-            raise ValueError(f"grid {field}: {', '.join(map(repr, bad))} not one of "
+            raise ValueError(f"{path}: grid {field}: {', '.join(map(repr, bad))} not one of "
                              f"{', '.join(known)}")
     return spec
 
@@ -207,6 +207,11 @@ def _main(args: argparse.Namespace) -> int:
     spec = _load_spec(args)
     out = Path(args.out)
     check_output("--out", args.out, folder=True)
+    try:  # some folders pass the permission test and still refuse (/proc, a full disk)
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ValueError(f"--out {args.out!r} cannot be created: {exc.strerror or exc}"
+                         ) from None
     if args.rerun is not None:
         from magnus_mpc.viz.rerun_log import parse_rerun_mode
 
