@@ -92,6 +92,12 @@ def main() -> None:
     a = ap.parse_args()
     if a.runs < 1 or a.workers < 1 or a.rounds < 1 or not a.duration > 0:
         ap.error("--runs, --workers and --rounds must be >= 1, --duration > 0")
+    from magnus_mpc.cli.stack import CONTROLLERS, ESTIMATORS
+
+    for flag, v, known in (("--controller", a.controller, CONTROLLERS),
+                           ("--estimator", a.estimator, ESTIMATORS)):
+        if v not in known:
+            ap.error(f"{flag} {v!r} is not one of {', '.join(known)}")
     spec = _spec(a.runs, a.duration, a.controller, a.estimator)
     ids = [r.run_id for r in spec.runs()][: a.runs]
     tic = time.perf_counter()

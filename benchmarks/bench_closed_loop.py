@@ -53,8 +53,9 @@ def main() -> dict:
     ap.add_argument("--repeats", type=int, default=3, help="runs; the fastest is reported")
     ap.add_argument("--seed", type=int, default=0)
     a = ap.parse_args()
-    if not (0 < a.duration <= 600 and a.repeats >= 1):
-        ap.error("need 0 < --duration <= 600 (the scenario's wind) and --repeats >= 1")
+    if not (0 < a.duration <= 600 and a.repeats >= 1 and a.seed >= 0):
+        ap.error("need 0 < --duration <= 600 (the scenario's wind), --repeats >= 1 and "
+                 "--seed >= 0")
     runs = [_once(a.duration, a.seed) for _ in range(a.repeats)]
     best = max(runs, key=lambda d: d["realtime_factor"])
     out = {k: round(v, 4) for k, v in best.items()}

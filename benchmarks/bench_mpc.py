@@ -27,6 +27,11 @@ reference. Reported per case:
   lookup (``table.at``); the rest of ``solve`` is NumPy assembly of the QP data
   (scaling, scattering the Jacobians into the fixed pattern, bounds, cost).
   OSQP's own ``info.solve_time`` / ``update_time`` are reported next to it.
+
+Targets (the issue's, one solve at the 10 s horizon): median <= 1 ms and p99 <= 5 ms.
+``meets_target`` says per case whether CPU time and wall time meet both; ``pass_cpu``
+whether every case does on CPU time (wall time on a loaded machine has a p99 tail from
+preemption, not from the solve).
 """
 
 from __future__ import annotations
@@ -184,6 +189,10 @@ def one(scenario: str, along: str, duration_s: float, cycle: Any, model: Model,
     }
 
 
+#: The issue's targets for one MPC solve at the 10 s horizon, ms.
+TARGET_MEDIAN_MS, TARGET_P99_MS = 1.0, 5.0
+
+
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=275.0,
@@ -192,16 +201,26 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     ap.add_argument("--set", nargs="*", default=[], metavar="KEY=VALUE",
                     help="MPCConfig overrides for every case, e.g. max_iter=200 (values as JSON)")
     a = ap.parse_args(argv)
+    if not 0 < a.duration <= 3600:
+        ap.error(f"--duration = {a.duration!r} s must be in (0, 3600]")
+    for name in a.scenarios:  # before any work: a bad name is one line, not a traceback
+        try:
+            get_scenario(name)
+        except ValueError as exc:
+            ap.error(f"--scenarios: {exc}")
     overrides: dict[str, Any] = {}
     for item in a.set:
         key, sep, val = item.partition("=")
         if not sep:
-            raise SystemExit(f"bench_mpc: --set expects KEY=VALUE, got {item!r}")
+            ap.error(f"--set expects KEY=VALUE, got {item!r}")
         try:
             overrides[key] = json.loads(val)
         except json.JSONDecodeError:
             overrides[key] = val
-    MPCConfig.from_dict(overrides)  # a bad key or value fails here, naming it
+    try:
+        MPCConfig.from_dict(overrides)  # a bad key or value fails here, naming it
+    except (ValueError, TypeError) as exc:
+        ap.error(f"--set: {exc}")
     model, limits = Model(), Limits()
     cycle = tracking_reference(model.params, limits)
     cases = []
@@ -233,11 +252,19 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             "solve_cpu_p99_ms": {m: c["solve_cpu_ms"]["p99"] for m, c in by.items()},
             "rejected": {m: c["counts"]["rejected"] for m, c in by.items()},
         }
+    # the issue's targets for one solve (linearization update + QP): median and p99, met
+    # per case on CPU time (what a shared machine's preemption does not inflate) and on
+    # wall time (which a loaded machine does)
+    target = {"median": TARGET_MEDIAN_MS, "p99": TARGET_P99_MS}
+    meets = {f"{c['scenario']}/{c['linearize_along']}": {
+        clock: bool(c[key]["median"] <= TARGET_MEDIAN_MS and c[key]["p99"] <= TARGET_P99_MS)
+        for clock, key in (("cpu", "solve_cpu_ms"), ("wall", "solve_ms"))} for c in cases}
     out = {"bench": "mpc", "duration_s": a.duration,
            "reference_average_power_W": cycle.average_power_W,
            "reference_cycle_time_s": cycle.cycle_time_s,
            "mpc_config": MPCConfig.from_dict(overrides).to_dict(), "overrides": overrides,
-           "linearization": comparison, "cases": cases}
+           "linearization": comparison, "target_solve_ms": target, "meets_target": meets,
+           "pass_cpu": all(m["cpu"] for m in meets.values()), "cases": cases}
 
     print(json.dumps(json_safe(out)))
     return out

@@ -172,8 +172,13 @@ def main() -> None:
     a = ap.parse_args()
     if not (a.duration > 0 and 0 < a.window <= a.duration):
         ap.error("need --duration > 0 and 0 < --window <= --duration")
-    sc = load_scenario(a.scenario).with_(duration_s=a.duration)
-    stack = build_stack(a.controller, a.estimator, sc)
+    if a.seed is not None and a.seed < 0:
+        ap.error(f"--seed = {a.seed} must be >= 0")
+    try:  # before any work: a bad name is one line, not a traceback
+        sc = load_scenario(a.scenario).with_(duration_s=a.duration)
+        stack = build_stack(a.controller, a.estimator, sc)
+    except ValueError as exc:
+        ap.error(str(exc))
     if a.tracemalloc:
         tracemalloc.start()
     sampler = _Sampler(10.0, a.tracemalloc, 0.5 * a.duration, a.duration - 10.0)

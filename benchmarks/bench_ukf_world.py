@@ -83,7 +83,15 @@ def main(argv: list[str] | None = None) -> dict:
     ap.add_argument("--config", default=None,
                     help="TOML file with a [ukf] table of UKFConfig fields (as simulate --config)")
     a = ap.parse_args(argv)
-    cfg = UKFConfig.from_toml(a.config) if a.config else UKFConfig()
+    if a.duration is not None and not 0 < a.duration <= 86400:
+        ap.error(f"--duration = {a.duration!r} s must be in (0, 86400]")
+    if any(s < 0 for s in a.seeds):
+        ap.error(f"--seeds must be integers >= 0, got {a.seeds}")
+    try:  # before any work: a bad name or file is one line, not a traceback
+        get_scenario(a.scenario)
+        cfg = UKFConfig.from_toml(a.config, section="ukf") if a.config else UKFConfig()
+    except (OSError, ValueError) as exc:
+        ap.error(str(exc))
     runs = [one(a.scenario, s, a.duration, cfg) for s in a.seeds]
     agg = {key: float(np.mean([r["estimation_rmse"][key] for r in runs]))
            for key in ("position_m", "velocity_m_s", "wind_m_s")}
