@@ -158,7 +158,8 @@ def test_a_campaign_folder_that_cannot_be_made_is_bad_input(tmp_path, capsys):
     f.write_text('name = "g"\ncontrollers = ["baseline"]\nscenarios = ["calm"]\n'
                  'seeds = 1\nduration_s = 10.0\n')
     assert _exit_code(["campaign", "--grid", str(f), "--out", "/proc/no-such-folder"]) == 2
-    _one_line_error(capsys, "--out '/proc/no-such-folder' cannot be created")
+    _one_line_error(capsys, "--out '/proc/no-such-folder' cannot be written: '/proc' refuses "
+                    "files")
 
 
 def test_a_settings_table_a_flag_sets_aside_is_said_with_the_flag(tmp_path, capsys):
@@ -264,6 +265,44 @@ def test_a_cycle_made_for_other_conditions_is_said(tmp_path, capsys):
         replace(ref, metadata=meta).save(f)
         assert main([*flags, str(f)]) == 0
         assert f"note: --cycle {f}: {said}" in capsys.readouterr().err
+
+
+def test_a_cycle_past_the_rope_limit_or_failed_is_said_before_flying(tmp_path, capsys):
+    """A 4-2 cycle (1600 m of rope) failed inside the envelope's settings
+    (``EnvelopeConfig.l_resume_m = 1344.8 m must not exceed ...``): now refused naming
+    --cycle and the reach; a cycle whose open-loop replay failed flew without a word."""
+    from dataclasses import replace
+
+    from magnus_mpc.control.reference_cache import tracking_reference
+
+    ref = tracking_reference()
+    far = tmp_path / "far.npz"
+    replace(ref, x=ref.x * np.array([1.5, 1.5, 1.0, 1.0])).save(far)
+    assert _exit_code(["simulate", "--controller", "mpc", "--duration", "1", "--cycle",
+                       str(far)]) == 2
+    _one_line_error(capsys, f"--cycle {far}: the cycle reaches", "m of rope, past the "
+                    "controller's limit l_r_max = 800 m (formulation 4-3")
+    bad = tmp_path / "bad.npz"
+    replace(ref, metadata={**ref.metadata, "replay": {"replay_power_error_rel": 0.05,
+                                                      "passed": False}}).save(bad)
+    assert main(["simulate", "--controller", "mpc", "--duration", "1", "--cycle",
+                 str(bad)]) == 0
+    assert (f"note: --cycle {bad}: it failed the optimizer's open-loop replay check "
+            "(replayed power 5.0 % off)") in capsys.readouterr().err
+
+
+@pytest.mark.skipif(not Path("/proc/self").is_dir(), reason="needs /proc")
+def test_an_output_file_in_a_folder_that_refuses_files_is_refused_before_work(capsys):
+    """``optimize --out /proc/x.npz`` solved for seconds, then failed with exit 1 and the
+    bare OS message of its temporary file; now bad input naming the flag, before work."""
+    for flag, path in (("--out", "/proc/x.npz"), ("--plot", "/proc/x.png")):
+        assert _exit_code(["optimize", flag, path]) == 2
+        _one_line_error(capsys, f"{flag} '{path}' cannot be written: '/proc' refuses files")
+
+
+def test_optimize_checks_z_ref_without_shear(capsys):
+    assert _exit_code(["optimize", "--z-ref", "-5"]) == 2
+    _one_line_error(capsys, "--z-ref = -5.0 is outside the allowed range (0, 10000] m")
 
 
 def test_a_folder_given_as_an_output_file_is_refused(tmp_path, capsys):

@@ -9,6 +9,7 @@ import math
 import os
 import shutil
 import sys
+import tempfile
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
@@ -127,9 +128,10 @@ def check_flag(flag: str, value: float, lo: float = -math.inf, hi: float = math.
 
 def check_output(flag: str, path: str | Path | None, folder: bool = False) -> None:
     """Refuse, before any work, an output path that cannot be written: one whose nearest
-    existing ancestor is not a folder or not writable, or (``folder``: the path is a
-    folder to write into) that exists and is not a folder. ``ValueError`` naming the flag,
-    the path and why; ``None`` passes."""
+    existing ancestor is not a folder, not writable or refuses a file (a probe file is
+    made there and removed), or (``folder``: the path is a folder to write into) that
+    exists and is not a folder. ``ValueError`` naming the flag, the path and why; ``None``
+    passes."""
     if path is None:
         return
     p = Path(path)
@@ -147,6 +149,13 @@ def check_output(flag: str, path: str | Path | None, folder: bool = False) -> No
     if not os.access(anc, os.W_OK | os.X_OK):
         raise ValueError(f"{flag} {str(path)!r} cannot be written: no write permission in "
                          f"{str(anc)!r}")
+    try:  # some folders pass the permission test and refuse files (/proc, /sys, read-only)
+        fd, probe = tempfile.mkstemp(dir=anc, prefix=".write-probe.")
+        os.close(fd)
+        os.unlink(probe)
+    except OSError as exc:
+        raise ValueError(f"{flag} {str(path)!r} cannot be written: {str(anc)!r} refuses "
+                         f"files ({exc.strerror or exc})") from None
 
 
 def check_figure(flag: str, path: str | Path | None) -> None:

@@ -10,6 +10,7 @@ one place here that composes the cycle optimizer with the world (``sim``).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import itertools
 import json
 import math
@@ -121,10 +122,10 @@ def add_parser(sub: Any) -> None:
 def _wind(args: argparse.Namespace) -> WindProfile:
     check_flag("--wind-speed", args.wind_speed, 0.0, 60.0, lo_open=True, unit="m/s")
     check_flag("--wind-slope-deg", args.wind_slope_deg, -45.0, 45.0, unit="deg")
+    check_flag("--z-ref", args.z_ref, 0.0, 1e4, lo_open=True, unit="m")  # given or not
     if args.shear_alpha is None:
         return WindProfile(speed_m_s=args.wind_speed, slope_deg=args.wind_slope_deg)
     check_flag("--shear-alpha", args.shear_alpha, 0.0, 1.0)
-    check_flag("--z-ref", args.z_ref, 0.0, 1e4, lo_open=True, unit="m")
     return WindProfile(speed_m_s=args.wind_speed, slope_deg=args.wind_slope_deg,
                        kind="power", alpha=args.shear_alpha, z_ref_m=args.z_ref)
 
@@ -276,6 +277,10 @@ def run(args: argparse.Namespace) -> int:
         raise CliError(f"{exc} (try --n-starts more, or --best-effort to inspect the iterate)",
                        EXIT_FAILED) from None
     replay = replay_cycle(cycle)
+    # the file keeps the check's result: a cycle whose replay fails is saved (to inspect
+    # it) but says so, and simulate --cycle says it too
+    cycle = dataclasses.replace(cycle, metadata={**cycle.metadata, "replay": {
+        **replay, "passed": bool(replay["replay_power_error_rel"] <= REPLAY_TOL)}})
     out = _summary(cycle, replay)
     written: list[str] = []
     if args.out:

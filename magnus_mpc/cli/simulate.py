@@ -452,9 +452,29 @@ def _main(args: argparse.Namespace) -> int:
 
         world = sc.wind.profile if sc is not None else WindProfile(
             **({} if args.wind_speed is None else {"speed_m_s": args.wind_speed}))
+        import numpy as np
+
+        from magnus_mpc.params import Limits
+
+        reach = float(np.max(np.hypot(cycle.x[:, 0], cycle.x[:, 1])))
+        if reach > Limits().l_r_max:
+            raise ValueError(f"--cycle {args.cycle}: the cycle reaches {reach:.0f} m of rope, "
+                             f"past the controller's limit l_r_max = {Limits().l_r_max:g} m "
+                             f"(formulation {cycle.formulation_name}, optimized under "
+                             f"l_r_max = {cycle.limits.l_r_max:g} m): the MPC cannot track it")
         for note in _cycle_notes(cycle, world, f"scenario {sc.name}'s mean wind"
                                  if sc is not None else "the run's wind"):
             print(f"note: --cycle {args.cycle}: {note}", file=sys.stderr)
+        replay = cycle.metadata.get("replay")
+        if isinstance(replay, dict) and replay.get("passed") is False:
+            print(f"note: --cycle {args.cycle}: it failed the optimizer's open-loop replay "
+                  f"check (replayed power "
+                  f"{100 * float(replay.get('replay_power_error_rel', math.nan)):.1f} % off)",
+                  file=sys.stderr)
+        if not cycle.accepted:
+            print(f"note: --cycle {args.cycle}: the optimizer did not accept it (status "
+                  f"{cycle.solver.get('status', '?')}: a best-effort iterate, not an optimum)",
+                  file=sys.stderr)
     if cycle is not None and args.controller != "mpc":
         raise ValueError("--cycle needs --controller mpc (the heuristic rules track no "
                          "cycle)")
