@@ -2,7 +2,8 @@
 
 Run: ``.venv/bin/python benchmarks/bench_baseline_loop.py``. Last line: one JSON
 object. Besides the closed loop it times the bare plant over the same number
-of steps, so the controller's share is a ratio measured in the same run.
+of steps, so the rest of the loop's share (controller, records, limit checks) is a ratio
+measured in the same run: ``plant_share``, the bare plant's time over the loop's.
 """
 
 from __future__ import annotations
@@ -38,6 +39,7 @@ def main(duration_s: float = 900.0) -> dict:
         "controller_rate_hz": 1.0 / BaselineController().dt,
         "realtime_factor": best.realtime_factor,
         "plant_only_realtime_factor": best.duration_s / t_plant,
+        "plant_share": t_plant / best.wall_time_s,
         "controller_step_median_us": float(np.median(best.control["step_s"]) * 1e6),
         "average_power_W": best.metrics.average_power_W,
     }

@@ -13,7 +13,10 @@ pays the one-off import of rerun). Two figures:
   (``overhead_ratio_paired_median``: the median over the alternating pairs).
 - ``overhead_ratio_direct``: the time spent inside the logger's own calls
   (timed around each call), over the loop's wall time without logger — the
-  same cost, measured without subtracting two noisy numbers.
+  same cost, measured without subtracting two noisy numbers. Target: <= 0.15
+  (``pass``). The loop measured is the fastest one (the baseline rule, ~700x real
+  time), so the ratio is the worst case: the logger's own cost per simulated second
+  is the same under the MPC, whose loop is about ten times slower.
 
 The size per simulated hour scales this run's recording (default settings:
 time series at the plant rate, scene at 10 Hz) and a lighter one (time series
@@ -98,6 +101,7 @@ def main(duration_s: float = 900.0) -> dict:
             (w - o) / o for w, o in zip(with_log, without, strict=True)),
         "overhead_ratio_direct": statistics.median(cost) / t_without,
         "overhead_target": 0.15,
+        "pass": bool(statistics.median(cost) / t_without <= 0.15),
         "logger_start_s": statistics.median(x.start_s for x in direct),
         "logger_control_step_us": statistics.median(x.steps_s / x.n for x in direct) * 1e6,
         "logger_finish_s": statistics.median(x.finish_s for x in direct),

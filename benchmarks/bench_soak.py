@@ -4,6 +4,7 @@ Usage::
 
     .venv/bin/python benchmarks/bench_soak.py [--duration 7200] [--window 600]
         [--controller mpc] [--estimator ukf] [--scenario turbulent-18] [--tracemalloc]
+        [--seed N]
 
 A logger samples the process RSS (and, with ``--tracemalloc``, the traced Python heap,
 which slows the run) every 10 s of simulated time. Per window of ``--window`` s: RSS at

@@ -1,6 +1,7 @@
 """UKF step time with a typical measurement mix, and batched vs per-point propagation.
 
-Run: ``.venv/bin/python benchmarks/bench_ukf.py``. Last line: one JSON object.
+Run: ``.venv/bin/python benchmarks/bench_ukf.py [--duration 120]``. Last line: one JSON
+object.
 
 A model-plant flight (baseline controller, constant 10 m/s wind) is recorded
 first; the samples follow the world's default sensor mix (GNSS position and

@@ -1,7 +1,8 @@
 """UKF in the closed loop on a scenario: estimation error, NIS consistency, step time.
 
 Run: ``.venv/bin/python benchmarks/bench_ukf_world.py [--scenario turbulent-10]
-[--seeds 10 11 12 13 14] [--duration 600]``. Last line: one JSON object.
+[--seeds 10 11 12 13 14] [--duration 600] [--config FILE]`` (``--config``: a TOML file
+with a ``[ukf]`` table, as ``simulate --config``). Last line: one JSON object.
 
 The world's closed loop (``sim.closed_loop.run``: full truth plant, wind field,
 sensors, faults) flies the baseline controller fed by the UKF's estimate (not the

@@ -2,7 +2,10 @@
 
 Domain: x in [0, 1600] m, z in [0, 1000] m, Kaimal turbulence, intensity 10 %, default grid
 (5 m in height, 0.1 s in advected time). Targets: <= 5 s and <= 1 GB per field.
-Prints one JSON object on its last line.
+Run: ``.venv/bin/python benchmarks/bench_wind.py``; prints one JSON object on its last line.
+The synthesis time is wall time (the target's) and process CPU time
+(``synthesis_cpu_s``: what a loaded machine's preemption does not inflate; the FFTs may
+use more than one core, so it can exceed the wall time).
 """
 
 from __future__ import annotations
@@ -22,12 +25,13 @@ def one(speed: float, model: str) -> dict[str, float]:
                             z_max_m=1000.0)
     cfg = WindConfig(WindProfile(speed), turb)
     tracemalloc.start()
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     wf = WindField(cfg, 3600.0, 1)
-    dt = time.perf_counter() - t0
+    dt, cpu = time.perf_counter() - t0, time.process_time() - c0
     _, peak = tracemalloc.get_traced_memory()
     tracemalloc.stop()
-    return {"synthesis_s": round(dt, 3), "peak_alloc_MB": round(peak / 1e6, 1),
+    return {"synthesis_s": round(dt, 3), "synthesis_cpu_s": round(cpu, 3),
+            "peak_alloc_MB": round(peak / 1e6, 1),
             "field_MB": round(wf.nbytes / 1e6, 1), "grid": [len(wf.z_levels), wf.n_xi]}
 
 
