@@ -39,6 +39,8 @@ from magnus_mpc.viz.rerun_log import RerunLogger
 from sim.closed_loop import run
 
 REPEATS = 5
+#: The logger's share of the loop's wall time it may take (``overhead_ratio_direct``).
+OVERHEAD_TARGET = 0.15
 
 
 class _Timed:
@@ -90,6 +92,7 @@ def main(duration_s: float = 900.0) -> dict:
         size_light = light.stat().st_size
     t_without, t_with = min(without), min(with_log)
     cost = [x.start_s + x.steps_s + x.finish_s for x in direct]
+    direct_ratio = statistics.median(cost) / t_without
     hours = duration_s / 3600.0
     return {
         "simulated_s": duration_s,
@@ -99,9 +102,9 @@ def main(duration_s: float = 900.0) -> dict:
         "overhead_ratio": (t_with - t_without) / t_without,
         "overhead_ratio_paired_median": statistics.median(
             (w - o) / o for w, o in zip(with_log, without, strict=True)),
-        "overhead_ratio_direct": statistics.median(cost) / t_without,
-        "overhead_target": 0.15,
-        "pass": bool(statistics.median(cost) / t_without <= 0.15),
+        "overhead_ratio_direct": direct_ratio,
+        "overhead_target": OVERHEAD_TARGET,
+        "pass": bool(direct_ratio <= OVERHEAD_TARGET),
         "logger_start_s": statistics.median(x.start_s for x in direct),
         "logger_control_step_us": statistics.median(x.steps_s / x.n for x in direct) * 1e6,
         "logger_finish_s": statistics.median(x.finish_s for x in direct),

@@ -206,12 +206,7 @@ def _main(args: argparse.Namespace) -> int:
 
     spec = _load_spec(args)
     out = Path(args.out)
-    check_output("--out", args.out, folder=True)
-    try:  # some folders pass the permission test and still refuse (/proc, a full disk)
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise ValueError(f"--out {args.out!r} cannot be created: {exc.strerror or exc}"
-                         ) from None
+    check_output("--out", args.out, folder=True)  # its probe file: /proc refuses too
     if args.rerun is not None:
         from magnus_mpc.viz.rerun_log import parse_rerun_mode
 

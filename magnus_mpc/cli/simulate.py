@@ -306,24 +306,31 @@ def _describe_wind(w: Any) -> str:
 
 def _cycle_notes(cycle: Any, world: Any, where: str) -> list[str]:
     """What a ``--cycle`` file was not made for: another wind than ``world`` (the run's
-    mean ``WindProfile``, described as ``where``), or limits looser than those the
-    controller holds (``Limits()``). Said, not refused: flying a cycle in another wind is
-    a legitimate test, but its ratio to the reference is then to a cycle for other
-    conditions."""
+    mean ``WindProfile``, described as ``where``), limits looser than those the
+    controller holds (``Limits()``) or none of their back-off, a failed open-loop replay
+    check, an unaccepted solve. Said, not refused: flying a cycle in another wind is a
+    legitimate test, but its ratio to the reference is then to a cycle for other
+    conditions. Refused (``ValueError``): a cycle reaching past the controller's rope
+    length, which it cannot fly toward at all."""
+    import numpy as np
+
     from magnus_mpc.params import Limits
 
+    held, made = Limits(), cycle.limits
+    reach = float(np.max(np.hypot(cycle.x[:, 0], cycle.x[:, 1])))
+    if reach > held.l_r_max:
+        raise ValueError(f"the cycle reaches {reach:.0f} m of rope, past the controller's "
+                         f"limit l_r_max = {held.l_r_max:g} m (formulation "
+                         f"{cycle.formulation_name}, optimized under l_r_max = "
+                         f"{made.l_r_max:g} m): the MPC cannot track it")
     notes = []
     cw = cycle.wind
     if cw != world:
         notes.append(f"it was optimized for {_describe_wind(cw)}, {where} is "
                      f"{_describe_wind(world)}: power_ratio_to_reference compares with a "
                      "cycle made for another wind")
-    held, made = Limits(), cycle.limits
-    looser = [(k, getattr(made, k), getattr(held, k)) for k in (
-        "z_min", "v_r_min", "F_rw_min", "v_r_max", "F_rw_max", "F_r_max", "omega_max",
-        "l_r_max", "w_cyl_max")
-        if (getattr(made, k) < getattr(held, k) if k.endswith("_min")
-            else getattr(made, k) > getattr(held, k))]
+    looser = [(k, getattr(made, k), h) for k, h in held.to_dict().items()
+              if (getattr(made, k) < h if k.endswith("_min") else getattr(made, k) > h)]
     if looser:
         notes.append(f"it was optimized (formulation {cycle.formulation_name}) under limits "
                      "looser than the controller holds: " + ", ".join(
@@ -335,6 +342,15 @@ def _cycle_notes(cycle: Any, world: Any, where: str) -> list[str]:
                      "makes for itself is optimized inside them (ReferenceBackoff: 0.1 m/s of "
                      "rope speed, 500 N of rope force, ...) to hold them between samples "
                      "and in gusts")
+    replay = cycle.metadata.get("replay")
+    if isinstance(replay, dict) and replay.get("passed") is False:
+        notes.append("it failed the optimizer's open-loop replay check (replayed power "
+                     f"{100 * float(replay.get('replay_power_error_rel', math.nan)):.1f} % "
+                     "off)")
+    if not cycle.accepted:
+        notes.append(f"the optimizer did not accept it (status "
+                     f"{cycle.solver.get('status', '?')}: a best-effort iterate, not an "
+                     "optimum)")
     return notes
 
 
@@ -452,29 +468,13 @@ def _main(args: argparse.Namespace) -> int:
 
         world = sc.wind.profile if sc is not None else WindProfile(
             **({} if args.wind_speed is None else {"speed_m_s": args.wind_speed}))
-        import numpy as np
-
-        from magnus_mpc.params import Limits
-
-        reach = float(np.max(np.hypot(cycle.x[:, 0], cycle.x[:, 1])))
-        if reach > Limits().l_r_max:
-            raise ValueError(f"--cycle {args.cycle}: the cycle reaches {reach:.0f} m of rope, "
-                             f"past the controller's limit l_r_max = {Limits().l_r_max:g} m "
-                             f"(formulation {cycle.formulation_name}, optimized under "
-                             f"l_r_max = {cycle.limits.l_r_max:g} m): the MPC cannot track it")
-        for note in _cycle_notes(cycle, world, f"scenario {sc.name}'s mean wind"
-                                 if sc is not None else "the run's wind"):
+        try:
+            notes = _cycle_notes(cycle, world, f"scenario {sc.name}'s mean wind"
+                                 if sc is not None else "the run's wind")
+        except ValueError as exc:
+            raise ValueError(f"--cycle {args.cycle}: {exc}") from None
+        for note in notes:
             print(f"note: --cycle {args.cycle}: {note}", file=sys.stderr)
-        replay = cycle.metadata.get("replay")
-        if isinstance(replay, dict) and replay.get("passed") is False:
-            print(f"note: --cycle {args.cycle}: it failed the optimizer's open-loop replay "
-                  f"check (replayed power "
-                  f"{100 * float(replay.get('replay_power_error_rel', math.nan)):.1f} % off)",
-                  file=sys.stderr)
-        if not cycle.accepted:
-            print(f"note: --cycle {args.cycle}: the optimizer did not accept it (status "
-                  f"{cycle.solver.get('status', '?')}: a best-effort iterate, not an optimum)",
-                  file=sys.stderr)
     if cycle is not None and args.controller != "mpc":
         raise ValueError("--cycle needs --controller mpc (the heuristic rules track no "
                          "cycle)")
